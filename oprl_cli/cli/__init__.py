@@ -1,0 +1,86 @@
+"""Command-line interface: thin glue over oprl's Python API.
+
+``main`` runs the typer app with csvkit-style behaviour: SIGPIPE ends quietly, bad input is one
+line on stderr with exit code 2 (a traceback only with ``--verbose``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+import signal
+import sys
+import traceback
+
+import typer
+from typer._click.exceptions import ClickException  # typer 0.29 vendors click
+
+from oprl_cli.cli.app import app
+from oprl_cli.cli.common import STATE
+from oprl_cli.errors import OprlError
+
+# Every command module; each registers its commands on ``app`` when imported.
+COMMAND_MODULES = [
+    "oprl_cli.cli.info",
+    "oprl_cli.cli.collect",
+    "oprl_cli.cli.pool",
+    "oprl_cli.cli.query",
+    "oprl_cli.cli.label",
+    "oprl_cli.cli.fit_reward",
+    "oprl_cli.cli.learn_reward",
+    "oprl_cli.cli.relabel",
+    "oprl_cli.cli.train_policy",
+    "oprl_cli.cli.eval",
+    "oprl_cli.cli.degradation",
+    "oprl_cli.cli.render",
+]
+
+for _m in COMMAND_MODULES:
+    if importlib.util.find_spec(_m) is not None:
+        importlib.import_module(_m)
+
+
+def _fail(msg: str, code: int) -> None:
+    sys.stderr.write(f"oprl: error: {msg}\n")
+    sys.stderr.flush()
+    raise SystemExit(code)
+
+
+def main(argv: list[str] | None = None) -> None:
+    if hasattr(signal, "SIGPIPE"):
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    args = list(sys.argv[1:] if argv is None else argv)
+    STATE.verbose = "--verbose" in args or os.environ.get("OPRL_VERBOSE") == "1"
+    if "--verbose" in args and args.index("--verbose") > 0:
+        args = [a for a in args if a != "--verbose"]
+    try:
+        rc = app(args=args, prog_name="oprl", standalone_mode=False)
+    except OprlError as e:
+        if STATE.verbose:
+            traceback.print_exc()
+        _fail(str(e).replace("\n", " "), e.exit_code)
+    except typer.Exit as e:
+        raise SystemExit(e.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        sys.stderr.write("oprl: interrupted\n")
+        raise SystemExit(130)
+    except ClickException as e:
+        if STATE.verbose:
+            traceback.print_exc()
+        ctx = getattr(e, "ctx", None)
+        where = f" {ctx.command_path}" if ctx is not None else ""
+        sys.stderr.write(f"oprl{where[5:] if where.startswith(' oprl') else where}: error: "
+                         f"{e.format_message()} (see --help)\n")
+        raise SystemExit(e.exit_code)
+    except BrokenPipeError:
+        try:
+            sys.stdout = None  # type: ignore[assignment]
+        finally:
+            os._exit(141)
+    except Exception as e:  # noqa: BLE001 - last resort: one line unless --verbose
+        if STATE.verbose:
+            traceback.print_exc()
+        _fail(f"internal error: {type(e).__name__}: {e} (run with --verbose for a traceback)", 1)
+    if isinstance(rc, int) and rc:
+        raise SystemExit(rc)

@@ -1,0 +1,153 @@
+"""Options and conventions shared by every command, defined once.
+
+Pipeline convention: each command prints the path of what it wrote on stdout (or a JSON object
+with ``--json``); when its input argument is omitted or ``-`` it reads the input path from
+stdin. Everything for people (progress, tables, logs) goes to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Iterator, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                           TimeElapsedColumn, TimeRemainingColumn)
+
+from oprl_cli.errors import OprlError
+
+
+@dataclass
+class _State:
+    verbose: bool = False
+
+
+STATE = _State()
+
+#: rich console on stderr: the only place human-facing output goes.
+console = Console(stderr=True, highlight=False)
+
+# ---- shared options (use these in every command) ---------------------------------------------
+SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of every random choice; the same seed "
+                                      "gives the same output.")]
+OutputOpt = Annotated[Optional[Path], typer.Option(
+    "-o", "--output", help="Output path. Default: beside the input, named after the input and "
+    "the command; an existing file is never overwritten without --force.")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Overwrite an existing output.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON object on stdout instead of "
+                                       "the output path.")]
+InputArg = Annotated[Optional[str], typer.Argument(
+    help="Input path; omitted or '-' reads the path from stdin (the previous pipeline step).",
+    show_default=False)]
+
+
+def read_input_path(arg: str | None, what: str) -> str:
+    """The input path: ``arg``, or the last non-empty line of stdin when ``arg`` is None/'-'."""
+    if arg not in (None, "-"):
+        return str(arg)
+    if sys.stdin is None or sys.stdin.isatty():
+        raise OprlError(f"no {what} given: pass its path, or pipe the output of the previous "
+                        "oprl command into this one")
+    lines = [ln.strip() for ln in sys.stdin.read().splitlines() if ln.strip()]
+    if not lines:
+        raise OprlError(f"no {what} path arrived on stdin: did the previous pipeline step fail?")
+    line = lines[-1]
+    if line.startswith("{"):
+        # a --json upstream: take its "output" (or "path") field
+        try:
+            obj = json.loads(line)
+            line = str(obj.get("output") or obj.get("path") or line)
+        except ValueError:
+            pass
+    return line
+
+
+def _strip_suffixes(p: Path) -> str:
+    name = p.name
+    for suf in (".h5", ".hdf5"):
+        if name.endswith(suf):
+            return name[: -len(suf)]
+    return name
+
+
+def derive_output(out: Path | None, input_path: str | Path | None, tag: str, ext: str = ".h5",
+                  force: bool = False) -> Path:
+    """Where a command writes.
+
+    With ``-o``: that path; it must not exist unless ``--force``. Without: beside the input as
+    ``<input-stem>.<tag><ext>``, numbered (``-2``, ``-3``...) rather than overwriting.
+    """
+    if out is not None:
+        out = Path(out)
+        if out.exists() and not force:
+            raise OprlError(f"{out}: already exists; pass --force to overwrite it or choose "
+                            "another -o")
+        return out
+    base = Path(input_path) if input_path is not None else Path.cwd() / "oprl"
+    base = base.parent / _strip_suffixes(base) if base.name else base
+    stem = base.name
+    for old in (".pool", ".queries", ".labels", ".reward", ".relabeled", ".policy", ".eval"):
+        if stem.endswith(old):
+            stem = stem[: -len(old)]
+    cand = base.parent / f"{stem}.{tag}{ext}"
+    if force or not cand.exists():
+        return cand
+    i = 2
+    while (base.parent / f"{stem}.{tag}-{i}{ext}").exists():
+        i += 1
+    return base.parent / f"{stem}.{tag}-{i}{ext}"
+
+
+def emit(path: str | Path, as_json: bool = False, **fields) -> None:
+    """Print what a pipeline consumes: the output path, or a JSON object with ``--json``."""
+    if as_json:
+        obj = {"output": str(path), **fields}
+        sys.stdout.write(json.dumps(obj, default=_json_default) + "\n")
+    else:
+        sys.stdout.write(f"{path}\n")
+    sys.stdout.flush()
+
+
+def emit_json(obj) -> None:
+    sys.stdout.write(json.dumps(obj, default=_json_default) + "\n")
+    sys.stdout.flush()
+
+
+def _json_default(o):
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def log(msg: str) -> None:
+    """A human-facing line on stderr."""
+    console.print(msg)
+
+
+@contextmanager
+def progress(transient: bool = True) -> Iterator[Progress]:
+    """A rich progress bar on stderr (silent when stderr is not a terminal)."""
+    p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                 TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+                 console=console, transient=transient, disable=not console.is_terminal)
+    with p:
+        yield p
+
+
+def check_positive(value: int | float, name: str) -> None:
+    if value <= 0:
+        raise OprlError(f"{name} must be positive, got {value}")

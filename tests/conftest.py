@@ -1,0 +1,67 @@
+"""Shared test helpers: run the CLI in-process or as a subprocess."""
+
+from __future__ import annotations
+
+import io
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+
+@dataclass
+class Result:
+    code: int
+    out: str
+    err: str
+
+
+def run_cli(*args: str, input: str | None = None, cwd: str | Path | None = None,
+            env: dict | None = None, timeout: float = 600) -> Result:
+    """Run ``python -m oprl_cli ARGS`` in a subprocess (the real entry point, real streams)."""
+    e = dict(os.environ)
+    e.update(env or {})
+    p = subprocess.run([sys.executable, "-m", "oprl_cli", *map(str, args)], input=input,
+                       capture_output=True, text=True, cwd=cwd, env=e, timeout=timeout)
+    return Result(p.returncode, p.stdout, p.stderr)
+
+
+def run_inproc(*args: str, input: str | None = None, capsys=None,
+               monkeypatch=None) -> Result:
+    """Run ``oprl ARGS`` inside this process (fast: no interpreter or torch start-up).
+
+    Needs pytest's ``capsys`` and ``monkeypatch`` fixtures.
+    """
+    from oprl_cli.cli import main
+
+    if input is not None:
+        monkeypatch.setattr(sys, "stdin", io.StringIO(input))
+    code = 0
+    try:
+        main([str(a) for a in args])
+    except SystemExit as e:
+        code = int(e.code or 0)
+    c = capsys.readouterr()
+    return Result(code, c.out, c.err)
+
+
+@pytest.fixture
+def cli(capsys, monkeypatch):
+    """In-process CLI runner: ``cli("info", path)`` -> Result(code, out, err)."""
+
+    def _run(*args, input=None):
+        return run_inproc(*args, input=input, capsys=capsys, monkeypatch=monkeypatch)
+
+    return _run
+
+
+def slow_scale(small, full):
+    """Size for slow end-to-end checks: small in CI, full with OPRL_SLOW=1."""
+    return full if os.environ.get("OPRL_SLOW") == "1" else small
