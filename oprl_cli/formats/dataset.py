@@ -48,8 +48,8 @@ SCHEMA = Schema(
     fields=(
         Field("observations", "float32", "(T, obs_dim)", "observation before each transition"),
         Field("next_observations", "float32", "(T, obs_dim)", "observation after each transition"),
-        Field("actions", "float32", "(T, act_dim)", "action taken; for a discrete action space "
-              "an int64 array of shape `(T,)` instead", required=True),
+        Field("actions", "number", "(T, ...)", "action taken: float32 `(T, act_dim)` for a box "
+              "action space, int64 `(T,)` for a discrete one"),
         Field("rewards", "float32", "(T,)", "reward of each transition (ground truth unless "
               "relabelled; see `meta.reward`)"),
         Field("terminals", "bool", "(T,)", "the episode ended in a terminal state here"),
@@ -593,7 +593,8 @@ def _write_minari(ds: Dataset, dest: Path, prov: Provenance) -> None:
             terminations=ds.terminals[s:e], truncations=ds.timeouts[s:e],
             infos={k: v[s:e] for k, v in ds.infos.items()} or None))
     dest.parent.mkdir(parents=True, exist_ok=True)
-    root = Path(tempfile.mkdtemp(prefix=".oprl-minari-", dir=dest.parent))
+    # absolute: Minari mis-joins a relative MINARI_DATASETS_PATH (e.g. `-o name` in the cwd)
+    root = Path(tempfile.mkdtemp(prefix=".oprl-minari-", dir=dest.parent)).resolve()
     old_env = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(root)
     try:

@@ -6,7 +6,8 @@ tables in ``formats/<kind>.md`` (:func:`markdown_tables`), so a test can keep th
 to the code.
 
 Shapes are written with symbols, e.g. ``(P, 2)``: every ``P`` in one file must have the same
-length, and literal numbers must match exactly.
+length, and literal numbers must match exactly; a trailing ``...`` allows any further axes.
+dtype ``number`` accepts any integer or float type.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ _DTYPE_KINDS = {
     "uint8": "u",
     "bool": "b",
     "str": "SOU",
+    "number": "fiu",
 }
 
 
@@ -127,7 +129,12 @@ def validate(h5, schema: Schema, path: str) -> dict[str, int]:
             raise FormatError(path, f"dataset '{f.path}' has dtype {d.dtype}, expected {f.dtype}",
                               "re-create the file with oprl")
         dims = f.dims()
-        if len(dims) != len(d.shape):
+        if dims and dims[-1] == "...":
+            dims = dims[:-1]
+            shape_ok = len(d.shape) >= len(dims)
+        else:
+            shape_ok = len(dims) == len(d.shape)
+        if not shape_ok:
             raise FormatError(path, f"dataset '{f.path}' has shape {d.shape}, expected {f.shape}",
                               "re-create the file with oprl")
         for sym, n in zip(dims, d.shape):

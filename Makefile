@@ -1,0 +1,31 @@
+# Two entry points (see README): `make demo` and `make test`. Each sets itself up.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-full bench man docs clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" bash examples/demo.sh
+
+test: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q tests
+
+test-full: $(STAMP)
+	OPRL_SLOW=1 MUJOCO_GL=egl $(BIN)/python -m pytest -q tests
+
+man: $(STAMP)
+	$(BIN)/python -m oprl_cli.cli.manpage man/
+
+docs: $(STAMP)
+	$(BIN)/python -m oprl_cli.formats.docs --write
+
+clean:
+	rm -rf $(VENV) demo-out .pytest_cache
