@@ -1,0 +1,185 @@
+"""Task rewards (ground truth for simulated teachers, relabelling and evaluation) and `make_env`.
+
+A task reward is a pure function of arrays: ``fn(obs, actions, next_obs, meta) -> (T,) float32``.
+Like the environments themselves, each scores the state *after* the transition
+(``next_obs``). ``meta`` is the dataset metadata (the maze rewards read ``meta["goal"]``).
+
+CartPole behaviours (observation ``(x, x_dot, theta, theta_dot)``; Gymnasium's sign convention:
+``theta > 0`` is the pole tilted to the right of upright, x to the right, so a growing
+``theta`` turns the pole clockwise as drawn with x to the right and y up). "In view" means the
+cart is on the drawn track, ``|x| <= 2.4``. Following the paper's Table (steps out of 200 in
+which a behaviour is shown):
+
+* ``cartpole-balance``: 1 when the pole is within 24 degrees of upright (theta wrapped to
+  [-pi, pi], so a pole that has swung all the way round counts again) and the cart is in view.
+  The paper's text says 24 degrees; on our random data this gives ~44.8 steps per trajectory
+  where the paper's "Offline Data" row reports 23.07.
+* ``cartpole-alive``: 1 when Gymnasium's CartPole-v1 would not have terminated
+  (``|x| <= 2.4`` and the *unwrapped* ``|theta| <= 12`` degrees, its own test). On our random
+  data this gives ~22.3 (SE 0.37), matching the paper's 23.07 (SE 0.37): we believe the paper
+  counted this. Offered so that the table can be reproduced.
+* ``cartpole-windmill-cw`` / ``-ccw``: 1 when the cart is in view and the pole turns clockwise
+  (``theta_dot > 0``) / counter-clockwise (``theta_dot < 0``), the paper's "sign of the angular
+  velocity". On our random data: 71.3 / 72.0 steps (paper: 71.39 / 72.12).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from oprl_cli.errors import OprlError
+
+RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray, dict], np.ndarray]
+
+
+@dataclass(frozen=True)
+class TaskReward:
+    name: str
+    description: str
+    fn: RewardFn
+
+    def __call__(self, obs, actions, next_obs, meta=None) -> np.ndarray:
+        return self.fn(np.asarray(obs), np.asarray(actions), np.asarray(next_obs), meta or {})
+
+
+# ---- maze ------------------------------------------------------------------------------------
+
+MAZE_SPARSE_RADIUS = 0.5  # D4RL's maze2d sparse reward (Gymnasium-Robotics uses 0.45)
+
+
+def _goal(meta: dict) -> np.ndarray:
+    g = (meta or {}).get("goal")
+    if g is None or len(g) != 2:
+        raise OprlError("this reward needs the maze goal (x, y) in the dataset metadata "
+                        "('goal'); re-create the dataset with `oprl collect maze2d-...`")
+    return np.asarray(g, np.float64)
+
+
+def _goal_distance(next_obs: np.ndarray, meta: dict) -> np.ndarray:
+    d = next_obs[:, :2].astype(np.float64) - _goal(meta)
+    return np.sqrt((d * d).sum(axis=1))
+
+
+def maze_dense(obs, actions, next_obs, meta) -> np.ndarray:
+    return np.exp(-_goal_distance(next_obs, meta)).astype(np.float32)
+
+
+def maze_sparse(obs, actions, next_obs, meta) -> np.ndarray:
+    return (_goal_distance(next_obs, meta) <= MAZE_SPARSE_RADIUS).astype(np.float32)
+
+
+# ---- cartpole --------------------------------------------------------------------------------
+
+CARTPOLE_X_VIEW = 2.4
+BALANCE_DEG = 24.0
+ALIVE_RAD = 12 * 2 * math.pi / 360  # CartPole-v1's own expression
+
+
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi)."""
+    return (np.asarray(theta, np.float64) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _in_view(s: np.ndarray) -> np.ndarray:
+    return np.abs(s[:, 0].astype(np.float64)) <= CARTPOLE_X_VIEW
+
+
+def cartpole_balance(obs, actions, next_obs, meta) -> np.ndarray:
+    up = np.abs(wrap_angle(next_obs[:, 2])) <= math.radians(BALANCE_DEG)
+    return (up & _in_view(next_obs)).astype(np.float32)
+
+
+def cartpole_alive(obs, actions, next_obs, meta) -> np.ndarray:
+    up = np.abs(next_obs[:, 2].astype(np.float64)) <= ALIVE_RAD
+    return (up & _in_view(next_obs)).astype(np.float32)
+
+
+def cartpole_windmill_cw(obs, actions, next_obs, meta) -> np.ndarray:
+    return ((next_obs[:, 3] > 0) & _in_view(next_obs)).astype(np.float32)
+
+
+def cartpole_windmill_ccw(obs, actions, next_obs, meta) -> np.ndarray:
+    return ((next_obs[:, 3] < 0) & _in_view(next_obs)).astype(np.float32)
+
+
+TASK_REWARDS: dict[str, TaskReward] = {
+    r.name: r for r in [
+        TaskReward("maze-dense", "exp(-distance) from the ball (x, y) after the step to the "
+                   "fixed evaluation goal (meta 'goal')", maze_dense),
+        TaskReward("maze-sparse", f"1 when the ball is within {MAZE_SPARSE_RADIUS} of the fixed "
+                   "evaluation goal after the step (D4RL's sparse maze2d reward)", maze_sparse),
+        TaskReward("cartpole-balance", "1 when the pole is within 24 degrees of upright (theta "
+                   "wrapped to [-pi, pi]) and the cart is in view (|x| <= 2.4)", cartpole_balance),
+        TaskReward("cartpole-alive", "1 when CartPole-v1 would not have terminated: |x| <= 2.4 "
+                   "and unwrapped |theta| <= 12 degrees (reproduces the paper's balance counts)",
+                   cartpole_alive),
+        TaskReward("cartpole-windmill-cw", "1 when the cart is in view (|x| <= 2.4) and the pole "
+                   "turns clockwise (theta_dot > 0)", cartpole_windmill_cw),
+        TaskReward("cartpole-windmill-ccw", "1 when the cart is in view (|x| <= 2.4) and the pole "
+                   "turns counter-clockwise (theta_dot < 0)", cartpole_windmill_ccw),
+    ]
+}
+
+
+def get_task_reward(name: str) -> TaskReward:
+    try:
+        return TASK_REWARDS[name]
+    except KeyError:
+        raise OprlError(f"unknown task reward '{name}'; known: "
+                        f"{', '.join(sorted(TASK_REWARDS))}") from None
+
+
+# ---- environments ----------------------------------------------------------------------------
+
+def make_env(spec, **overrides):
+    """A gymnasium env from a dataset's ``env_spec`` / ``eval_env_spec`` (dict, JSON or id).
+
+    ``overrides`` replace entries of the spec's kwargs (e.g. ``render_mode="rgb_array"``,
+    ``task="cartpole-windmill-cw"``). gymnasium-robotics is imported quietly and oprl's own
+    envs are registered first. The spec's ``max_episode_steps`` (the evaluation length) applies.
+    """
+    import gymnasium as gym
+    from gymnasium.envs.registration import EnvSpec
+
+    from oprl_cli.envs import quiet_import_robotics, quiet_mujoco, register_oprl_envs
+
+    if spec is None:
+        raise OprlError("no environment spec: the dataset does not record its environment; "
+                        "re-create it with `oprl collect` or pass an env id")
+    if isinstance(spec, str):
+        s = spec.strip()
+        spec = json.loads(s) if s.startswith("{") else {"id": s}
+    if isinstance(spec, EnvSpec):
+        spec = json.loads(spec.to_json())
+    if not isinstance(spec, dict) or not spec.get("id"):
+        raise OprlError(f"bad environment spec {spec!r}: expected a gymnasium EnvSpec dict with "
+                        "an 'id'")
+    quiet_import_robotics()
+    quiet_mujoco()
+    register_oprl_envs()
+    kwargs = dict(spec.get("kwargs") or {})
+    kwargs.update(overrides)
+    entry = spec.get("entry_point")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            if entry is None:
+                return gym.make(spec["id"], max_episode_steps=spec.get("max_episode_steps"),
+                                **kwargs)
+            es = EnvSpec(id=spec["id"], entry_point=entry,
+                         max_episode_steps=spec.get("max_episode_steps"),
+                         order_enforce=spec.get("order_enforce", True),
+                         disable_env_checker=spec.get("disable_env_checker", False),
+                         kwargs=kwargs)
+            return gym.make(es)
+        except OprlError:
+            raise
+        except Exception as e:  # noqa: BLE001 - gymnasium raises many kinds
+            raise OprlError(f"cannot make environment '{spec['id']}': {type(e).__name__}: "
+                            f"{e}") from e
