@@ -88,8 +88,8 @@ def render_table(d: dict):
         add("steps", d["steps"])
         el = d["episode_length"]
         add("episode length", f"min {el['min']}  mean {el['mean']:.1f}  max {el['max']}")
-        add("observation space", d["observation_space"])
-        add("action space", d["action_space"])
+        add("observation space", _space(d["observation_space"]))
+        add("action space", _space(d["action_space"]))
         r = d["reward"]
         add("reward", f"mean {r['mean']:.4g}  std {r['std']:.4g}  min {r['min']:.4g}  "
             f"max {r['max']:.4g}  mean episode return {r['episode_return_mean']:.4g}")
@@ -114,6 +114,21 @@ def render_table(d: dict):
         for ip, h in (prov.get("inputs") or {}).items():
             add("input", f"{ip}  sha256 {str(h)[:16]}…")
     return t
+
+
+def _space(sp: dict) -> str:
+    sp = sp or {}
+    t = sp.get("type", "?")
+    if t == "discrete":
+        return f"discrete, {sp.get('n')} actions"
+    out = f"{t} {tuple(sp.get('shape') or ())}"
+    lo, hi = sp.get("low"), sp.get("high")
+    if lo is not None and hi is not None:
+        flo = [x for x in np.ravel(lo) if x is not None]
+        fhi = [x for x in np.ravel(hi) if x is not None]
+        if flo and fhi and np.isfinite(flo).all() and np.isfinite(fhi).all():
+            out += f" in [{min(flo):.3g}, {max(fhi):.3g}]"
+    return out
 
 
 def _fmt(v) -> str:

@@ -54,6 +54,9 @@ def main(argv: list[str] | None = None) -> None:
     STATE.verbose = "--verbose" in args or os.environ.get("OPRL_VERBOSE") == "1"
     if "--verbose" in args and args.index("--verbose") > 0:
         args = [a for a in args if a != "--verbose"]
+    from oprl_cli.formats.common import set_command
+
+    set_command(list(sys.argv[1:] if argv is None else argv))
     try:
         rc = app(args=args, prog_name="oprl", standalone_mode=False)
     except OprlError as e:

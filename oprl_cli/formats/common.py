@@ -70,7 +70,18 @@ class Provenance:
         }
 
 
+_COMMAND: list[str] | None = None
+
+
+def set_command(args: list[str]) -> None:
+    """Record the command line being run (``oprl`` + its arguments) for provenance."""
+    global _COMMAND
+    _COMMAND = ["oprl", *args]
+
+
 def current_command() -> str:
+    if _COMMAND is not None:
+        return shlex.join(_COMMAND)
     argv = list(sys.argv)
     if argv and argv[0].endswith(("oprl", "__main__.py")):
         argv[0] = "oprl"

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 import warnings
@@ -578,10 +579,10 @@ def _write_minari(ds: Dataset, dest: Path, prov: Provenance) -> None:
         warnings.simplefilter("ignore")
         import minari
         from minari.data_collector import EpisodeBuffer
-    name = dest.name
-    if "-v" not in name:
-        name = f"{name}-v0"
-    safe = "".join(c if (c.isalnum() or c in "-_.") else "-" for c in name)
+    # Minari ids allow only [-_A-Za-z0-9] and must end in -v<N> (e.g. "x.relabeled" -> "x-relabeled-v0")
+    safe = "".join(c if (c.isalnum() or c in "-_") else "-" for c in dest.name)
+    if not re.search(r"-v\d+$", safe):
+        safe = f"{safe}-v0"
     dataset_id = f"oprl/{safe}"
     obs_space = _gym_space(ds.meta.get("observation_space"), ds.observations, False)
     act_space = _gym_space(ds.meta.get("action_space"), ds.actions, ds.discrete)

@@ -1,0 +1,103 @@
+"""Held-out pairwise accuracy of the five acquisition functions x seeds (the paper's Table 9).
+
+Runs ``oprl learn-reward``'s loop in this one process (the dataset is read once) for every
+acquisition and seed: 5 random initial pairs, then 10 active rounds of 1 query (50-step
+snippets), a rational oracle on the dataset's ground-truth reward, the paper's reward model and
+schedule. For a given seed every acquisition sees the same pool, the same held-out pairs, the
+same 5 initial pairs and the same initial model. Prints a markdown table (stdout) with the
+accuracy after 5 and 10 active rounds, and writes every run's folder under --out.
+
+    nice -n 10 python benchmarks/acquisition_table.py /work/data/maze2d-umaze \\
+        --out /work/data/runs/acq-table
+
+The same runs with the CLI, one at a time:
+``oprl learn-reward DATASET --acq ACQ --seed S -o DIR`` (defaults: --initial 5 --per-round 1
+--rounds 10 --batch-size 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from oprl_cli.formats.common import Provenance  # noqa: E402
+from oprl_cli.formats.dataset import dataset_sha256, read_dataset  # noqa: E402
+from oprl_cli.formats.pool import write_pool  # noqa: E402
+from oprl_cli.reward.loop import LoopConfig, model_kind_for, run_loop  # noqa: E402
+from oprl_cli.reward.model import RewardConfig  # noqa: E402
+from oprl_cli.reward.pool import PoolSpec, pool_for_dataset  # noqa: E402
+from oprl_cli.reward.teachers import TeacherConfig  # noqa: E402
+
+ACQS = ("random", "ensem-dis", "ensem-info", "drop-dis", "drop-info")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("dataset")
+    ap.add_argument("--out", default="acq-table")
+    ap.add_argument("--acqs", default=",".join(ACQS))
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--initial", type=int, default=5)
+    ap.add_argument("--rounds", type=int, default=10)
+    ap.add_argument("--batch-size", type=int, default=1)
+    ap.add_argument("--epochs-initial", type=int, default=5)
+    ap.add_argument("--acq-beta", type=float, default=None,
+                    help="information-gain temperature (default: the model's beta, 1)")
+    ap.add_argument("--task", default="gt")
+    args = ap.parse_args()
+
+    cmd = "python " + " ".join(sys.argv)
+    print(f"# {cmd}", file=sys.stderr)
+    t0 = time.perf_counter()
+    ds = read_dataset(args.dataset)
+    sha = dataset_sha256(args.dataset)
+    print(f"read {args.dataset}: {len(ds)} steps in {time.perf_counter() - t0:.1f} s",
+          file=sys.stderr)
+    acqs = args.acqs.split(",")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res: dict[str, dict[int, list[float]]] = {a: {} for a in acqs}
+    for seed in seeds:
+        pool = pool_for_dataset(ds, PoolSpec(seed=seed), args.dataset, sha)
+        pool_path = out / f"pool-seed{seed}.h5"
+        write_pool(pool, pool_path, Provenance.make([args.dataset], seed=seed, command=cmd))
+        for acq in acqs:
+            t = time.perf_counter()
+            rcfg = RewardConfig(kind=model_kind_for(acq), batch_size=args.batch_size)
+            cfg = LoopConfig(acq=acq, initial=args.initial, rounds=args.rounds,
+                             epochs_initial=args.epochs_initial, reward=rcfg,
+                             teacher=TeacherConfig(reward=args.task), acq_beta=args.acq_beta,
+                             seed=seed)
+            s = run_loop(ds, args.dataset, pool, pool_path, cfg, out / f"{acq}-seed{seed}")
+            acc = [h["heldout_accuracy"] for h in s["history"]]
+            res[acq][seed] = acc
+            print(f"{acq:10s} seed {seed}: " + " ".join(f"{a:.3f}" for a in acc) +
+                  f"  ({time.perf_counter() - t:.0f} s)", file=sys.stderr, flush=True)
+            (out / "table.json").write_text(json.dumps({"command": cmd, "accuracy": res},
+                                                       indent=1))
+    mid = min(5, args.rounds)
+    lines = [f"Held-out pairwise accuracy on {args.dataset} ({len(ds)} steps), "
+             f"{args.initial} initial + {args.rounds} active queries; cells: after {mid} / "
+             f"{args.rounds} active rounds", "",
+             "| acquisition | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |",
+             "|---|" + "---|" * (len(seeds) + 1)]
+    for a in acqs:
+        cells = [f"{res[a][s][mid]:.3f} / {res[a][s][-1]:.3f}" for s in seeds]
+        m5 = np.mean([res[a][s][mid] for s in seeds])
+        m10 = np.mean([res[a][s][-1] for s in seeds])
+        lines.append(f"| {a} | " + " | ".join(cells) + f" | {m5:.3f} / {m10:.3f} |")
+    print("\n".join(lines))
+    print(f"total {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,172 @@
+"""Gradient steps per second of oprl's offline RL algorithms, and one full AWR run's wall time.
+
+    python benchmarks/bench_rl.py [--threads 2] [--seconds 3] [--repeats 3] [--dataset PATH]
+
+Part 1: each algorithm's ``update(batch)`` at batch 256 with 256x256 networks on synthetic
+halfcheetah-sized data (17-D observations, 6-D actions; discrete-free), best and median of
+``--repeats`` timed windows of ``--seconds`` each after a warm-up. For AWR one update is one
+critic and one actor step. d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70,
+AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each.
+
+Part 2: the wall time of one full AWR run with the paper's defaults (128-64 networks, 400
+iterations of 500 critic + 1,000 actor steps, TD(lambda) targets recomputed over the dataset
+every iteration) on a 1M-transition dataset (``--dataset``, default /work/data/maze2d-umaze if it
+exists, else synthetic maze-sized data), *estimated* from ``--iterations`` measured iterations.
+
+Timings drift up to 2x between runs on shared machines; the load average is printed with the
+results. Compare numbers from one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+D3RLPY = {"bc": 198.0, "iql": 70.0, "awr": 67.0, "cql": 12.6}  # awr vs d3rlpy's AWAC
+D3RLPY_NAME = {"bc": "BC", "iql": "IQL", "awr": "AWAC", "cql": "CQL"}
+
+
+def synthetic(T: int, obs_dim: int, act_dim: int, ep_len: int, seed: int = 0):
+    from oprl_cli.formats.dataset import Dataset
+
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(T, obs_dim)).astype(np.float32)
+    nxt = np.roll(obs, -1, 0)
+    acts = rng.uniform(-1, 1, (T, act_dim)).astype(np.float32)
+    tout = np.zeros(T, bool)
+    tout[ep_len - 1::ep_len] = True
+    tout[-1] = True
+    box = {"type": "box", "shape": [act_dim], "low": [-1.0] * act_dim, "high": [1.0] * act_dim}
+    return Dataset(obs, acts, rng.normal(size=T).astype(np.float32), np.zeros(T, bool), tout,
+                   nxt, {}, {"name": "synthetic", "action_space": box})
+
+
+def steps_per_second(algo: str, ds, seconds: float, repeats: int) -> tuple[float, float]:
+    import torch
+
+    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+
+    over = {"actor_hidden": [256, 256], "critic_hidden": [256, 256]} if algo == "awr" else \
+        {"hidden": [256, 256]}
+    over["batch_size"] = 256
+    cfg = make_config(algo, over)
+    torch.manual_seed(0)
+    a, sp, nm = build(algo, ds, cfg)
+    buf = ReplayBuffer(ds, nm, sp)
+    if algo == "awr":
+        targets = torch.randn(len(buf))
+        weights = torch.rand(len(buf)) * 2
+
+        def step():
+            idx = buf.sample_indices(256)
+            a.update(buf.batch(idx, target=targets.index_select(0, idx),
+                               weight=weights.index_select(0, idx)))
+    else:
+        def step():
+            a.update(buf.sample(256))
+    t_end = time.perf_counter() + min(seconds, 2.0)
+    while time.perf_counter() < t_end:  # warm-up
+        step()
+    rates = []
+    for _ in range(repeats):
+        n = 0
+        t0 = time.perf_counter()
+        while True:
+            step()
+            n += 1
+            dt = time.perf_counter() - t0
+            if dt >= seconds:
+                break
+        rates.append(n / dt)
+    return max(rates), statistics.median(rates)
+
+
+def awr_full_run(path: str | None, iterations: int) -> dict:
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+
+    if path:
+        t0 = time.perf_counter()
+        ds = read_dataset(path)
+        read_s = time.perf_counter() - t0
+        name = path
+    else:
+        ds = synthetic(1_000_000, 4, 2, 300)
+        read_s = 0.0
+        name = "synthetic 1M x 4-D obs, 2-D actions, 300-step episodes"
+    cfg = make_config("awr", {})
+    a, sp, nm = build("awr", ds, cfg)
+    buf = ReplayBuffer(ds, nm, sp)
+    a.prepare(buf)
+    t0 = time.perf_counter()
+    a.train_unit(buf)  # first iteration also computes the initial targets
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        a.train_unit(buf)
+    per_iter = (time.perf_counter() - t0) / iterations
+    t0 = time.perf_counter()
+    a.returns(buf)
+    pass_s = time.perf_counter() - t0
+    total = 400
+    return {"dataset": name, "transitions": len(ds), "read_s": read_s, "first_iter_s": first,
+            "iter_s": per_iter, "value_pass_s": pass_s,
+            "estimated_full_run_s": read_s + first + (total - 1) * per_iter,
+            "measured_iterations": iterations + 1}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--algos", default="bc,iql,awr,cql")
+    ap.add_argument("--dataset", default=None, help="1M dataset for the AWR run (default: "
+                    "/work/data/maze2d-umaze when present, else synthetic)")
+    ap.add_argument("--iterations", type=int, default=3, help="AWR iterations to time")
+    ap.add_argument("--skip-full-run", action="store_true")
+    args = ap.parse_args()
+
+    from oprl_cli.rl.common import set_threads
+
+    n = set_threads(args.threads)
+    load = os.getloadavg()
+    print(f"torch threads {n}; cores {os.cpu_count()}; load average at start "
+          f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    ds = synthetic(100_000, 17, 6, 1000)
+    print("\ngradient steps per second, batch 256, 256x256 networks (best / median of "
+          f"{args.repeats} x {args.seconds:.0f} s)")
+    print(f"{'algo':6} {'best':>8} {'median':>8}   {'d3rlpy 2.8.1':>14} {'ratio':>6}  goal 3x")
+    for algo in args.algos.split(","):
+        best, med = steps_per_second(algo, ds, args.seconds, args.repeats)
+        ref = D3RLPY.get(algo)
+        ratio = best / ref if ref else float("nan")
+        ok = "yes" if ratio >= 3 else "NO"
+        print(f"{algo:6} {best:8.1f} {med:8.1f}   {D3RLPY_NAME[algo]:>8} {ref:5.1f} {ratio:6.2f}  {ok}")
+    print("(awr: one update = 1 critic + 1 actor step; compared with d3rlpy's AWAC)")
+    if not args.skip_full_run:
+        path = args.dataset
+        if path is None and Path("/work/data/maze2d-umaze").exists():
+            path = "/work/data/maze2d-umaze"
+        r = awr_full_run(path, args.iterations)
+        print(f"\nfull AWR run (paper defaults, 400 iterations) on {r['dataset']} "
+              f"({r['transitions']:,} transitions):")
+        print(f"  read dataset {r['read_s']:.1f} s; first iteration {r['first_iter_s']:.2f} s; "
+              f"then {r['iter_s']:.2f} s per iteration ({r['measured_iterations']} measured); "
+              f"one value pass over the dataset {r['value_pass_s']:.2f} s")
+        print(f"  ESTIMATED full run: {r['estimated_full_run_s'] / 60:.1f} min "
+              f"(= read + first + 399 x per-iteration; not a measured full run)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""`oprl degradation`: GT vs Avg vs Zero reward vs a random policy (the paper's Table 1)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.table import Table
+
+from oprl_cli.cli.app import app
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, console, derive_output,
+                                 emit, log, progress, read_input_path)
+from oprl_cli.errors import OprlError
+
+
+def _cell(st: dict) -> str:
+    m, se = st.get("mean"), st.get("se")
+    if m is None:
+        return "-"
+    return f"{m:.1f}±{se:.1f}" if se is not None else f"{m:.1f}"
+
+
+def degradation_table(res) -> Table:
+    name = Path(res.dataset).name
+    t = Table(title=f"{res.algo.upper()}: mean±SE return over {res.seeds} seeds "
+              f"(reward: {res.references.get('reward')})", title_justify="left",
+              caption="Degr. % = max(GT - max(Avg, Zero, Random), 0) / (GT - min(Avg, Zero, "
+              "Random)) x 100", caption_justify="left")
+    for col in ("task", "GT", "Avg", "Zero", "Random", "Degr. %"):
+        t.add_column(col, justify="left" if col == "task" else "right", no_wrap=col != "task")
+    t.add_row(name, _cell(res.table["gt"]), _cell(res.table["avg"]), _cell(res.table["zero"]),
+              _cell(res.random), f"{res.degradation_pct:.1f}")
+    if res.table["gt"].get("success_rate") is not None:
+        def pct(x):
+            return "-" if x is None else f"{100 * x:.0f}%"
+        t.add_row("  success rate", pct(res.table["gt"]["success_rate"]),
+                  pct(res.table["avg"]["success_rate"]), pct(res.table["zero"]["success_rate"]),
+                  pct(res.random.get("success_rate")), "")
+    return t
+
+
+@app.command("degradation")
+def degradation_cmd(
+    dataset: InputArg = None,
+    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bc.")]
+        = "awr",
+    seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per reward (0..N-1); "
+                                       "seed s is evaluated with evaluation seed s.")] = 3,
+    workers: Annotated[int, typer.Option("--workers", "-j", help="Parallel worker processes "
+                                         "(one torch thread each).")] = 1,
+    iterations: Annotated[Optional[int], typer.Option(
+        "--iterations", help="AWR iterations per training (default 400, the paper's).")] = None,
+    steps: Annotated[Optional[int], typer.Option(
+        "--steps", help="Gradient steps per training for iql / cql / bc.")] = None,
+    sets: Annotated[Optional[list[str]], typer.Option(
+        "--set", help="Algorithm config field KEY=VALUE (repeatable), e.g. --set "
+        "actor_steps=500.")] = None,
+    eval_episodes: Annotated[int, typer.Option("--eval-episodes", help="Evaluation episodes "
+                                               "per trained policy (and per seed of the "
+                                               "random policy).")] = 10,
+    max_steps: Annotated[Optional[int], typer.Option(
+        "--max-steps", help="Evaluation episode length (default: the dataset's).")] = None,
+    work_dir: Annotated[Optional[Path], typer.Option(
+        "--work-dir", help="Folder for the policies, checkpoints and per-job results (default: "
+        "OUTPUT without .json + .runs). Finished jobs found there are reused.")] = None,
+    output: OutputOpt = None,
+    force: ForceOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train on the GT, Avg and Zero rewards (SEEDS each, in parallel workers), evaluate each
+    and a uniform random policy, and print the paper's table with the degradation %
+    max(GT - max(Avg, Zero, Random), 0) / (GT - min(Avg, Zero, Random)) x 100. Writes a JSON
+    results file."""
+    from oprl_cli.cli.train_policy import format_metrics, parse_sets
+    from oprl_cli.formats.common import atomic_path, current_command
+    from oprl_cli.rl.degradation import run_degradation
+
+    if algo == "awr" and steps is not None:
+        raise OprlError("--steps is for iql / cql / bc; AWR trains in --iterations")
+    if algo != "awr" and iterations is not None:
+        raise OprlError(f"--iterations is for awr; {algo} trains in --steps")
+    total = iterations if algo == "awr" else steps
+    if total is not None and total <= 0:
+        raise OprlError("the training length must be positive")
+    src = read_input_path(dataset, "dataset")
+    out = derive_output(output, src, "degradation", ".json", force)
+    wd = work_dir or out.with_name(out.name[:-5] + ".runs" if out.name.endswith(".json")
+                                   else out.name + ".runs")
+    t0 = time.perf_counter()
+    with progress(transient=False) as p:
+        tasks: dict[str, int] = {}
+        interactive = console.is_terminal
+        last_log: dict[str, float] = {}
+
+        def cb(key, done, tot, metrics):
+            if key not in tasks:
+                tasks[key] = p.add_task(key, total=tot, info="")
+            p.update(tasks[key], completed=done, total=tot, info=format_metrics(metrics))
+            if not interactive:
+                now = time.perf_counter()
+                if done == tot or now - last_log.get(key, 0) > 60:
+                    log(f"{key}: {done}/{tot} {format_metrics(metrics)}")
+                    last_log[key] = now
+
+        res = run_degradation(src, algo=algo, seeds=seeds, workers=workers,
+                              config=parse_sets(sets), total=total, eval_episodes=eval_episodes,
+                              max_steps=max_steps, work_dir=wd, progress=cb)
+    data = res.to_json()
+    data["command"] = current_command()
+    data["work_dir"] = str(wd)
+    data["workers"] = workers
+    with atomic_path(out) as tmp:
+        tmp.write_text(json.dumps(data, indent=1))
+    console.print(degradation_table(res))
+    log(f"{len(res.jobs)} trainings in {time.perf_counter() - t0:.0f}s with {workers} workers "
+        f"-> {out}")
+    emit(out, as_json, degradation_pct=res.degradation_pct, table=res.table, random=res.random)

@@ -1,0 +1,149 @@
+"""`oprl label QUERIES --oracle`: answer queries and append the answers to a labels file."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from oprl_cli.cli.app import app
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit, log,
+                                 read_input_path)
+from oprl_cli.interactive import options as ia
+
+# ---- teacher options (shared with learn-reward) ------------------------------------------------
+TaskOpt = Annotated[str, typer.Option(
+    "--task", help="Reward the simulated teacher judges by: 'gt' (the dataset's own rewards) or "
+    "a task reward name (oprl_cli.envs.rewards, e.g. maze-dense, cartpole-balance).")]
+BetaOpt = Annotated[float, typer.Option(
+    "--beta", help="Teacher's Boltzmann rationality: P(A) = sigmoid(beta (R_A - R_B)); inf = "
+    "perfectly rational.")]
+GammaOpt = Annotated[float, typer.Option(
+    "--gamma", help="Teacher's myopic discount: step t of L weighs gamma^(L-1-t).")]
+MistakeOpt = Annotated[float, typer.Option(
+    "--mistake", help="Probability that the teacher flips an A/B answer.")]
+SkipOpt = Annotated[Optional[float], typer.Option(
+    "--skip-below", help="Skip a pair when both snippet returns are below this.",
+    show_default=False)]
+EqualOpt = Annotated[Optional[float], typer.Option(
+    "--equal-within", help="Answer 'equal' when the two returns differ by less than this.",
+    show_default=False)]
+
+
+def teacher_config(task: str, beta: float, gamma: float, mistake: float,
+                   skip_below: float | None, equal_within: float | None):
+    from oprl_cli.reward.teachers import TeacherConfig
+
+    if task != "gt":
+        from oprl_cli.envs.rewards import get_task_reward
+
+        get_task_reward(task)  # one-line error listing the names when unknown
+    return TeacherConfig(reward=task, beta=beta, gamma=gamma, mistake=mistake,
+                         skip_below=skip_below, equal_within=equal_within).validate()
+
+
+@app.command("label")
+def label_cmd(
+    queries: InputArg = None,
+    oracle: Annotated[bool, typer.Option(
+        "--oracle", help="Answer with a simulated teacher (B-Pref's knobs below).")] = False,
+    output: Annotated[Optional[Path], typer.Option(
+        "-o", "--output", help="Labels file; an existing one is appended to (pairs it already "
+        "holds are not asked again). Default: beside the queries.", show_default=False)] = None,
+    task: TaskOpt = "gt",
+    beta: BetaOpt = math.inf,
+    gamma: GammaOpt = 1.0,
+    mistake: MistakeOpt = 0.0,
+    skip_below: SkipOpt = None,
+    equal_within: EqualOpt = None,
+    seed: SeedOpt = 0,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing -o instead of "
+                                        "appending to it.")] = False,
+    json_: JsonOpt = False,
+    # --interactive (human labelling; oprl_cli/interactive)
+    interactive: ia.InteractiveOpt = False,
+    active: ia.ActiveOpt = None,
+    model: ia.ModelOpt = None,
+    acq: ia.AcqOpt = "ensem-dis",
+    n: ia.NOpt = 20,
+    viewer: ia.ViewerOpt = None,
+    no_images: ia.NoImagesOpt = False,
+    images: ia.ImagesOpt = None,
+    gif_dir: ia.GifDirOpt = None,
+    size: ia.SizeOpt = 240,
+    fps: ia.FpsOpt = 12.0,
+    think_s: ia.ThinkOpt = 0.0,
+    epochs: ia.EpochsOpt = 1,
+    no_speculate: ia.NoSpeculateOpt = False,
+    latency_log: ia.LatencyLogOpt = None,
+) -> None:
+    """Answer the queries (A better, B better, equal, or skip) and append the answers, with
+    the teacher and the time of each, to a labels file.
+
+    With --oracle a simulated teacher answers from the dataset's rewards (or --task): exactly
+    when --beta is inf, and with B-Pref's imperfections (--beta, --gamma, --mistake,
+    --skip-below, --equal-within) otherwise. With --interactive a person answers at a
+    terminal prompt (or --active: live active learning, refitting after each answer); the
+    simulated teacher can answer in that same flow (--interactive --oracle). Prints the labels
+    file's path.
+    """
+    import numpy as np
+
+    from oprl_cli.errors import FormatError, OprlError
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.labels import LABEL_NAMES, append_labels, read_labels
+    from oprl_cli.formats.queries import read_queries
+    from oprl_cli.reward.pool import load_dataset_checked, pair_keys
+
+    if interactive:
+        from oprl_cli.interactive import label_interactive
+
+        teacher = teacher_config(task, beta, gamma, mistake, skip_below, equal_within) \
+            if oracle else None
+        return label_interactive(
+            queries=queries, output=output, active=active, model=model, acq=acq, n=n,
+            viewer=viewer, no_images=no_images, images=images, gif_dir=gif_dir, size=size,
+            fps=fps, think_s=think_s, epochs=epochs, speculate=not no_speculate,
+            teacher=teacher, seed=seed, force=force, as_json=json_, latency_log=latency_log)
+    if not oracle:
+        raise OprlError("say who answers: --oracle (a simulated teacher) or --interactive "
+                        "(a person at the terminal)")
+    src = read_input_path(queries, "queries")
+    q = read_queries(src)
+    if output is not None and Path(output).exists() and not force:
+        out = Path(output)  # append
+    else:
+        out = derive_output(output, src, "labels", force=force)
+        if force and out.exists():
+            out.unlink()
+    old = read_labels(out) if out.exists() else None
+    if old is not None and old.dataset_sha256 != q.dataset_sha256:
+        raise FormatError(out, f"holds labels for another dataset ({old.dataset}) than the "
+                          f"queries' ({q.dataset})", "write to a new labels file with -o")
+    todo = q
+    if old is not None and len(old):
+        seen = np.isin(pair_keys(q.start_a, q.start_b), pair_keys(old.start_a, old.start_b))
+        if seen.any():
+            log(f"{int(seen.sum())} of {len(q)} queries are already in {out}; not asked again")
+            todo = _subset(q, ~seen)
+
+    ds, _ = load_dataset_checked(q.dataset, q.dataset_sha256, near=src)
+    teacher = teacher_config(task, beta, gamma, mistake, skip_below, equal_within)
+    from oprl_cli.reward.loop import oracle_labels
+
+    new = oracle_labels(ds, todo, teacher, seed)
+    append_labels(out, new, Provenance.make([src], seed=seed))
+    counts = {LABEL_NAMES[v]: int((new.label == v).sum()) for v in LABEL_NAMES}
+    total = (len(old) if old is not None else 0) + len(new)
+    log(f"{teacher.describe()}: {len(new)} answers ("
+        + ", ".join(f"{k} {v}" for k, v in counts.items() if v) + f"); {total} labels in {out}")
+    emit(out, json_, added=len(new), labels=total, counts=counts)
+
+
+def _subset(q, mask):
+    import dataclasses
+
+    return dataclasses.replace(q, **{k: getattr(q, k)[mask] for k in
+                                     ("pair_index", "start_a", "start_b", "length", "score")})

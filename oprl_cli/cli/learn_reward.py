@@ -1,0 +1,151 @@
+"""`oprl learn-reward DATASET --acq ACQ`: the whole active loop in one process."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from oprl_cli.cli.app import app
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit,
+                                 log, read_input_path)
+from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
+                                teacher_config)
+from oprl_cli.cli.query import AcqOpt
+from oprl_cli.reward.pool import (DEFAULT_HELDOUT, DEFAULT_LENGTH, DEFAULT_PAIRS,
+                                  DEFAULT_SNIPPETS)
+
+
+@app.command("learn-reward")
+def learn_reward_cmd(
+    dataset: InputArg = None,
+    acq: AcqOpt = "ensem-dis",
+    initial: Annotated[int, typer.Option("--initial", help="Random pairs asked before the "
+                                         "first fit.")] = 5,
+    per_round: Annotated[int, typer.Option("--per-round", help="Queries per active round.")]
+    = 1,
+    rounds: Annotated[int, typer.Option("--rounds", help="Active rounds after the initial "
+                                        "one.")] = 10,
+    teacher: Annotated[str, typer.Option("--teacher", help="Who answers: 'oracle' (a simulated "
+                                         "teacher with the knobs below).")] = "oracle",
+    task: TaskOpt = "gt",
+    beta: BetaOpt = math.inf,
+    gamma: GammaOpt = 1.0,
+    mistake: MistakeOpt = 0.0,
+    skip_below: SkipOpt = None,
+    equal_within: EqualOpt = None,
+    kind: Annotated[Optional[str], typer.Option(
+        "--kind", help="Reward model: ensemble or dropout [default: what --acq scores with; "
+        "ensemble for random].", show_default=False)] = None,
+    members: Annotated[int, typer.Option("--members", help="Ensemble members.")] = 7,
+    hidden: Annotated[str, typer.Option("--hidden", help="Hidden layer widths, "
+                                        "comma-separated.")] = "512,256,128,64,32",
+    mc_samples: Annotated[int, typer.Option("--mc-samples", help="MC-dropout samples.")] = 30,
+    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate (paper: 5e-5).")] = 5e-5,
+    batch_size: Annotated[int, typer.Option(
+        "--batch-size", help="Labelled pairs per Adam step. 1 (one step per pair, as T-REX's "
+        "code, on which the paper's is based, trains) makes the paper's 5 + 1-per-round epoch "
+        "schedule learn; fit-reward's default 32 would take a single step per epoch here.")]
+    = 1,
+    epochs_initial: Annotated[int, typer.Option(
+        "--epochs-initial", help="Epochs of the first fit, on the initial pairs.")] = 5,
+    epochs_round: Annotated[int, typer.Option(
+        "--epochs-round", help="Epochs of each refit (warm-started from the last model).")] = 1,
+    warm_start: Annotated[bool, typer.Option(
+        "--warm-start/--no-warm-start", help="Refit from the previous model (paper) or from "
+        "scratch with --epochs-initial.")] = True,
+    acq_beta: Annotated[Optional[float], typer.Option(
+        "--acq-beta", help="Bradley-Terry temperature of information gain [default: the "
+        "reward model's beta].", show_default=False)] = None,
+    budget_s: Annotated[Optional[float], typer.Option(
+        "--budget-s", help="Anytime search budget per round, seconds.", show_default=False)]
+    = None,
+    length: Annotated[int, typer.Option("--length", help="Snippet steps (when a pool is "
+                                        "made).")] = DEFAULT_LENGTH,
+    snippets: Annotated[int, typer.Option("--snippets", help="Candidate snippets (when a pool "
+                                          "is made).")] = DEFAULT_SNIPPETS,
+    pairs: Annotated[int, typer.Option("--pairs", help="Candidate pairs (when a pool is "
+                                       "made).")] = DEFAULT_PAIRS,
+    heldout: Annotated[int, typer.Option("--heldout", help="Held-out pairs (when a pool is "
+                                         "made).")] = DEFAULT_HELDOUT,
+    keep_models: Annotated[bool, typer.Option("--keep-models", help="Also write every "
+                                              "round's model as reward-RR.h5.")] = False,
+    output: Annotated[Optional[Path], typer.Option(
+        "-o", "--output", help="Folder for pool.h5, queries-RR.h5, labels.h5, reward.h5 and "
+        "summary.json. Default: beside the dataset, <stem>.learn-<acq>.", show_default=False)]
+    = None,
+    seed: SeedOpt = 0,
+    force: ForceOpt = False,
+    json_: JsonOpt = False,
+) -> None:
+    """Active reward learning in one process: ask --initial random pairs, fit, then for each of
+    --rounds rounds pick --per-round queries with --acq, have the teacher answer, and refit.
+
+    Writes the same files as the separate commands (pool, query, label, fit-reward) would with
+    seeds SEED (pool) and SEED+r (round r); examples/active_loop.sh is the same loop in shell.
+    DATASET may also be a pool. Held-out pairwise accuracy (against the teacher's reward) goes
+    to stderr after every round. Prints the final reward model's path (--json: the summary).
+    """
+    from oprl_cli.errors import OprlError
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+    from oprl_cli.formats.pool import read_pool, write_pool
+    from oprl_cli.reward.loop import LoopConfig, model_kind_for, run_loop
+    from oprl_cli.reward.model import RewardConfig
+    from oprl_cli.reward.pool import (PoolSpec, check_pool_dataset, input_kind,
+                                      load_dataset_checked, pool_for_dataset)
+
+    if teacher != "oracle":
+        raise OprlError(f"unknown --teacher '{teacher}'; learn-reward supports: oracle")
+    t_cfg = teacher_config(task, beta, gamma, mistake, skip_below, equal_within)
+    kind = model_kind_for(acq, kind)
+    try:
+        widths = tuple(int(h) for h in hidden.split(",") if h.strip())
+    except ValueError:
+        raise OprlError(f"--hidden must be comma-separated integers, got '{hidden}'") from None
+    r_cfg = RewardConfig(kind=kind, members=members, hidden=widths, mc_samples=mc_samples,
+                         lr=lr, batch_size=batch_size).validate()
+    cfg = LoopConfig(acq=acq, initial=initial, per_round=per_round, rounds=rounds,
+                     epochs_initial=epochs_initial, epochs_round=epochs_round,
+                     warm_start=warm_start, reward=r_cfg, teacher=t_cfg, acq_beta=acq_beta,
+                     budget_s=budget_s, seed=seed, keep_models=keep_models).validate()
+    src = read_input_path(dataset, "dataset or pool")
+    out = derive_output(output, src, f"learn-{acq}", ext="", force=force)
+    if out.exists():
+        if not out.is_dir():
+            raise OprlError(f"{out}: exists and is not a folder; pass another -o")
+        if force:
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    if input_kind(src) == "pool":
+        pool = read_pool(src)
+        ds, ds_path = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=src)
+        check_pool_dataset(pool, ds, src)
+        pool_path = Path(src)
+    else:
+        ds_path = src
+        ds = read_dataset(src)
+        spec = PoolSpec(length=length, snippets=snippets, pairs=pairs, heldout=heldout,
+                        seed=seed)
+        pool = pool_for_dataset(ds, spec, src, dataset_sha256(src))
+        for note in spec.notes:
+            log(f"[yellow]note:[/] {note}")
+        pool_path = out / "pool.h5"
+        write_pool(pool, pool_path, Provenance.make([src], seed=seed))
+    log(f"learn-reward: {acq}, {initial} initial + {rounds} x {per_round} queries of "
+        f"{pool.snippet_length} steps from {pool.num_pairs} candidate pairs; teacher "
+        f"{t_cfg.describe()}; {len(pool.heldout)} held-out pairs")
+    summary = run_loop(ds, ds_path, pool, pool_path, cfg, out, log=log)
+    acc = summary["final_heldout_accuracy"]
+    log(f"final held-out accuracy {acc if acc is None else f'{acc:.3f}'} after "
+        f"{summary['labels']} labels ({summary['seconds']:.1f} s) -> {out}")
+    reward = Path(summary["reward"])
+    if json_:
+        emit(reward, True, **{k: v for k, v in summary.items() if k != "reward"},
+             folder=str(out))
+    else:
+        emit(reward)

@@ -1,0 +1,54 @@
+"""`oprl relabel`: replace a dataset's rewards (learned model, zero, avg, random, gt)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from oprl_cli.cli.app import app
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, derive_output,
+                                 emit, log, progress, read_input_path)
+
+
+@app.command("relabel")
+def relabel_cmd(
+    dataset: InputArg = None,
+    reward: Annotated[str, typer.Option(
+        "--reward", "-r", help="A reward-model file (its posterior-mean reward), or: zero (0 "
+        "everywhere), avg (the dataset mean of the ground-truth reward), random (a randomly "
+        "initialised reward network, seeded), gt (the ground truth; recomputed from the "
+        "dataset's gt_reward when it was relabelled before).")] = ...,
+    normalize: Annotated[str, typer.Option(
+        "--normalize", help="none | standard ((r - mean) / std over the dataset) | minmax "
+        "((r - min) / (max - min)); a constant reward becomes 0 under standard and minmax.")]
+        = "none",
+    output: OutputOpt = None,
+    seed: SeedOpt = 0,
+    force: ForceOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Replace the rewards of DATASET; everything else (observations, actions, episode ends,
+    infos, metadata) is kept. The output keeps the input's format (Minari folder or oprl HDF5;
+    an -o ending in .h5 writes HDF5) and records in meta.reward what was done."""
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.relabel import output_format_for, relabel_file
+
+    src = read_input_path(dataset, "dataset")
+    ds = read_dataset(src)
+    fmt = output_format_for(ds, output)
+    out = derive_output(output, src, "relabeled", ".h5" if fmt == "hdf5" else "", force)
+    with progress() as p:
+        task = p.add_task(f"relabel ({reward})", total=len(ds), info="")
+
+        def cb(done, total):
+            p.update(task, completed=done)
+
+        path, new = relabel_file(src, reward, out, normalize=normalize, seed=seed, progress=cb,
+                                 ds=ds)
+    rec = new.meta["reward"]
+    raw = rec.get("raw", {})
+    log(f"relabelled {len(new):,} transitions with {rec['source']} "
+        f"(raw mean {raw.get('mean', 0):.4g}, std {raw.get('std', 0):.4g}; normalize {normalize})"
+        f" -> {path}")
+    emit(path, as_json, reward=rec, steps=len(new))

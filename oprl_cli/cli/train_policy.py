@@ -1,0 +1,147 @@
+"""`oprl train-policy`: offline RL (awr, iql, cql, bc) on a dataset -> a policy file."""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Annotated, Optional
+
+import typer
+
+from oprl_cli.cli.app import app
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
+                                 derive_output, emit, log, progress, read_input_path)
+from oprl_cli.errors import OprlError
+
+
+def parse_sets(items: list[str] | None) -> dict:
+    """``KEY=VALUE`` pairs; VALUE is JSON when it parses (numbers, true, [256, 256]), else text.
+    ``hidden`` accepts ``256,256``."""
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise OprlError(f"--set {it}: expected KEY=VALUE, e.g. --set discount=0.98")
+        k, v = it.split("=", 1)
+        k = k.strip().replace("-", "_")
+        v = v.strip()
+        if "hidden" in k and "," in v and not v.startswith("["):
+            v = "[" + v + "]"
+        try:
+            out[k] = json.loads(v)
+        except ValueError:
+            out[k] = v
+    return out
+
+
+def format_metrics(m: dict) -> str:
+    return " ".join(f"{k}={v:.3g}" for k, v in m.items())
+
+
+@app.command("train-policy")
+def train_policy_cmd(
+    dataset: InputArg = None,
+    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql "
+                                      "(continuous actions only) or bc.")] = "awr",
+    iterations: Annotated[Optional[int], typer.Option(
+        "--iterations", help="AWR iterations (each: critic_steps critic and actor_steps actor "
+        "updates, TD(lambda) targets recomputed over the dataset). Default 400 (the paper's "
+        "maze2d / hopper setting; it used 1,000 for halfcheetah).")] = None,
+    steps: Annotated[Optional[int], typer.Option(
+        "--steps", help="Gradient steps for iql / cql / bc. Defaults: iql 100,000, cql "
+        "100,000, bc 20,000.")] = None,
+    hidden: Annotated[Optional[str], typer.Option(
+        "--hidden", help="Hidden layer sizes of every network, e.g. 256,256 (AWR default "
+        "128,64; others 256,256).")] = None,
+    batch_size: Annotated[Optional[int], typer.Option("--batch-size", help="Batch size "
+                                                       "(default 256).")] = None,
+    sets: Annotated[Optional[list[str]], typer.Option(
+        "--set", help="Any config field, KEY=VALUE, repeatable: e.g. --set temperature=0.5 "
+        "--set critic_steps=200 (see the algorithm's config dataclass or the policy file's "
+        "`config` attribute).")] = None,
+    checkpoint_every: Annotated[Optional[int], typer.Option(
+        "--checkpoint-every", help="Write a checkpoint every N iterations / steps (and at least "
+        "every 5 minutes) beside the output as NAME.ckpt.h5; an interrupted run started again "
+        "with the same arguments resumes from it. Default: AWR 10 iterations, others 2,000-"
+        "5,000 steps.")] = None,
+    restart: Annotated[bool, typer.Option("--restart", help="Ignore (and replace) an existing "
+                                          "checkpoint instead of resuming from it.")] = False,
+    keep_checkpoint: Annotated[bool, typer.Option("--keep-checkpoint", help="Keep the "
+                                                  "checkpoint after a finished run.")] = False,
+    threads: Annotated[Optional[int], typer.Option(
+        "--threads", help="torch threads (default: min(cores, 4)).")] = None,
+    output: OutputOpt = None,
+    seed: SeedOpt = 0,
+    force: ForceOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Train a policy offline on DATASET's rewards and write it as a policy file (weights +
+    JSON config + shapes + dataset SHA-256 + evaluation env, HDF5)."""
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.dataset import dataset_hash_path, dataset_sha256, read_dataset
+    from oprl_cli.rl import ALGORITHMS
+    from oprl_cli.rl.train import (DEFAULT_UNITS, checkpoint_path_for, make_config, save_policy,
+                                   train)
+
+    if algo not in ALGORITHMS:
+        raise OprlError(f"unknown --algo '{algo}'; choose one of {', '.join(ALGORITHMS)}")
+    if algo == "awr" and steps is not None:
+        raise OprlError("--steps is for iql / cql / bc; AWR trains in --iterations")
+    if algo != "awr" and iterations is not None:
+        raise OprlError(f"--iterations is for awr; {algo} trains in --steps")
+    total = iterations if algo == "awr" else steps
+    if total is not None and total <= 0:
+        raise OprlError(f"--{'iterations' if algo == 'awr' else 'steps'} must be positive, got {total}")
+    src = read_input_path(dataset, "dataset")
+    ds = read_dataset(src)
+    overrides = parse_sets(sets)
+    if hidden is not None:
+        try:
+            h = [int(x) for x in hidden.replace(" ", "").split(",") if x]
+        except ValueError as e:
+            raise OprlError(f"--hidden {hidden}: expected sizes like 256,256") from e
+        if not h or min(h) <= 0:
+            raise OprlError(f"--hidden {hidden}: expected positive sizes like 256,256")
+        if algo == "awr":
+            overrides.setdefault("actor_hidden", h)
+            overrides.setdefault("critic_hidden", h)
+        else:
+            overrides.setdefault("hidden", h)
+    if batch_size is not None:
+        overrides["batch_size"] = batch_size
+    config = make_config(algo, overrides)
+    out = derive_output(output, src, "policy", ".h5", force)
+    ckpt = checkpoint_path_for(out)
+    if restart and ckpt.exists():
+        ckpt.unlink()
+    sha = dataset_sha256(src)
+    total_units = DEFAULT_UNITS[algo] if total is None else total
+    unit = "iteration" if algo == "awr" else "step"
+    if ckpt.exists():
+        log(f"resuming from checkpoint {ckpt}")
+    interactive = console.is_terminal
+    state = {"next_log": 0.0, "t0": time.perf_counter()}
+
+    with progress(transient=False) as p:
+        task = p.add_task(f"{algo} {unit}s", total=total_units, info="")
+
+        def cb(done, tot, metrics):
+            p.update(task, completed=done, info=format_metrics(metrics))
+            if not interactive:
+                frac = done / tot
+                now = time.perf_counter() - state["t0"]
+                if frac >= state["next_log"] or done == tot:
+                    log(f"{algo}: {unit} {done}/{tot} ({now:.0f}s) {format_metrics(metrics)}")
+                    state["next_log"] = frac + 0.1
+
+        res = train(ds, algo, config=config, total=total_units, seed=seed, threads=threads,
+                    checkpoint=ckpt, checkpoint_every=checkpoint_every, resume=True,
+                    dataset_ref=src, dataset_sha256=sha, progress=cb)
+    prov = Provenance.make(inputs=[dataset_hash_path(src)], seed=seed)
+    path = save_policy(res, out, prov)
+    if ckpt.exists() and not keep_checkpoint:
+        ckpt.unlink()
+    log(f"{algo}: {res.units} {unit}s in {res.wall_s:.1f}s "
+        f"({'resumed at ' + str(res.resumed_from) + ', ' if res.resumed_from else ''}"
+        f"{res.threads} threads) -> {path}")
+    emit(path, as_json, algo=algo, units=res.units, unit=unit, wall_s=round(res.wall_s, 3),
+         metrics=res.metrics, resumed_from=res.resumed_from)

@@ -1,0 +1,51 @@
+"""Options of ``oprl label --interactive`` (declared once here, used by cli/label.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+InteractiveOpt = Annotated[bool, typer.Option(
+    "--interactive", "-i", help="A person answers at a prompt on the terminal (keys 1/a = A, "
+    "2/b = B, = equal, s skip, u undo, r replay, ? help, q quit); keys are read from the "
+    "controlling terminal, so it works in a pipeline. Every answer is saved before the next "
+    "pair is shown; re-running resumes. With --oracle the simulated teacher answers in the "
+    "same flow.")]
+ActiveOpt = Annotated[Optional[str], typer.Option(
+    "--active", help="Live active learning on this pool (with --interactive): after each "
+    "answer the model is refitted (--epochs, warm start) and the next pair is the one --acq "
+    "picks with every label so far; computed ahead while you watch.", show_default=False)]
+ModelOpt = Annotated[Optional[str], typer.Option(
+    "--model", help="Reward model to start live active learning from (`oprl fit-reward`).",
+    show_default=False)]
+AcqOpt = Annotated[str, typer.Option(
+    "--acq", help="Acquisition for --active: random, ensem-dis, ensem-info, drop-dis, "
+    "drop-info.")]
+NOpt = Annotated[int, typer.Option("-n", "--queries-n", help="Labels to ask for with --active.")]
+ViewerOpt = Annotated[Optional[str], typer.Option(
+    "--viewer", help="Open each pair's GIF with this command (e.g. 'eog', 'open', 'xdg-open'; "
+    "'{}' stands for the path).", show_default=False)]
+NoImagesOpt = Annotated[bool, typer.Option(
+    "--no-images", help="Never draw images in the terminal; save the GIFs and print paths.")]
+ImagesOpt = Annotated[Optional[str], typer.Option(
+    "--images", help="Inline image protocol: kitty, iterm, sixel, blocks or none [default: "
+    "detected from the terminal; OPRL_IMAGES overrides].", show_default=False)]
+GifDirOpt = Annotated[Optional[Path], typer.Option(
+    "--gif-dir", help="Keep each pair's GIF and PNG summary in this folder [default: a "
+    "temporary folder, removed at the end].", show_default=False)]
+SizeOpt = Annotated[int, typer.Option("--size", help="Width of each snippet's panel in pixels.")]
+FpsOpt = Annotated[float, typer.Option("--fps", help="Animation speed: dataset steps per "
+                                       "second.")]
+ThinkOpt = Annotated[float, typer.Option(
+    "--think-s", help="With --oracle: seconds the simulated teacher watches each pair before "
+    "answering (a person's time; the latency benchmark uses 3).")]
+EpochsOpt = Annotated[int, typer.Option("--epochs", help="Refit epochs per answer with --active "
+                                        "(the paper: 1).")]
+NoSpeculateOpt = Annotated[bool, typer.Option(
+    "--no-speculate", help="With --active: do not compute the next query ahead (slower; for "
+    "comparison).")]
+LatencyLogOpt = Annotated[Optional[str], typer.Option(
+    "--latency-log", help="Write answer -> next-pair latencies (JSON) to this file.",
+    show_default=False, hidden=True)]

@@ -1,0 +1,620 @@
+"""The controlling terminal: keys, drawing and inline images, independent of stdin/stdout.
+
+Like ``less`` and ``fzf``, the prompt talks to ``/dev/tty`` directly, so it works in a
+pipeline (``oprl query ... | oprl label --interactive | oprl fit-reward``): stdin carries the
+queries path, stdout the labels path, and the person's keys and the pictures go through the
+terminal. Keys are read in cbreak mode (no echo, one key at a time; Ctrl-C still interrupts),
+and the terminal's settings are restored on every exit path (normal, exception, SIGTERM, SIGHUP).
+
+Inline images (:func:`detect_protocol`):
+
+* ``kitty``: the kitty graphics protocol (kitty, Ghostty; ``KITTY_WINDOW_ID`` or
+  ``TERM=xterm-kitty``); the animation is sent once and played by the terminal;
+* ``iterm``: iTerm2's inline images (iTerm2, WezTerm; ``TERM_PROGRAM``/``LC_TERMINAL``): the GIF
+  itself, animated by the terminal;
+* ``sixel``: DEC sixel graphics, detected by a DA1 query (``ESC [ c``; attribute 4 in the
+  reply) with a short timeout; animated by redrawing frames in place;
+* ``blocks``: 24-bit colour half-block characters, for any terminal announcing truecolor
+  (``COLORTERM``); coarse, animated by redrawing;
+* ``none``: no picture in the terminal; the GIF is saved and its path printed (and opened with
+  ``--viewer``).
+
+``OPRL_IMAGES=kitty|iterm|sixel|blocks|none`` overrides the detection. Inside tmux/screen the
+image protocols need passthrough, so detection stays at ``blocks``/``none`` there.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import io
+import os
+import select
+import signal
+import time
+import zlib
+
+import numpy as np
+
+from oprl_cli.errors import OprlError
+
+PROTOCOLS = ("kitty", "iterm", "sixel", "blocks", "none")
+
+ESC = "\x1b"
+KEY_NAMES = {f"{ESC}[D": "left", f"{ESC}[C": "right", f"{ESC}[A": "up", f"{ESC}[B": "down",
+             f"{ESC}OD": "left", f"{ESC}OC": "right", "\r": "enter", "\n": "enter",
+             "\x7f": "backspace", "\x03": "ctrl-c", "\x04": "ctrl-d", ESC: "escape"}
+
+
+class Terminated(Exception):
+    """SIGTERM/SIGHUP arrived while the terminal was in raw mode."""
+
+
+class Tty:
+    """The controlling terminal, opened read-write (``/dev/tty`` unless ``path`` is given)."""
+
+    def __init__(self, path: str | None = None):
+        env = os.environ.get("OPRL_TTY")
+        self.path = path or (env if env and env != "none" else None) or "/dev/tty"
+        try:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_NOCTTY)
+        except OSError as e:
+            raise OprlError(f"cannot open the terminal {self.path} ({e.strerror}): the "
+                            "interactive prompt needs a terminal for keys; use --oracle for a "
+                            "simulated teacher") from e
+        if not os.isatty(self.fd):
+            os.close(self.fd)
+            raise OprlError(f"{self.path} is not a terminal; the interactive prompt needs one "
+                            "(use --oracle for a simulated teacher)")
+        self._saved = None
+        self._pending = ""
+        self._old_handlers: dict = {}
+        self.plain = os.environ.get("TERM", "") in ("", "dumb")
+
+    # ---- modes -------------------------------------------------------------------------------
+    def __enter__(self) -> "Tty":
+        import termios
+        import tty
+
+        self._saved = termios.tcgetattr(self.fd)
+        tty.setcbreak(self.fd, termios.TCSANOW)
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            try:
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+            except (ValueError, OSError):  # not the main thread
+                pass
+        if not self.plain:
+            self.write(f"{ESC}[?25l")  # hide the cursor while drawing
+        return self
+
+    def _on_signal(self, signum, frame):
+        raise Terminated(signal.Signals(signum).name)
+
+    def restore(self) -> None:
+        import termios
+
+        if self._saved is not None:
+            try:
+                if not self.plain:
+                    self.write(f"{ESC}[0m{ESC}[?25h")
+                termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
+            except (OSError, termios.error):
+                pass
+            self._saved = None
+        for sig, h in self._old_handlers.items():
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(sig, h)
+        self._old_handlers = {}
+
+    def __exit__(self, *exc) -> None:
+        self.restore()
+
+    def close(self) -> None:
+        self.restore()
+        with contextlib.suppress(OSError):
+            os.close(self.fd)
+
+    # ---- output ------------------------------------------------------------------------------
+    def write(self, data: str | bytes) -> None:
+        b = data.encode("utf-8", "replace") if isinstance(data, str) else data
+        view = memoryview(b)
+        while view:
+            try:
+                n = os.write(self.fd, view)
+            except BlockingIOError:
+                select.select([], [self.fd], [], 1.0)
+                continue
+            except InterruptedError:
+                continue
+            view = view[n:]
+
+    def size(self) -> tuple[int, int, int, int]:
+        """(columns, rows, width in pixels, height in pixels); pixels are 0 when unknown."""
+        import fcntl
+        import struct
+        import termios
+
+        try:
+            rows, cols, xp, yp = struct.unpack(
+                "HHHH", fcntl.ioctl(self.fd, termios.TIOCGWINSZ, b"\0" * 8))
+        except OSError:
+            return 80, 24, 0, 0
+        return cols or 80, rows or 24, xp, yp
+
+    # ---- input -------------------------------------------------------------------------------
+    def _read_available(self, timeout: float | None) -> bool:
+        try:
+            r, _, _ = select.select([self.fd], [], [], timeout)
+        except InterruptedError:
+            return False
+        if not r:
+            return False
+        data = os.read(self.fd, 1024)
+        if not data:
+            raise EOFError("the terminal closed")
+        self._pending += data.decode("utf-8", "replace")
+        return True
+
+    def read_key(self, timeout: float | None = None) -> str | None:
+        """One key: a character, or a name (``left``, ``right``, ``enter``, ``escape``, ...);
+        None when ``timeout`` seconds pass without one."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._pending:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not self._read_available(left) and deadline is not None and \
+                    time.monotonic() >= deadline:
+                return None
+        p = self._pending
+        if p[0] == ESC:
+            if len(p) == 1:  # a lone ESC, or the start of a sequence still arriving
+                self._read_available(0.03)
+                p = self._pending
+            if len(p) >= 3 and p[1] in "[O":
+                j = 2
+                while j < len(p) and not (0x40 <= ord(p[j]) <= 0x7E):
+                    j += 1
+                seq = p[: j + 1]
+                self._pending = p[j + 1:]
+                return KEY_NAMES.get(seq, seq)
+            self._pending = p[1:]
+            return "escape"
+        self._pending = p[1:]
+        return KEY_NAMES.get(p[0], p[0])
+
+    def flush_input(self) -> None:
+        import termios
+
+        self._pending = ""
+        with contextlib.suppress(OSError, termios.error):
+            termios.tcflush(self.fd, termios.TCIFLUSH)
+
+    def query(self, request: str, end: str, timeout: float = 0.25) -> str:
+        """Send a terminal query and collect its reply up to ``end`` (empty on timeout).
+
+        Keys typed meanwhile stay queued for :meth:`read_key`.
+        """
+        before = self._pending
+        self._pending = ""
+        self.write(request)
+        deadline = time.monotonic() + timeout
+        reply = ""
+        while time.monotonic() < deadline:
+            if self._read_available(max(0.0, deadline - time.monotonic())):
+                i = self._pending.find(ESC)
+                if i >= 0:
+                    k = self._pending.find(end, i)
+                    if k >= 0:
+                        reply = self._pending[i:k + 1]
+                        self._pending = self._pending[:i] + self._pending[k + 1:]
+                        break
+        self._pending = before + self._pending
+        return reply
+
+
+# ---- image protocols ---------------------------------------------------------------------------
+
+def detect_protocol(tty: Tty | None, env: dict | None = None, da1_timeout: float = 0.25) -> str:
+    """Which inline-image protocol the terminal speaks (see the module doc)."""
+    env = dict(os.environ) if env is None else env
+    want = env.get("OPRL_IMAGES", "").strip().lower()
+    if want:
+        if want in ("off", "no", "0", "false"):
+            return "none"
+        if want not in PROTOCOLS:
+            raise OprlError(f"OPRL_IMAGES={want!r} is not one of {', '.join(PROTOCOLS)}")
+        return want
+    term = env.get("TERM", "")
+    if term in ("", "dumb") or tty is None:
+        return "none"
+    multiplexed = bool(env.get("TMUX")) or term.startswith(("screen", "tmux"))
+    prog = env.get("TERM_PROGRAM", "")
+    if not multiplexed:
+        if env.get("KITTY_WINDOW_ID") or term == "xterm-kitty" or prog.lower() == "ghostty" or \
+                term == "xterm-ghostty":
+            return "kitty"
+        if prog in ("iTerm.app", "WezTerm") or env.get("LC_TERMINAL") == "iTerm2" or \
+                env.get("WEZTERM_EXECUTABLE"):
+            return "iterm"
+        reply = tty.query(f"{ESC}[c", "c", da1_timeout)
+        if reply.startswith(f"{ESC}[?"):
+            attrs = reply[3:-1].split(";")
+            if "4" in attrs[1:] or (attrs and attrs[0] == "4"):
+                return "sixel"
+    if env.get("COLORTERM", "").lower() in ("truecolor", "24bit"):
+        return "blocks"
+    return "none"
+
+
+def _chunks(data: bytes, n: int = 4096):
+    for i in range(0, len(data), n):
+        yield data[i:i + n], i + n >= len(data)
+
+
+def kitty_transmit(frames_rgb: list[np.ndarray], image_id: int, delay_ms: int,
+                   cols: int | None = None) -> bytes:
+    """Kitty graphics: transmit and place frame 0, add the others as animation frames, loop.
+
+    ``frames_rgb``: (H, W, 3) uint8 arrays. Raw RGB, zlib-compressed (``f=24,o=z``), sent in
+    4096-byte base64 chunks; ``C=1`` keeps the cursor where it is.
+    """
+    out = io.BytesIO()
+    h, w = frames_rgb[0].shape[:2]
+    place = f",c={cols}" if cols else ""
+    for k, fr in enumerate(frames_rgb):
+        payload = base64.standard_b64encode(zlib.compress(np.ascontiguousarray(fr).tobytes(), 1))
+        first = True
+        for chunk, last in _chunks(payload):
+            m = 0 if last else 1
+            if first:
+                if k == 0:
+                    ctrl = f"a=T,f=24,s={w},v={h},i={image_id},o=z,q=2,C=1{place},m={m}"
+                else:
+                    ctrl = f"a=f,f=24,s={w},v={h},i={image_id},o=z,z={delay_ms},q=2,m={m}"
+                first = False
+            else:
+                ctrl = f"m={m}"
+            out.write(f"{ESC}_G{ctrl};".encode() + chunk + f"{ESC}\\".encode())
+    if len(frames_rgb) > 1:
+        out.write(f"{ESC}_Ga=a,i={image_id},r=1,z={delay_ms},q=2{ESC}\\".encode())
+        out.write(f"{ESC}_Ga=a,i={image_id},s=3,v=1,q=2{ESC}\\".encode())
+    return out.getvalue()
+
+
+def kitty_delete(image_id: int) -> bytes:
+    return f"{ESC}_Ga=d,d=I,i={image_id},q=2{ESC}\\".encode()
+
+
+def iterm_image(data: bytes, name: str = "pair.gif", width: str = "auto") -> bytes:
+    """iTerm2 inline image (OSC 1337); a GIF is animated by the terminal."""
+    b64 = base64.b64encode(data)
+    nm = base64.b64encode(name.encode()).decode()
+    return (f"{ESC}]1337;File=name={nm};size={len(data)};width={width};preserveAspectRatio=1;"
+            f"inline=1:").encode() + b64 + b"\a"
+
+
+def sixel_encode(rgb: np.ndarray, colors: int = 64) -> bytes:
+    """DEC sixel data for an (H, W, 3) uint8 image (palette of up to ``colors``)."""
+    from PIL import Image
+
+    im = Image.fromarray(rgb).quantize(colors, method=Image.Quantize.MEDIANCUT,
+                                       dither=Image.Dither.NONE)
+    idx = np.asarray(im, np.int16)
+    pal = np.asarray(im.getpalette()[: 3 * colors], np.int32).reshape(-1, 3)
+    h, w = idx.shape
+    out = [f"{ESC}Pq\"1;1;{w};{h}"]
+    used = np.unique(idx)
+    for c in used:
+        r, g, b = (pal[c] * 100 + 127) // 255
+        out.append(f"#{c};2;{r};{g};{b}")
+    pad = (-h) % 6
+    if pad:
+        idx = np.concatenate([idx, np.full((pad, w), -1, np.int16)])
+    weights = (1 << np.arange(6)).reshape(6, 1)
+    for band in range(0, idx.shape[0], 6):
+        blk = idx[band:band + 6]
+        first = True
+        for c in np.unique(blk[blk >= 0]):
+            bits = ((blk == c) * weights).sum(0)  # (W,) 0..63
+            # run-length encode
+            change = np.flatnonzero(np.diff(bits)) + 1
+            starts = np.concatenate([[0], change])
+            ends = np.concatenate([change, [w]])
+            parts = []
+            for s, e in zip(starts.tolist(), ends.tolist()):
+                ch = chr(63 + int(bits[s]))
+                n = e - s
+                parts.append(f"!{n}{ch}" if n > 3 else ch * n)
+            out.append(("" if first else "$") + f"#{c}" + "".join(parts))
+            first = False
+        out.append("-")
+    out.append(f"{ESC}\\")
+    return "".join(out).encode()
+
+
+def blocks_encode(rgb: np.ndarray, max_cols: int, max_rows: int) -> str:
+    """The image as 24-bit colour upper-half blocks (one cell = 1 x 2 pixels), fitted into
+    ``max_cols`` x ``max_rows`` cells. Lines end with a colour reset and CR LF."""
+    from PIL import Image
+
+    h, w = rgb.shape[:2]
+    scale = min(max_cols / w, (2 * max_rows) / h, 1.0)
+    cw, ch = max(1, int(w * scale)), max(2, int(h * scale) // 2 * 2)
+    small = np.asarray(Image.fromarray(rgb).resize((cw, ch), Image.Resampling.BOX))
+    lines = []
+    for y in range(0, ch, 2):
+        top, bot = small[y], small[y + 1]
+        parts = []
+        last = None
+        for x in range(cw):
+            key = (tuple(top[x]), tuple(bot[x]))
+            if key != last:
+                (r1, g1, b1), (r2, g2, b2) = key
+                parts.append(f"{ESC}[38;2;{r1};{g1};{b1};48;2;{r2};{g2};{b2}m")
+                last = key
+            parts.append("\u2580")
+        lines.append("".join(parts) + f"{ESC}[0m")
+    return "\r\n".join(lines) + "\r\n"
+
+
+def open_viewer(cmd: str, path: str) -> None:
+    """Run ``cmd path`` (or ``cmd`` with ``{}`` replaced by the path) in the background."""
+    import shlex
+    import subprocess
+
+    args = shlex.split(cmd)
+    if not args:
+        return
+    args = [a.replace("{}", path) for a in args] if any("{}" in a for a in args) else args + [path]
+    try:
+        subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL, start_new_session=True)
+    except OSError as e:
+        raise OprlError(f"--viewer {cmd!r} could not be started ({e.strerror})") from e
+
+
+# ---- the prompt ----------------------------------------------------------------------------------
+
+class TerminalUI:
+    """Shows pairs on the terminal and turns keys into actions (see :mod:`..session`).
+
+    Screen (not in plain mode): line 1 progress, line 2 keys, line 3 the last message, then the
+    picture. Plain mode (``TERM=dumb``): lines only, no escape sequences.
+    """
+
+    IMAGE_ID = 4242
+
+    def __init__(self, tty: Tty, protocol: str = "none", fps: float = 12.0,
+                 gif_dir: str | None = None, viewer: str | None = None, title: str = "",
+                 keep_gifs: bool = False):
+        from oprl_cli.interactive.session import KEYMAP
+
+        self.tty = tty
+        self.plain = tty.plain
+        self.protocol = "none" if self.plain else protocol  # no escape sequences when dumb
+        protocol = self.protocol
+        self.fps = float(fps)
+        self.viewer = viewer
+        self.title = title
+        self.keymap = KEYMAP
+        self._tmpdir = None
+        if gif_dir is None and (protocol in ("none", "blocks") or viewer):
+            import tempfile
+
+            self._tmpdir = tempfile.mkdtemp(prefix="oprl-label-")
+            gif_dir = self._tmpdir
+        self.gif_dir = gif_dir
+        self.keep_gifs = keep_gifs or (gif_dir is not None and self._tmpdir is None)
+        self._anim: list | None = None  # encoded frames for self-animated protocols
+        self._anim_i = 0
+        self._anim_next = 0.0
+        self._view = None
+        self._image_row = 5
+        self.last_paths: list[str] = []
+        self._started = False
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def start(self) -> None:
+        if not self.plain and not self._started:
+            self.tty.write(f"{ESC}[?1049h{ESC}[H{ESC}[2J")
+        self._started = True
+
+    def close(self) -> None:
+        if self._started and not self.plain:
+            if self.protocol == "kitty":
+                self.tty.write(kitty_delete(self.IMAGE_ID))
+            self.tty.write(f"{ESC}[0m{ESC}[?1049l")
+        self._started = False
+        if self._tmpdir and not self.keep_gifs:
+            import shutil
+
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+    # ---- drawing ---------------------------------------------------------------------------
+    def _line(self, row: int, text: str, style: str = "") -> None:
+        cols = self.tty.size()[0]
+        text = text[: max(10, cols - 1)]
+        self.tty.write(f"{ESC}[{row};1H{ESC}[2K{style}{text}{ESC}[0m")
+
+    def show(self, view) -> None:
+        from oprl_cli.interactive.session import KEYS_LINE
+
+        self._view = view
+        self._anim = None
+        head = (f"{self.title} \u00b7 " if self.title else "") + view.progress.text()
+        if self.plain:
+            out = f"\r\n{head}\r\n"
+            if view.message:
+                out += f"{view.message}\r\n"
+            self.tty.write(out)
+        else:
+            if self.protocol == "kitty":
+                self.tty.write(kitty_delete(self.IMAGE_ID))
+            self.tty.write(f"{ESC}[H{ESC}[2J")
+            self._line(1, head, f"{ESC}[1m")
+            self._line(2, KEYS_LINE, f"{ESC}[2m")
+            self._line(3, view.message)
+        self._draw_image(view)
+        if self.plain:
+            self.tty.write("answer [1/a 2/b = s u r ? q]: ")
+
+    def _draw_image(self, view, replay: bool = False) -> None:
+        if view.render is None:
+            return
+        pr = view.render()
+        proto = self.protocol
+        cols, rows, xpix, ypix = self.tty.size()
+        self.last_paths = []
+        if self.gif_dir is not None:
+            self._save(view, pr)
+        if proto == "none" or self.plain:
+            where = "  ".join(self.last_paths)
+            txt = f"pair A|B: {where}" if where else ""
+            if self.plain:
+                self.tty.write(txt + "\r\n")
+            else:
+                self._line(self._image_row, txt)
+            if self.viewer and self.last_paths:
+                open_viewer(self.viewer, self.last_paths[0])
+            return
+        self.tty.write(f"{ESC}[{self._image_row};1H")
+        if proto == "iterm":
+            self.tty.write(pr.extra.get("iterm") or iterm_image(pr.gif))
+        elif proto == "kitty":
+            if "kitty" not in pr.extra:
+                self.prepare(pr)
+            self.tty.write(pr.extra["kitty"])
+        elif proto in ("sixel", "blocks"):
+            self._anim = [None] * len(pr.frames)
+            self._anim_frames = pr.frames
+            self._anim_i = 0
+            self._anim_next = 0.0
+            self._fit = (cols, rows, xpix)
+            self._tick()
+        if self.viewer and self.last_paths:
+            open_viewer(self.viewer, self.last_paths[0])
+        if self.last_paths and proto in ("sixel", "blocks", "kitty", "iterm"):
+            self._line(4, f"saved: {self.last_paths[0]}", f"{ESC}[2m")
+
+    def prepare(self, pr) -> None:
+        """Encode what showing ``pr`` will need (runs in the render thread, ahead of time)."""
+        proto = "none" if self.plain else self.protocol
+        if proto == "kitty":
+            frames = [np.asarray(f.convert("RGB")) for f in pr.frames]
+            cols, _, xpix, _ = self.tty.size()
+            fit = cols - 1 if xpix and cols and frames[0].shape[1] > xpix else None
+            pr.extra["kitty"] = kitty_transmit(frames, self.IMAGE_ID, int(1000 / self.fps), fit)
+        elif proto == "iterm":
+            pr.extra["iterm"] = iterm_image(pr.gif)
+        if self.gif_dir is not None:
+            from oprl_cli.render.compose import png_bytes
+
+            pr.extra["png"] = png_bytes(pr.summary)
+
+    def _save(self, view, pr) -> None:
+        from pathlib import Path
+
+        from oprl_cli.render.compose import write_bytes, write_png
+
+        p = view.pair
+        stem = f"pair-{view.progress.position:04d}-rows{p.start_a}-{p.start_b}"
+        d = Path(self.gif_dir)
+        png = pr.extra.get("png")
+        self.last_paths = [str(write_bytes(d / f"{stem}.gif", pr.gif)),
+                           str(write_bytes(d / f"{stem}.png", png) if png is not None else
+                               write_png(pr.summary, d / f"{stem}.png"))]
+
+    def _encode(self, i: int):
+        fr = np.asarray(self._anim_frames[i].convert("RGB"))
+        cols, rows, xpix = self._fit
+        if self.protocol == "sixel":
+            if xpix and fr.shape[1] > xpix:
+                from PIL import Image
+
+                s = xpix / fr.shape[1]
+                fr = np.asarray(Image.fromarray(fr).resize((int(fr.shape[1] * s),
+                                                            int(fr.shape[0] * s))))
+            return sixel_encode(fr)
+        return blocks_encode(fr, max(10, cols - 1), max(4, rows - self._image_row - 1))
+
+    def _tick(self) -> float | None:
+        """Draw the next animation frame when due; seconds until the following one."""
+        if not self._anim:
+            return None
+        now = time.monotonic()
+        if now < self._anim_next:
+            return self._anim_next - now
+        i = self._anim_i
+        if self._anim[i] is None:
+            self._anim[i] = self._encode(i)
+        self.tty.write(f"{ESC}7{ESC}[{self._image_row};1H")
+        self.tty.write(self._anim[i])
+        self.tty.write(f"{ESC}8")
+        n = len(self._anim)
+        fps = self.fps if self.protocol == "sixel" else min(self.fps, 8.0)
+        delay = 1.0 / fps + (0.8 if i == n - 1 else 0.0)
+        self._anim_i = (i + 1) % n
+        self._anim_next = time.monotonic() + delay
+        return delay
+
+    def message(self, text: str) -> None:
+        if self.plain:
+            self.tty.write(f"\r\n{text}\r\nanswer [1/a 2/b = s u r ? q]: ")
+        else:
+            self._line(3, text, f"{ESC}[33m")
+
+    def help(self, view) -> None:
+        from oprl_cli.interactive.session import HELP
+
+        self.message(HELP)
+
+    def replay(self, view) -> None:
+        if self._anim:
+            self._anim_i = 0
+            self._anim_next = 0.0
+            self._tick()
+        else:
+            if not self.plain:
+                self.tty.write(f"{ESC}[{self._image_row};1H{ESC}[J")
+            self._draw_image(view, replay=True)
+        self.message("replaying")
+
+    # ---- input -----------------------------------------------------------------------------
+    def _key(self, timeout: float | None) -> str | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait = self._tick()
+            if deadline is not None:
+                left = max(0.0, deadline - time.monotonic())
+                wait = left if wait is None else min(wait, left)
+            k = self.tty.read_key(wait)
+            if k is not None:
+                return k
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+
+    def next_action(self, view) -> str:
+        while True:
+            k = self._key(None)
+            if k == "ctrl-c":
+                raise KeyboardInterrupt
+            act = self.keymap.get(k)
+            if act is None:
+                if k in ("enter", "escape", " "):
+                    continue
+                return "unknown"
+            if self.plain:
+                self.tty.write(f"{act}\r\n")
+            return act
+
+    def wait(self, seconds: float) -> str | None:
+        """Show the pair for ``seconds`` (an oracle's thinking time); 'quit' if q is typed."""
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            k = self._key(left)
+            if k is not None and self.keymap.get(k) == "quit":
+                return "quit"
+            if k == "ctrl-c":
+                raise KeyboardInterrupt

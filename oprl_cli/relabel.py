@@ -1,0 +1,189 @@
+"""Relabel a dataset's rewards: a learned reward model, or a trivial or ground-truth reward.
+
+Reward sources (``reward`` argument of :func:`relabel`):
+
+* a reward-model file (``oprl fit-reward`` / ``learn-reward`` output): the posterior mean
+  ``r(s)`` (ensemble mean or MC-dropout mean) of every transition's observation (and action,
+  for state-action models), computed in chunks;
+* ``zero``: 0 everywhere (the paper's "Zero" masking);
+* ``avg``: the dataset mean of the ground-truth reward everywhere (the paper's "Avg");
+* ``random``: a randomly initialised reward network (seeded), the no-information baseline;
+* ``gt``: the ground truth: the stored rewards, or -- when the dataset was relabelled before --
+  recomputed with the TASK_REWARDS function named by ``meta.gt_reward``.
+
+Normalisation (``normalize``), applied after computing the rewards, over the whole dataset:
+
+* ``none``: as computed;
+* ``standard``: ``(r - mean) / std`` -- zero mean, unit variance. A learned reward is only
+  defined up to an offset and a scale (Bradley-Terry preferences see reward differences), so
+  this puts every learned reward on a common scale;
+* ``minmax``: ``(r - min) / (max - min)`` -- into [0, 1].
+
+A constant reward (zero, avg) has no spread: ``standard`` and ``minmax`` then give 0 everywhere.
+``meta.reward`` of the output records the source, the model's path and SHA-256, the
+normalisation with its offset and scale, the raw statistics and the seed.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from oprl_cli.errors import OprlError
+from oprl_cli.formats.common import Provenance, sha256_file
+from oprl_cli.formats.dataset import Dataset, dataset_hash_path, read_dataset, write_dataset
+
+TRIVIAL = ("zero", "avg", "random", "gt")
+NORMALIZATIONS = ("none", "standard", "minmax")
+CHUNK = 32768
+
+
+def reward_record(meta: dict) -> dict:
+    """``meta.reward`` as a dict (older or foreign datasets may store a string or nothing)."""
+    r = meta.get("reward")
+    if isinstance(r, dict):
+        return r
+    if isinstance(r, str) and r:
+        return {"source": r}
+    return {}
+
+
+def is_relabelled(meta: dict) -> bool:
+    """True when the stored rewards are not the raw ground truth."""
+    rec = reward_record(meta)
+    src = rec.get("source")
+    if src in (None, "", "gt", "ground-truth", "env") or src == meta.get("gt_reward"):
+        return rec.get("normalize", "none") not in (None, "none")
+    return True
+
+
+def ground_truth_rewards(ds: Dataset) -> tuple[np.ndarray, str]:
+    """(GT rewards, how they were obtained) -- see the module docstring."""
+    if not is_relabelled(ds.meta):
+        return ds.rewards.astype(np.float32), "stored"
+    name = ds.meta.get("gt_reward")
+    if not name:
+        raise OprlError(f"{ds.source or 'dataset'}: its rewards were relabelled "
+                        f"({reward_record(ds.meta).get('source')}) and it records no gt_reward "
+                        "to recompute the ground truth from; relabel the original dataset")
+    from oprl_cli.envs.rewards import get_task_reward
+
+    tr = get_task_reward(name)
+    r = np.asarray(tr.fn(ds.observations, ds.actions, ds.next_observations, ds.meta), np.float32)
+    if r.shape != (len(ds),):
+        raise OprlError(f"task reward {name} returned shape {r.shape}, expected ({len(ds)},)")
+    return r, f"task:{name}"
+
+
+def model_rewards(model, ds: Dataset, chunk: int = CHUNK,
+                  progress: Callable[[int, int], None] | None = None) -> np.ndarray:
+    """Posterior-mean rewards of every transition, ``chunk`` rows at a time."""
+    T = len(ds)
+    out = np.empty(T, np.float32)
+    acts = ds.actions
+    for i in range(0, T, chunk):
+        j = min(i + chunk, T)
+        r = np.asarray(model.mean_rewards(ds.observations[i:j], acts[i:j]), np.float32)
+        out[i:j] = r.reshape(-1)
+        if progress is not None:
+            progress(j, T)
+    if not np.isfinite(out).all():
+        raise OprlError("the reward model produced NaN or infinite rewards; re-fit it")
+    return out
+
+
+def normalize_rewards(r: np.ndarray, how: str) -> tuple[np.ndarray, dict]:
+    """Apply ``how`` (none / standard / minmax); returns the rewards and offset/scale used."""
+    if how not in NORMALIZATIONS:
+        raise OprlError(f"unknown --normalize '{how}'; choose one of {', '.join(NORMALIZATIONS)}")
+    r = np.asarray(r, np.float64)
+    if how == "none":
+        off, scale = 0.0, 1.0
+    elif how == "standard":
+        off, scale = float(r.mean()), float(r.std())
+    else:
+        off, scale = float(r.min()), float(r.max() - r.min())
+    if scale <= 1e-12:  # constant reward: no spread to normalise
+        out = np.zeros_like(r) if how != "none" else r
+        scale = 1.0
+    else:
+        out = (r - off) / scale
+    return out.astype(np.float32), {"offset": off, "scale": scale}
+
+
+def _stats(r: np.ndarray) -> dict:
+    r = np.asarray(r, np.float64)
+    return {"mean": float(r.mean()), "std": float(r.std()), "min": float(r.min()),
+            "max": float(r.max())}
+
+
+def relabel(ds: Dataset, reward: str, *, normalize: str = "none", seed: int = 0,
+            chunk: int = CHUNK, progress: Callable[[int, int], None] | None = None) -> Dataset:
+    """A copy of ``ds`` with rewards from ``reward`` (a name in TRIVIAL or a model path)."""
+    if normalize not in NORMALIZATIONS:
+        raise OprlError(f"unknown --normalize '{normalize}'; choose one of "
+                        f"{', '.join(NORMALIZATIONS)}")
+    rec: dict = {"source": reward, "previous": reward_record(ds.meta) or None,
+                 "gt_reward": ds.meta.get("gt_reward")}
+    T = len(ds)
+    if reward == "zero":
+        r = np.zeros(T, np.float32)
+    elif reward == "avg":
+        gt, how = ground_truth_rewards(ds)
+        r = np.full(T, float(gt.astype(np.float64).mean()), np.float32)
+        rec["gt_from"] = how
+    elif reward == "gt":
+        r, how = ground_truth_rewards(ds)
+        rec["gt_from"] = how
+    elif reward == "random":
+        from oprl_cli.reward.model import random_reward_model
+
+        model = random_reward_model(ds.obs_dim, ds.act_dim, seed, discrete_actions=ds.discrete)
+        r = model_rewards(model, ds, chunk, progress)
+        rec["seed"] = int(seed)
+    else:
+        p = Path(reward)
+        if not p.exists():
+            raise OprlError(f"{reward}: --reward is neither one of {', '.join(TRIVIAL)} nor an "
+                            "existing reward-model file")
+        from oprl_cli.reward.model import load_reward_model
+
+        model = load_reward_model(p)
+        if int(model.obs_dim) != ds.obs_dim:
+            raise OprlError(f"{reward}: reward model takes {model.obs_dim}-dimensional "
+                            f"observations, the dataset {ds.source or ''} has {ds.obs_dim}; "
+                            "use a model fitted on this dataset")
+        r = model_rewards(model, ds, chunk, progress)
+        rec.update({"source": "model", "model": str(reward), "model_sha256": sha256_file(p),
+                    "model_kind": getattr(getattr(model, "config", None), "kind", None)})
+    if progress is not None and reward not in ("random",) and rec["source"] != "model":
+        progress(T, T)
+    rec["raw"] = _stats(r) if T else {}
+    r, nz = normalize_rewards(r, normalize)
+    rec["normalize"] = normalize
+    rec.update(nz)
+    return ds.with_rewards(r, rec)
+
+
+def output_format_for(ds: Dataset, out: str | os.PathLike | None) -> str:
+    """Keep the input's format; an explicit ``.h5`` / ``.hdf5`` output means oprl HDF5."""
+    if out is not None and str(out).endswith((".h5", ".hdf5")):
+        return "hdf5"
+    return "minari" if ds.source_format == "minari" else "hdf5"
+
+
+def relabel_file(src: str, reward: str, out: str | os.PathLike, *, normalize: str = "none",
+                 seed: int = 0, progress: Callable[[int, int], None] | None = None,
+                 ds: Dataset | None = None) -> tuple[Path, Dataset]:
+    """Read ``src``, relabel, write ``out`` in the input's format with provenance."""
+    ds = read_dataset(src) if ds is None else ds
+    new = relabel(ds, reward, normalize=normalize, seed=seed, progress=progress)
+    inputs = [dataset_hash_path(src)]
+    if reward not in TRIVIAL:
+        inputs.append(Path(reward))
+    prov = Provenance.make(inputs=inputs, seed=seed if reward == "random" else None)
+    path = write_dataset(new, out, prov, fmt=output_format_for(ds, out))
+    return Path(path), new

@@ -1,0 +1,244 @@
+"""The active reward-learning loop in one process (``oprl learn-reward``).
+
+Round 0 asks ``initial`` random pairs (the paper's random initial queries) and fits a reward
+model from scratch for ``epochs_initial`` epochs. Each of the ``rounds`` active rounds then
+picks ``per_round`` queries with the acquisition function, has the teacher answer them, and
+refits for ``epochs_round`` epochs on all labels, warm-started from the previous model (the
+paper: 5 epochs on the initial pairs, then 1 epoch per round).
+
+It writes exactly what the separate commands would, with the same seeds (round ``r`` uses
+``seed + r`` for its query, its labels and its fit; the pool uses ``seed``):
+
+========================  ==========================================================
+``pool.h5``               ``oprl pool DATASET --seed S`` (unless a pool was given)
+``queries-RR.h5``         ``oprl query POOL --model reward.h5 --labels labels.h5 --seed S+r``
+``labels.h5``             ``oprl label --oracle queries-RR.h5 -o labels.h5 --seed S+r``
+``reward.h5``             ``oprl fit-reward labels.h5 --init reward.h5 --epochs 1 --seed S+r``
+``reward-RR.h5``          each round's model (with ``keep_models``)
+``summary.json``          per round: labels, held-out accuracy, timings, the queries
+========================  ==========================================================
+
+``examples/active_loop.sh`` runs the same loop with the separate commands.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from oprl_cli.errors import OprlError
+from oprl_cli.formats.common import Provenance, current_command
+from oprl_cli.formats.labels import Labels, append_labels, read_labels
+from oprl_cli.formats.queries import Queries, write_queries
+from oprl_cli.reward.pool import labelled_pairs
+from oprl_cli.reward.select import SearchResult, parse_acquisition, search
+from oprl_cli.reward.teachers import TeacherConfig, teach, teacher_rewards
+
+
+def model_kind_for(acq: str, kind: str | None = None) -> str:
+    """Reward model kind an acquisition needs (``random`` takes ``kind``, default ensemble)."""
+    need, _ = parse_acquisition(acq)
+    if need is not None and kind is not None and kind != need:
+        raise OprlError(f"--acq {acq} scores with a {need} model but --kind is {kind}; drop "
+                        f"--kind or pick a {kind} acquisition")
+    return need or kind or "ensemble"
+
+
+def fit_for_acquisition(ds, labels, acq: str, seed: int, config=None, labels_path=None):
+    """The uncertainty model an acquisition needs, fitted from ``labels`` as ``oprl fit-reward``
+    would (its defaults, with the kind the acquisition implies)."""
+    from oprl_cli.reward.fit import fit_reward
+    from oprl_cli.reward.model import RewardConfig
+
+    kind = model_kind_for(acq)
+    cfg = dataclasses.replace(config or RewardConfig(), kind=kind)
+    model, metrics = fit_reward(ds, labels, cfg, seed=seed, labels_path=labels_path)
+    return model, metrics
+
+
+def queries_from_search(res: SearchResult, pool, pool_path, model_desc: str | None,
+                        requested: str, labels_path: str | None) -> Queries:
+    sa, sb, ln = pool.pair_rows(res.idx)
+    search_info = res.summary()
+    search_info["labels"] = labels_path
+    return Queries(pool=str(pool_path), pool_sha256=pool.sha256, dataset=pool.dataset,
+                   dataset_sha256=pool.dataset_sha256, pair_index=res.idx, start_a=sa,
+                   start_b=sb, length=ln, score=res.scores, acquisition=res.acquisition,
+                   model=model_desc, requested_acquisition=requested, search=search_info)
+
+
+def oracle_labels(ds, queries: Queries, teacher: TeacherConfig, seed: int,
+                  pool_sha256: str | None = None) -> Labels:
+    """A simulated teacher's answers to ``queries`` as a :class:`Labels` (not yet written)."""
+    lab = teach(ds, teacher, queries.start_a, queries.start_b, queries.length, seed)
+    now = time.time()
+    return Labels(dataset=queries.dataset, dataset_sha256=queries.dataset_sha256,
+                  pool_sha256=pool_sha256 if pool_sha256 is not None else queries.pool_sha256,
+                  start_a=queries.start_a, start_b=queries.start_b, length=queries.length,
+                  pair_index=queries.pair_index, label=lab,
+                  teacher=[teacher.describe()] * len(lab), time=np.full(len(lab), now))
+
+
+@dataclass
+class LoopConfig:
+    """Settings of :func:`run_loop` (the options of ``oprl learn-reward``).
+
+    acq: acquisition for the active rounds. initial: random pairs asked first. per_round:
+    queries per active round. rounds: active rounds. epochs_initial / epochs_round: epochs of
+    the first fit (from scratch) and of each refit. warm_start: refit from the previous round's
+    model (paper) rather than from scratch. reward: the reward model's
+    :class:`~oprl_cli.reward.model.RewardConfig` (kind follows ``acq``). teacher: the simulated
+    teacher. acq_beta: Bradley-Terry temperature of information gain (None: ``reward.beta``).
+    budget_s: anytime search budget per query round. keep_models: write every round's model.
+    """
+
+    acq: str = "ensem-dis"
+    initial: int = 5
+    per_round: int = 1
+    rounds: int = 10
+    epochs_initial: int = 5
+    epochs_round: int = 1
+    warm_start: bool = True
+    reward: object = None  # RewardConfig
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    acq_beta: float | None = None
+    budget_s: float | None = None
+    seed: int = 0
+    keep_models: bool = False
+
+    def validate(self) -> "LoopConfig":
+        parse_acquisition(self.acq)
+        if self.initial < 1:
+            raise OprlError(f"--initial must be at least 1, got {self.initial}")
+        if self.per_round < 1:
+            raise OprlError(f"--per-round must be at least 1, got {self.per_round}")
+        if self.rounds < 0:
+            raise OprlError(f"--rounds must be >= 0, got {self.rounds}")
+        if self.epochs_initial < 1 or self.epochs_round < 0:
+            raise OprlError("--epochs-initial must be >= 1 and --epochs-round >= 0")
+        self.teacher.validate()
+        return self
+
+
+def _json_safe(o):
+    if isinstance(o, dict):
+        return {k: _json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_safe(v) for v in o]
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
+    return o
+
+
+def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig,
+             out_dir: str | Path, log: Callable[[str], None] = lambda s: None) -> dict:
+    """Run the active loop; write its files into ``out_dir``; return the summary dict."""
+    from oprl_cli.reward.fit import fit_reward
+    from oprl_cli.reward.model import RewardConfig, save_reward_model
+
+    cfg.validate()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    kind = model_kind_for(cfg.acq, getattr(cfg.reward, "kind", None) if cfg.reward else None)
+    rcfg = dataclasses.replace(cfg.reward or RewardConfig(), kind=kind).validate()
+    cmd = current_command()
+    # the teacher's reward also scores held-out accuracy
+    if cfg.teacher.reward == "gt":
+        ds_eval = ds
+    else:
+        ds_eval = ds.with_rewards(teacher_rewards(ds, cfg.teacher),
+                                  {"task": cfg.teacher.reward})
+    heldout = pool.pair_rows(heldout=True) if len(pool.heldout) else None
+    labels_path = out / "labels.h5"
+    reward_path = out / "reward.h5"
+    if labels_path.exists():
+        labels_path.unlink()
+    model = None
+    rounds: list[dict] = []
+    t_start = time.perf_counter()
+
+    for r in range(cfg.rounds + 1):
+        seed_r = cfg.seed + r
+        t0 = time.perf_counter()
+        labels = read_labels(labels_path) if labels_path.exists() else None
+        exclude = labelled_pairs(pool, labels)
+        if r == 0:
+            res = search(None, ds, pool, "random", cfg.initial, exclude, seed_r)
+            requested, model_desc = cfg.acq, None
+        else:
+            res = search(model, ds, pool, cfg.acq, cfg.per_round, exclude, seed_r,
+                         cfg.budget_s, cfg.acq_beta)
+            requested, model_desc = cfg.acq, str(reward_path)
+        t_sel = time.perf_counter() - t0
+        for note in res.notes:
+            log(f"[yellow]note:[/] round {r}: {note}")
+        q_path = out / f"queries-{r:02d}.h5"
+        q = queries_from_search(res, pool, pool_path, model_desc, requested,
+                                str(labels_path) if labels is not None else None)
+        q_inputs = [pool_path] + ([reward_path] if model_desc else []) + \
+            ([labels_path] if labels is not None else [])
+        write_queries(q, q_path, Provenance.make(q_inputs, seed=seed_r, command=cmd))
+        t1 = time.perf_counter()
+        new = oracle_labels(ds, q, cfg.teacher, seed_r)
+        append_labels(labels_path, new, Provenance.make([q_path], seed=seed_r, command=cmd))
+        t_lab = time.perf_counter() - t1
+        labels = read_labels(labels_path)
+        t2 = time.perf_counter()
+        if r == 0 or not cfg.warm_start:
+            fcfg = dataclasses.replace(rcfg, epochs=cfg.epochs_initial)
+            init = None
+        else:
+            fcfg = dataclasses.replace(rcfg, epochs=cfg.epochs_round)
+            init = model
+        try:
+            model, metrics = fit_reward(ds_eval, labels, fcfg, seed=seed_r, init=init,
+                                        heldout=heldout, labels_path=str(labels_path))
+        except OprlError as e:
+            if r == 0 and "no usable labels" in str(e):
+                raise OprlError(f"the teacher skipped all {cfg.initial} initial pairs; lower "
+                                "--skip-below or raise --initial") from e
+            raise
+        t_fit = time.perf_counter() - t2
+        fit_prov = Provenance.make([labels_path] + ([reward_path] if init is not None else []),
+                                   seed=seed_r, command=cmd)
+        save_reward_model(model, reward_path, fit_prov)
+        if cfg.keep_models:
+            save_reward_model(model, out / f"reward-{r:02d}.h5", fit_prov)
+        acc = metrics.get("heldout_accuracy", float("nan"))
+        counts = labels.counts()
+        row = {"round": r, "labels": len(labels), "usable_labels": len(labels) - counts["skipped"],
+               "heldout_accuracy": acc, "acquisition": q.acquisition,
+               "queries": {"pair_index": q.pair_index.tolist(), "score": q.score.tolist(),
+                           "label": new.label.tolist()},
+               "train_loss": metrics.get("final_loss"), "select_s": t_sel, "label_s": t_lab,
+               "fit_s": t_fit, "scored": res.scored, "file": q_path.name}
+        rounds.append(row)
+        log(f"round {r:2d}: {len(labels):3d} labels ({q.acquisition}, "
+            f"{'+'.join(str(x) for x in new.label.tolist())})  held-out accuracy "
+            f"{acc:.3f}  (select {t_sel:.2f} s, fit {t_fit:.2f} s)")
+
+    final = rounds[-1]
+    summary = {
+        "dataset": str(dataset_path), "dataset_sha256": pool.dataset_sha256,
+        "pool": str(pool_path), "acquisition": cfg.acq, "initial": cfg.initial,
+        "per_round": cfg.per_round, "rounds": cfg.rounds, "seed": cfg.seed,
+        "epochs_initial": cfg.epochs_initial, "epochs_round": cfg.epochs_round,
+        "warm_start": cfg.warm_start, "teacher": cfg.teacher.describe(),
+        "reward_config": rcfg.to_dict(), "acq_beta": cfg.acq_beta,
+        "heldout_pairs": int(len(pool.heldout)),
+        "final_heldout_accuracy": final["heldout_accuracy"], "labels": final["labels"],
+        "reward": str(reward_path), "labels_file": str(labels_path),
+        "seconds": time.perf_counter() - t_start, "command": cmd, "history": rounds,
+    }
+    summary = _json_safe(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary

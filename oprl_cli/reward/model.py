@@ -1,0 +1,527 @@
+"""Bradley-Terry reward networks with an uncertainty estimate: an ensemble or MC dropout.
+
+One :class:`RewardModel` holds every posterior network *stacked*: layer ``i`` of all ``M``
+members is one tensor of shape ``(M, in, out)`` (bias ``(M, out)``). Inference makes one pass
+over the states in chunks of ~2k rows; each chunk goes through all members while it is in
+cache (per-member GEMMs on the shared chunk, or one ``torch.baddbmm`` per layer with
+``backend="bmm"``; the former measured faster on CPU), so 7 members cost one pass over the
+data and no per-pair calls. Training uses ``baddbmm`` on the stacked weights, each member on
+its own batch. Ensemble (``kind="ensemble"``): ``M`` =
+``members`` networks, each initialised from its own seed; their rewards are the posterior
+samples. MC dropout (``kind="dropout"``): one network (``M = 1``) with dropout on the last
+hidden layer; posterior sample ``s`` is the network with a fixed dropout mask ``s`` drawn from a
+seeded generator, applied to every state, so one sample is one coherent reward function.
+Because that layer feeds the linear output directly, the 30 samples cost one extra
+``(T, 32) x (32, 30)`` product, and the posterior mean is exactly the no-dropout network.
+
+Inputs are standardised with per-feature mean/std stored in the model (computed from the
+dataset when the model is first fitted). With ``use_actions`` the input is the state followed by
+the action (one-hot for a discrete action space).
+
+Files are weights + JSON config in HDF5 (:mod:`oprl_cli.formats.reward_model`); never pickle.
+"""
+
+from __future__ import annotations
+
+import copy as _copy
+import os
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from oprl_cli.errors import FormatError, OprlError
+
+KINDS = ("ensemble", "dropout")
+#: rows per batched forward chunk; ~2k rows keeps each member's activations cache-friendly
+DEFAULT_CHUNK = 2048
+#: how the stacked networks run at inference: "loop" (one GEMM per member and layer on the shared
+#: chunk) measured ~15-20% faster than "bmm" (baddbmm over stacked weights) on the 2-core CPU
+DEFAULT_BACKEND = "loop"
+
+
+@dataclass
+class RewardConfig:
+    """Architecture and training hyperparameters of a reward model (stored in its file).
+
+    kind: ``ensemble`` (``members`` networks, each with its own seed and its own shuffle of the
+        labelled pairs) or ``dropout`` (one network, dropout on the last hidden layer, posterior
+        samples = ``mc_samples`` fixed dropout masks).
+    members: ensemble size (ignored for dropout).
+    hidden: hidden layer widths; ReLU between layers; the output is one scalar per state.
+    use_actions: reward of (state, action) instead of the state alone (the paper: state only).
+    dropout: drop probability on the last hidden layer (``kind="dropout"`` only).
+    mc_samples: number of MC-dropout posterior samples (``kind="dropout"`` only).
+    lr: Adam learning rate (paper: 5e-5).
+    epochs: passes over the labelled pairs per fit (paper: 5 on the initial pairs, then 1 per
+        round when warm-started with ``init``).
+    batch_size: labelled pairs per Adam step (each member draws its own batches). Default 1,
+        as the paper's T-REX-style code steps once per pair: with lr 5e-5 and 1 epoch per round,
+        batches of 32 give too few steps (measured: held-out accuracy 0.80 vs 0.85 at 50 labels
+        on a synthetic 2-D task).
+    beta: Bradley-Terry temperature used by information-gain acquisition (not in training,
+        whose likelihood is ``sigmoid(R(A) - R(B))``).
+    bootstrap: each ensemble member trains on its own bootstrap resample of the labelled pairs
+        (drawn with replacement, once per fit) instead of on all of them; off by default (the
+        paper found different seeds enough).
+    normalize: standardise inputs with the dataset's per-feature mean and std (stored in the
+        model; kept when warm-starting).
+    """
+
+    kind: str = "ensemble"
+    members: int = 7
+    hidden: tuple[int, ...] = (512, 256, 128, 64, 32)
+    use_actions: bool = False
+    dropout: float = 0.5
+    mc_samples: int = 30
+    lr: float = 5e-5
+    epochs: int = 5
+    batch_size: int = 1
+    beta: float = 1.0
+    bootstrap: bool = False
+    normalize: bool = True
+
+    def __post_init__(self):
+        self.hidden = tuple(int(h) for h in self.hidden)
+
+    def validate(self) -> "RewardConfig":
+        if self.kind not in KINDS:
+            raise OprlError(f"unknown reward model kind '{self.kind}'; use one of "
+                            f"{', '.join(KINDS)}")
+        if self.members < 1:
+            raise OprlError(f"members must be at least 1, got {self.members}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise OprlError(f"hidden sizes must be positive integers, got {list(self.hidden)}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise OprlError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.mc_samples < 1:
+            raise OprlError(f"mc_samples must be at least 1, got {self.mc_samples}")
+        if not self.lr > 0:
+            raise OprlError(f"learning rate must be positive, got {self.lr}")
+        if self.epochs < 0:
+            raise OprlError(f"epochs must be >= 0, got {self.epochs}")
+        if self.batch_size < 1:
+            raise OprlError(f"batch size must be at least 1, got {self.batch_size}")
+        return self
+
+    @property
+    def networks(self) -> int:
+        """Number of stacked networks: ``members`` for an ensemble, 1 for dropout."""
+        return self.members if self.kind == "ensemble" else 1
+
+    @property
+    def samples(self) -> int:
+        """Number of posterior samples ``state_rewards`` returns."""
+        return self.members if self.kind == "ensemble" else self.mc_samples
+
+    def architecture(self) -> dict:
+        return {"kind": self.kind, "members": self.networks, "hidden": list(self.hidden),
+                "use_actions": self.use_actions}
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, path: str | None = None) -> "RewardConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise FormatError(path, f"reward model config has unknown fields {unknown}",
+                              "the file was written by a newer oprl; upgrade oprl")
+        try:
+            cfg = cls(**d)
+        except (TypeError, ValueError) as e:
+            raise FormatError(path, f"reward model config is invalid ({e})",
+                              "re-create the file with oprl fit-reward") from e
+        try:
+            return cfg.validate()
+        except OprlError as e:
+            raise FormatError(path, f"reward model config is invalid ({e})",
+                              "re-create the file with oprl fit-reward") from e
+
+
+# ---- threads -------------------------------------------------------------------------------------
+
+_THREADS_SET = False
+
+
+def available_cpus() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def configure_threads() -> int:
+    """Cap torch's intra-op threads at the CPUs this process may run on (once per process).
+
+    torch sizes its pool from the host's cores; in a container or under ``taskset`` that can be
+    far more than the CPUs we get, and oversubscribed BLAS threads are much slower than fewer.
+    ``OPRL_THREADS`` overrides the choice. Returns the thread count in use.
+    """
+    global _THREADS_SET
+    import torch
+
+    if not _THREADS_SET:
+        _THREADS_SET = True
+        want = os.environ.get("OPRL_THREADS")
+        n = int(want) if want and want.isdigit() and int(want) > 0 else available_cpus()
+        if want or torch.get_num_threads() > n:
+            torch.set_num_threads(n)
+    return torch.get_num_threads()
+
+
+# ---- the stacked MLP -----------------------------------------------------------------------------
+
+def init_layers(in_dim: int, hidden: tuple[int, ...], networks: int, seeds: list[int]):
+    """Per-network seeded initialisation (torch.nn.Linear's rule: U(-1/sqrt(in), 1/sqrt(in)))
+    stacked into ``[(W (M, in, out), b (M, out)), ...]`` float32 numpy arrays."""
+    sizes = [in_dim, *hidden, 1]
+    layers = [(np.empty((networks, i, o), np.float32), np.empty((networks, o), np.float32))
+              for i, o in zip(sizes[:-1], sizes[1:])]
+    for m in range(networks):
+        rng = np.random.default_rng(seeds[m])
+        for (W, b), i in zip(layers, sizes[:-1]):
+            k = 1.0 / np.sqrt(i)
+            W[m] = rng.uniform(-k, k, size=W.shape[1:])
+            b[m] = rng.uniform(-k, k, size=b.shape[1:])
+    return layers
+
+
+def mlp_hidden(layers, x, last_mask=None):
+    """Last hidden activations of all stacked networks.
+
+    ``layers``: list of ``(W (M, in, out), b (M, 1, out))`` torch tensors (all but the output
+    layer). ``x``: ``(n, in)`` (shared by all networks) or ``(M, n, in)``. ``last_mask``:
+    optional multiplier broadcast onto the last hidden activations (dropout). Returns
+    ``(M, n, H)``. Works with and without autograd.
+    """
+    import torch
+
+    h = x
+    for W, b in layers:
+        if h.dim() == 2:  # shared input: a stride-0 view, no copy
+            h = h.expand(W.shape[0], *h.shape)
+        h = torch.baddbmm(b, h, W)
+        h = torch.relu(h) if h.requires_grad else torch.relu_(h)
+    if last_mask is not None:
+        h = h * last_mask
+    return h
+
+
+class RewardModel:
+    """A fitted (or freshly initialised) reward model: all posterior networks stacked.
+
+    Attributes: ``config`` (:class:`RewardConfig`), ``obs_dim``, ``act_dim``,
+    ``discrete_actions`` (actions are indices, one-hot encoded when ``use_actions``),
+    ``layers`` (list of ``(W (M, in, out), b (M, out))`` float32 torch tensors),
+    ``input_mean``/``input_std`` (input standardisation), ``metrics`` (from the last fit).
+    """
+
+    def __init__(self, config: RewardConfig, obs_dim: int, act_dim: int, layers,
+                 input_mean=None, input_std=None, discrete_actions: bool = False,
+                 metrics: dict | None = None):
+        import torch
+
+        configure_threads()
+        self.config = config.validate()
+        self.obs_dim = int(obs_dim)
+        self.act_dim = int(act_dim)
+        self.discrete_actions = bool(discrete_actions)
+        d = self.in_dim
+        self.layers = [(torch.as_tensor(np.ascontiguousarray(W), dtype=torch.float32),
+                        torch.as_tensor(np.ascontiguousarray(b), dtype=torch.float32))
+                       for W, b in layers]
+        self.input_mean = torch.zeros(d) if input_mean is None else \
+            torch.as_tensor(np.asarray(input_mean, np.float32)).clone()
+        self.input_std = torch.ones(d) if input_std is None else \
+            torch.as_tensor(np.asarray(input_std, np.float32)).clone()
+        self.metrics = dict(metrics or {})
+        self._check_shapes()
+
+    # ---- construction ----------------------------------------------------------------------
+    @classmethod
+    def create(cls, config: RewardConfig, obs_dim: int, act_dim: int, seed: int,
+               discrete_actions: bool = False, input_mean=None, input_std=None
+               ) -> "RewardModel":
+        """Fresh networks; network ``m`` is initialised from its own seed (derived from
+        ``seed`` and ``m``), so members differ and the same seed gives the same model."""
+        config = config.validate()
+        in_dim = obs_dim + (act_dim if config.use_actions else 0)
+        ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5EED])
+        seeds = [int(s.generate_state(1)[0]) for s in ss.spawn(config.networks)]
+        layers = init_layers(in_dim, config.hidden, config.networks, seeds)
+        return cls(config, obs_dim, act_dim, layers, input_mean, input_std, discrete_actions)
+
+    @property
+    def in_dim(self) -> int:
+        return self.obs_dim + (self.act_dim if self.config.use_actions else 0)
+
+    @property
+    def num_networks(self) -> int:
+        return self.config.networks
+
+    @property
+    def num_samples(self) -> int:
+        return self.config.samples
+
+    def _check_shapes(self) -> None:
+        sizes = [self.in_dim, *self.config.hidden, 1]
+        if len(self.layers) != len(sizes) - 1:
+            raise OprlError(f"reward model has {len(self.layers)} layers, config says "
+                            f"{len(sizes) - 1}")
+        M = self.num_networks
+        for i, ((W, b), fi, fo) in enumerate(zip(self.layers, sizes[:-1], sizes[1:])):
+            if tuple(W.shape) != (M, fi, fo) or tuple(b.shape) != (M, fo):
+                raise OprlError(f"layer {i} has shapes {tuple(W.shape)}/{tuple(b.shape)}, "
+                                f"config implies {(M, fi, fo)}/{(M, fo)}")
+        if tuple(self.input_mean.shape) != (self.in_dim,) or \
+                tuple(self.input_std.shape) != (self.in_dim,):
+            raise OprlError(f"input statistics must have shape ({self.in_dim},)")
+
+    def copy(self) -> "RewardModel":
+        return RewardModel(_copy.deepcopy(self.config), self.obs_dim, self.act_dim,
+                           [(W.clone(), b.clone()) for W, b in self.layers],
+                           self.input_mean.clone(), self.input_std.clone(),
+                           self.discrete_actions, _copy.deepcopy(self.metrics))
+
+    # ---- state dict (what the file stores) ---------------------------------------------------
+    def state_dict(self) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        for i, (W, b) in enumerate(self.layers):
+            out[f"layers.{i}.weight"] = W.detach().numpy()
+            out[f"layers.{i}.bias"] = b.detach().numpy()
+        out["input.mean"] = self.input_mean.numpy()
+        out["input.std"] = self.input_std.numpy()
+        return out
+
+    def expected_shapes(self) -> dict[str, tuple[int, ...]]:
+        return expected_shapes(self.config, self.in_dim)
+
+    # ---- inputs --------------------------------------------------------------------------------
+    def features(self, obs, acts=None, where: str | None = None):
+        """The network input ``(T, in_dim)`` float32 torch tensor (not yet standardised)."""
+        import torch
+
+        obs = np.asarray(obs)
+        src = f"{where}: " if where else ""
+        if obs.ndim != 2:
+            raise OprlError(f"{src}observations must be 2-D (T, obs_dim), got shape "
+                            f"{obs.shape}")
+        if obs.shape[1] != self.obs_dim:
+            raise OprlError(f"{src}model expects obs_dim {self.obs_dim}, dataset has "
+                            f"{obs.shape[1]}; fit a reward model on this dataset")
+        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+        if not self.config.use_actions:
+            return x
+        if acts is None:
+            raise OprlError("this reward model is state-action (use_actions): pass actions")
+        acts = np.asarray(acts)
+        if acts.shape[0] != obs.shape[0]:
+            raise OprlError(f"{src}{acts.shape[0]} actions for {obs.shape[0]} observations")
+        if self.discrete_actions:
+            a = acts.reshape(-1).astype(np.int64)
+            if a.size and (a.min() < 0 or a.max() >= self.act_dim):
+                raise OprlError(f"{src}discrete actions must lie in [0, {self.act_dim}), got "
+                                f"{a.min()}..{a.max()}")
+            a1 = np.zeros((a.shape[0], self.act_dim), np.float32)
+            a1[np.arange(a.shape[0]), a] = 1.0
+        else:
+            a1 = acts.reshape(acts.shape[0], -1).astype(np.float32, copy=False)
+            if a1.shape[1] != self.act_dim:
+                raise OprlError(f"{src}model expects act_dim {self.act_dim}, dataset has "
+                                f"{a1.shape[1]}")
+        return torch.cat([x, torch.from_numpy(np.ascontiguousarray(a1))], dim=1)
+
+    def _prepared(self):
+        """Layers in the shape the forward pass wants (biases as (M, 1, out))."""
+        return [(W, b.unsqueeze(1)) for W, b in self.layers]
+
+    def normalize(self, x):
+        return (x - self.input_mean) / self.input_std
+
+    # ---- posterior samples -----------------------------------------------------------------------
+    def dropout_masks(self, seed: int = 0) -> np.ndarray:
+        """``(mc_samples, H_last)`` float32 inverted-dropout masks (0 or 1/(1-p)), fixed by
+        ``seed``: sample ``s`` uses mask ``s`` for every state."""
+        p = self.config.dropout
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xD70]))
+        keep = rng.random((self.config.mc_samples, self.config.hidden[-1])) >= p
+        return (keep / (1.0 - p)).astype(np.float32)
+
+    def state_rewards(self, obs, acts=None, seed: int = 0, chunk: int = DEFAULT_CHUNK,
+                      backend: str = DEFAULT_BACKEND) -> np.ndarray:
+        """Per-state reward of every posterior sample: ``(S, T)`` float32.
+
+        ``S`` = ensemble members, or MC-dropout samples with masks fixed by ``seed`` (the same
+        seed gives the same samples). One pass over the states in chunks of ``chunk`` rows,
+        every network evaluated on each chunk while it is in cache, under
+        ``torch.inference_mode``. ``backend``: ``"loop"`` (one GEMM per member and layer on
+        the shared chunk; fastest on CPU, see benchmarks/bench_reward_forward.py) or ``"bmm"``
+        (one ``baddbmm`` per layer over the stacked ``(M, in, out)`` weights).
+        """
+        import torch
+
+        x_all = self.features(obs, acts)
+        T = x_all.shape[0]
+        if self.config.kind == "ensemble":
+            S = self.num_networks
+        else:
+            S = self.config.mc_samples
+            Wl, bl = self.layers[-1]
+            masks = torch.from_numpy(self.dropout_masks(seed))  # (S, H)
+            w_mc = (masks * Wl[0, :, 0]).T.contiguous()  # (H, S): sample s = mask s
+            b_mc = bl[0, 0].expand(S).contiguous()
+        out = torch.empty((S, T), dtype=torch.float32)
+        with torch.inference_mode():
+            bufs = self._buffers(min(chunk, max(T, 1)))
+            for s in range(0, T, chunk):
+                x = self.normalize(x_all[s:s + chunk])
+                if self.config.kind == "ensemble":
+                    self._ensemble_chunk(x, backend, out[:, s:s + chunk], bufs)
+                else:
+                    h = self._hidden_chunk(x, backend, bufs)[0]  # (n, H)
+                    out[:, s:s + chunk] = torch.addmm(b_mc, h, w_mc).T
+        return out.numpy()
+
+    def _buffers(self, rows: int) -> list:
+        """Reused per-layer activation buffers for the loop backend: allocating fresh
+        megabyte-sized tensors per GEMM costs page faults (measured ~6% of the pass)."""
+        import torch
+
+        return [torch.empty((rows, W.shape[2]), dtype=torch.float32) for W, _ in
+                self.layers[:-1]]
+
+    def _member_hidden(self, j: int, x, bufs):
+        import torch
+
+        n = x.shape[0]
+        h = x
+        for (W, b), buf in zip(self.layers[:-1], bufs):
+            o = buf[:n]
+            torch.addmm(b[j], h, W[j], out=o)
+            h = o.relu_()
+        return h
+
+    def _hidden_chunk(self, x, backend: str, bufs=None):
+        """Last hidden activations ``(M, n, H)`` of all networks on one chunk."""
+        import torch
+
+        if backend == "bmm":
+            return mlp_hidden(self._prepared()[:-1], x)
+        if backend != "loop":
+            raise OprlError(f"unknown forward backend '{backend}'; use loop or bmm")
+        bufs = bufs or self._buffers(x.shape[0])
+        return torch.stack([self._member_hidden(j, x, bufs) for j in range(self.num_networks)])
+
+    def _ensemble_chunk(self, x, backend: str, out=None, bufs=None):
+        """Rewards ``(M, n)`` of all ensemble members on one (standardised) chunk."""
+        import torch
+
+        Wl, bl = self.layers[-1]
+        n = x.shape[0]
+        if out is None:
+            out = torch.empty((self.num_networks, n), dtype=torch.float32)
+        if backend == "bmm":
+            h = mlp_hidden(self._prepared()[:-1], x)
+            out.copy_(torch.baddbmm(bl.unsqueeze(1), h, Wl).squeeze(2))
+            return out
+        if backend != "loop":
+            raise OprlError(f"unknown forward backend '{backend}'; use loop or bmm")
+        bufs = bufs or self._buffers(n)
+        for j in range(self.num_networks):
+            h = self._member_hidden(j, x, bufs)
+            torch.addmv(bl[j, 0].expand(n), h, Wl[j, :, 0], out=out[j])
+        return out
+
+    def mean_rewards(self, obs, acts=None, chunk: int = DEFAULT_CHUNK) -> np.ndarray:
+        """Posterior-mean reward per state ``(T,)`` float32: the mean over ensemble members;
+        for dropout, the network without dropout, which is exactly the expectation over
+        dropout masks (the dropped layer feeds the linear output)."""
+        import torch
+
+        if self.config.kind == "ensemble":
+            return self.state_rewards(obs, acts, chunk=chunk).mean(axis=0)
+        x_all = self.features(obs, acts)
+        Wl, bl = self.layers[-1]
+        out = torch.empty(x_all.shape[0], dtype=torch.float32)
+        with torch.inference_mode():
+            bufs = self._buffers(min(chunk, max(x_all.shape[0], 1)))
+            for s in range(0, x_all.shape[0], chunk):
+                h = self._member_hidden(0, self.normalize(x_all[s:s + chunk]), bufs)
+                out[s:s + chunk] = torch.addmv(bl[0, 0].expand(h.shape[0]), h, Wl[0, :, 0])
+        return out.numpy()
+
+    def describe(self) -> str:
+        c = self.config
+        what = f"{c.members}-member ensemble" if c.kind == "ensemble" else \
+            f"MC dropout (p={c.dropout}, {c.mc_samples} samples)"
+        inp = "state-action" if c.use_actions else "state"
+        return f"{what}, {inp} MLP {'-'.join(map(str, c.hidden))}-1"
+
+
+def expected_shapes(config: RewardConfig, in_dim: int) -> dict[str, tuple[int, ...]]:
+    sizes = [in_dim, *config.hidden, 1]
+    M = config.networks
+    out: dict[str, tuple[int, ...]] = {}
+    for i, (fi, fo) in enumerate(zip(sizes[:-1], sizes[1:])):
+        out[f"layers.{i}.weight"] = (M, fi, fo)
+        out[f"layers.{i}.bias"] = (M, fo)
+    out["input.mean"] = (in_dim,)
+    out["input.std"] = (in_dim,)
+    return out
+
+
+def random_reward_model(obs_dim: int, act_dim: int, seed: int, use_actions: bool = False,
+                        discrete_actions: bool = False, config: RewardConfig | None = None
+                        ) -> RewardModel:
+    """An untrained reward model (a single network by default): the paper's random-reward
+    baseline for ``oprl relabel --reward random``."""
+    cfg = config or RewardConfig(members=1, use_actions=use_actions)
+    return RewardModel.create(cfg, obs_dim, act_dim, seed, discrete_actions=discrete_actions)
+
+
+# ---- files ---------------------------------------------------------------------------------------
+
+def save_reward_model(model: RewardModel, path, prov, metrics: dict | None = None,
+                      extra: dict | None = None) -> Path:
+    """Write ``model`` (weights + JSON config + shapes + metrics) atomically; return the path."""
+    from oprl_cli.formats.reward_model import write_reward_model
+
+    m = dict(model.metrics)
+    m.update(metrics or {})
+    return write_reward_model(path, config=model.config.to_dict(), obs_dim=model.obs_dim,
+                              act_dim=model.act_dim, discrete_actions=model.discrete_actions,
+                              state=model.state_dict(), prov=prov, metrics=m, extra=extra)
+
+
+def load_reward_model(path) -> RewardModel:
+    """Read a reward-model file; :class:`FormatError` (one line) on a bad or foreign file."""
+    from oprl_cli.formats.reward_model import read_reward_model
+
+    f = read_reward_model(path)
+    cfg = RewardConfig.from_dict(f["config"], str(path))
+    in_dim = f["obs_dim"] + (f["act_dim"] if cfg.use_actions else 0)
+    want = expected_shapes(cfg, in_dim)
+    st = f["state"]
+    for k, shp in want.items():
+        if k not in st:
+            raise FormatError(path, f"is missing tensor '{k}'", "the file is damaged; re-create "
+                              "it with oprl fit-reward")
+        if tuple(st[k].shape) != shp:
+            raise FormatError(path, f"tensor '{k}' has shape {list(st[k].shape)}, the config "
+                              f"implies {list(shp)}", "the file is damaged; re-create it")
+    extra = sorted(set(st) - set(want))
+    if extra:
+        raise FormatError(path, f"has unexpected tensors {extra}", "re-create it with oprl")
+    if (st["input.std"] <= 0).any():
+        raise FormatError(path, "input.std has non-positive entries", "re-create the file")
+    n = len(cfg.hidden) + 1
+    layers = [(st[f"layers.{i}.weight"], st[f"layers.{i}.bias"]) for i in range(n)]
+    model = RewardModel(cfg, f["obs_dim"], f["act_dim"], layers, st["input.mean"],
+                        st["input.std"], f["discrete_actions"], f["metrics"])
+    model.source = str(path)
+    model.provenance = f.get("provenance", {})
+    return model

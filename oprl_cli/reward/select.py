@@ -1,0 +1,244 @@
+"""Choosing queries: score a pool's candidate pairs with an acquisition function, take the best.
+
+The expensive part is the reward network, so it runs once per needed state, never per pair:
+
+1. the pool's candidate snippets are taken in blocks (random order, ~``block_rows`` rows each);
+2. for a block, the union of its snippets' rows goes through the model once
+   (:meth:`RewardModel.state_rewards`: all posterior samples in one batched pass), and the
+   snippet returns come from prefix sums (:func:`~oprl_cli.reward.acquisition.snippet_returns`);
+3. every candidate pair whose two snippets are now known is scored with array operations.
+
+With ``budget_s`` the search is anytime: after each block it stops when the budget is spent
+and returns the best pairs among those scored so far (always at least one block). Pairs already
+labelled are never candidates. Ties are broken at random (seeded): with 7 members the
+disagreement takes only 4 values, so many pairs tie.
+
+The batch is chosen greedily from the top without near-duplicates: a pair is passed over when
+one of its snippets shares a row with a snippet already chosen in the batch (for pools made by
+``oprl pool``, whose snippets never overlap: when it reuses a chosen snippet). Only when the
+candidates run out does a batch repeat snippets.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from oprl_cli.errors import OprlError
+from oprl_cli.formats.queries import ACQUISITIONS
+from oprl_cli.reward.acquisition import score_pairs, snippet_returns
+
+#: acquisition -> (posterior kind needed, measure)
+ACQ_SPEC: dict[str, tuple[str | None, str | None]] = {
+    "random": (None, None),
+    "ensem-dis": ("ensemble", "dis"),
+    "ensem-info": ("ensemble", "info"),
+    "drop-dis": ("dropout", "dis"),
+    "drop-info": ("dropout", "info"),
+}
+assert set(ACQ_SPEC) == set(ACQUISITIONS)
+BLOCK_ROWS = 1 << 15
+
+
+def parse_acquisition(acq: str) -> tuple[str | None, str | None]:
+    """``(model kind, measure)`` of an acquisition name; OprlError listing the names."""
+    if acq not in ACQ_SPEC:
+        raise OprlError(f"unknown acquisition '{acq}'; use one of {', '.join(ACQUISITIONS)}")
+    return ACQ_SPEC[acq]
+
+
+def check_model_for(acq: str, model, where: str | None = None) -> None:
+    kind, _ = parse_acquisition(acq)
+    if kind is None or model is None:
+        return
+    if model.config.kind != kind:
+        good = [a for a, (k, _) in ACQ_SPEC.items() if k == model.config.kind]
+        w = f"{where}: " if where else ""
+        raise OprlError(f"{w}{acq} needs a {kind} reward model but this one is "
+                        f"{model.config.kind}; use {' or '.join(good)}, or a {kind} model")
+
+
+@dataclass
+class SearchResult:
+    """What :func:`search` found: ``idx`` into ``pool.pairs`` best first, their ``scores``."""
+
+    idx: np.ndarray
+    scores: np.ndarray
+    acquisition: str
+    candidates: int  # pairs not yet labelled
+    scored: int  # pairs scored before the budget ran out
+    seconds: float
+    budget_s: float | None
+    beta: float | None
+    samples: int  # posterior samples
+    states: int = 0  # dataset rows that went through the network
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        return {"candidates": self.candidates, "scored": self.scored,
+                "seconds": round(self.seconds, 4), "budget_s": self.budget_s,
+                "beta": self.beta, "samples": self.samples, "states": self.states}
+
+
+def _exclude_mask(exclude, P: int) -> np.ndarray:
+    if exclude is None:
+        return np.zeros(P, bool)
+    if isinstance(exclude, np.ndarray) and exclude.dtype == bool:
+        if exclude.shape != (P,):
+            raise ValueError(f"exclude mask has shape {exclude.shape}, expected ({P},)")
+        return exclude.copy()
+    m = np.zeros(P, bool)
+    e = np.fromiter((int(i) for i in exclude), np.int64) if not isinstance(exclude, np.ndarray) \
+        else exclude.astype(np.int64).reshape(-1)
+    e = e[(e >= 0) & (e < P)]
+    m[e] = True
+    return m
+
+
+def block_returns(model, ds, starts: np.ndarray, length: int, seed: int) -> tuple[np.ndarray, int]:
+    """``(S, n)`` posterior-sample returns of snippets starting at ``starts``, and the number
+    of rows evaluated: the union of their rows goes through the model once."""
+    rows = np.unique(np.asarray(starts, np.int64)[:, None] + np.arange(length))
+    acts = ds.actions[rows] if model.config.use_actions else None
+    r = model.state_rewards(ds.observations[rows], acts, seed=seed)
+    return snippet_returns(r, rows, starts, length), int(rows.shape[0])
+
+
+def pool_returns(model, ds, pool, snippets: np.ndarray | None = None, seed: int = 0,
+                 block_rows: int = BLOCK_ROWS) -> np.ndarray:
+    """``(S, n)`` posterior-sample returns of the pool's snippets (all when None)."""
+    snippets = np.arange(pool.num_snippets) if snippets is None else np.asarray(snippets)
+    L = pool.snippet_length
+    per = max(1, block_rows // L)
+    out = np.empty((model.num_samples, snippets.shape[0]), np.float32)
+    for s in range(0, snippets.shape[0], per):
+        out[:, s:s + per], _ = block_returns(model, ds, pool.starts[snippets[s:s + per]], L, seed)
+    return out
+
+
+def _intervals_overlap(a0, a1, starts_used, ends_used) -> bool:
+    return bool(np.any((starts_used < a1) & (a0 < ends_used))) if starts_used.size else False
+
+
+def top_distinct(order: np.ndarray, pool, n: int) -> tuple[np.ndarray, bool]:
+    """First ``n`` pairs of ``order`` (indices into ``pool.pairs``, best first) such that no
+    two chosen pairs share a snippet row. Returns ``(chosen, relaxed)``; ``relaxed`` is True
+    when too few such pairs existed and the rest were filled in ``order`` regardless."""
+    chosen: list[int] = []
+    s0 = np.zeros(0, np.int64)
+    s1 = np.zeros(0, np.int64)
+    st, ln = pool.starts, pool.lengths
+    for i in order:
+        if len(chosen) == n:
+            break
+        a, b = pool.pairs[i]
+        if _intervals_overlap(st[a], st[a] + ln[a], s0, s1) or \
+                _intervals_overlap(st[b], st[b] + ln[b], s0, s1):
+            continue
+        chosen.append(int(i))
+        s0 = np.concatenate([s0, st[[a, b]]])
+        s1 = np.concatenate([s1, st[[a, b]] + ln[[a, b]]])
+    relaxed = False
+    if len(chosen) < n:
+        relaxed = True
+        have = set(chosen)
+        for i in order:
+            if len(chosen) == n:
+                break
+            if int(i) not in have:
+                chosen.append(int(i))
+    return np.asarray(chosen, np.int64), relaxed
+
+
+def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
+           budget_s: float | None = None, beta: float | None = None,
+           block_rows: int = BLOCK_ROWS) -> SearchResult:
+    """Score the pool's unlabelled candidate pairs with ``acq`` and pick the best ``n``.
+
+    ``model``: a :class:`~oprl_cli.reward.model.RewardModel` (None only for ``random``);
+    ``exclude``: pair indices (or a boolean mask) never to ask; ``beta``: Bradley-Terry
+    temperature for information gain (default: the model's ``config.beta``).
+    """
+    t0 = time.perf_counter()
+    kind, measure = parse_acquisition(acq)
+    if n < 1:
+        raise OprlError(f"the number of queries must be at least 1, got {n}")
+    if budget_s is not None and budget_s <= 0:
+        raise OprlError(f"--budget-s must be positive, got {budget_s}")
+    if kind is not None and model is None:
+        raise OprlError(f"{acq} needs a reward model (or labels to fit one); use --acq random "
+                        "for a first round without labels")
+    check_model_for(acq, model)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5E1]))
+    P = pool.num_pairs
+    free = ~_exclude_mask(exclude, P)
+    n_free = int(free.sum())
+    notes: list[str] = []
+    if n_free == 0:
+        raise OprlError(f"{pool.source or 'the pool'}: all {P} candidate pairs are labelled "
+                        "already; make a bigger pool (`oprl pool --pairs`)")
+    if n > n_free:
+        notes.append(f"only {n_free} unlabelled candidate pairs left: asking {n_free}, not {n}")
+        n = n_free
+    tie = rng.random(P)  # random tie-breaking (and the whole ranking for `random`)
+    if kind is None:
+        scores = tie.astype(np.float32)
+        scores[~free] = -np.inf
+        order = np.lexsort((-tie, -scores))[:n_free]
+        idx, relaxed = top_distinct(order, pool, n)
+        if relaxed:
+            notes.append("not enough pairs without shared snippets; some snippets repeat")
+        return SearchResult(idx, scores[idx], acq, n_free, n_free, time.perf_counter() - t0,
+                            budget_s, None, 0, 0, notes)
+    beta = float(model.config.beta if beta is None else beta)
+    # blocks of snippets in random order, only snippets some free pair needs
+    need = np.zeros(pool.num_snippets, bool)
+    need[pool.pairs[free].reshape(-1)] = True
+    snip_order = rng.permutation(np.flatnonzero(need))
+    per = max(1, block_rows // pool.snippet_length)
+    S = model.num_samples
+    returns = np.zeros((S, pool.num_snippets), np.float32)
+    known = np.zeros(pool.num_snippets, bool)
+    scores = np.full(P, -np.inf, np.float32)
+    pending = free.copy()
+    states = 0
+    pa, pb = pool.pairs[:, 0], pool.pairs[:, 1]
+    for s in range(0, snip_order.shape[0], per):
+        blk = snip_order[s:s + per]
+        returns[:, blk], nrows = block_returns(model, dataset, pool.starts[blk],
+                                               pool.snippet_length, seed)
+        states += nrows
+        known[blk] = True
+        ready = np.flatnonzero(pending & known[pa] & known[pb])
+        if ready.size:
+            scores[ready] = score_pairs(returns, pool.pairs[ready], measure, beta)
+            pending[ready] = False
+        if budget_s is not None and time.perf_counter() - t0 >= budget_s and \
+                s + per < snip_order.shape[0] and (free & ~pending).any():
+            notes.append(f"budget of {budget_s:g} s spent: scored {int((free & ~pending).sum())}"
+                         f" of {n_free} candidate pairs")
+            break
+    scored = int((free & ~pending).sum())
+    valid = free & ~pending
+    order = np.lexsort((-tie, -scores))
+    order = order[valid[order]]
+    take = min(n, scored)
+    idx, relaxed = top_distinct(order, pool, take)
+    if relaxed:
+        notes.append("not enough high-scoring pairs without shared snippets; some snippets "
+                     "repeat")
+    return SearchResult(idx, scores[idx], acq, n_free, scored, time.perf_counter() - t0,
+                        budget_s, beta, S, states, notes)
+
+
+def select_queries(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
+                   budget_s: float | None = None, beta: float | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into ``pool.pairs`` of the ``n`` best queries (best first) and their scores.
+
+    See :func:`search` (which also reports how the search went).
+    """
+    r = search(model, dataset, pool, acq, n, exclude, seed, budget_s, beta)
+    return r.idx, r.scores

@@ -1,0 +1,24 @@
+"""Offline RL for oprl: one readable module per algorithm, a training driver, evaluation.
+
+* :mod:`oprl_cli.rl.common` -- replay batches from a :class:`~oprl_cli.formats.dataset.Dataset`,
+  MLPs (plain and fused ensembles), the policy network every algorithm exports, TD(lambda).
+* :mod:`oprl_cli.rl.awr`, :mod:`~oprl_cli.rl.iql`, :mod:`~oprl_cli.rl.cql`,
+  :mod:`~oprl_cli.rl.bc` -- the algorithms (config dataclass, networks, pure losses,
+  ``update(batch) -> dict[str, float]``, ``state_dict``).
+* :mod:`oprl_cli.rl.train` -- the driver: seeding, threads, progress, checkpoints and resume,
+  writing the `policy` file.
+* :mod:`oprl_cli.rl.evaluate` -- rollouts in the dataset's evaluation env, normalised scores,
+  mean / standard error / IQM over seeds.
+* :mod:`oprl_cli.rl.degradation` -- the paper's GT / Avg / Zero / Random table, trainings in
+  parallel worker processes.
+"""
+
+from __future__ import annotations
+
+#: algorithm name -> module implementing it
+ALGORITHMS: dict[str, str] = {
+    "awr": "oprl_cli.rl.awr",
+    "iql": "oprl_cli.rl.iql",
+    "cql": "oprl_cli.rl.cql",
+    "bc": "oprl_cli.rl.bc",
+}

@@ -1,0 +1,56 @@
+"""Behaviour cloning: maximum likelihood of the dataset's actions, ignoring rewards.
+
+Continuous actions: a Gaussian policy with a fixed unit std in normalised action units, i.e.
+mean-squared error on the mean; its deterministic action is the behaviour policy's mean
+action for the state. Discrete actions: a categorical policy trained with cross-entropy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torch import nn
+
+from oprl_cli.rl.common import (Actor, ActorConfig, Algorithm, Batch, Normalization, Spaces,
+                                adam)
+
+
+@dataclass
+class BCConfig:
+    """Behaviour-cloning hyperparameters."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    lr: float = 1e-3  # Adam
+    batch_size: int = 256
+    normalize_obs: bool = True
+
+
+def bc_loss(logp):
+    """Negative log-likelihood of the data's actions."""
+    return -logp.mean()
+
+
+class BC(Algorithm):
+    name = "bc"
+    discrete_ok = True
+
+    def __init__(self, config: BCConfig, spaces: Spaces, norm: Normalization):
+        super().__init__(config, spaces, norm)
+        kind = "categorical" if spaces.discrete else "gaussian"
+        self.actor = Actor(ActorConfig(kind, spaces.obs_dim, spaces.act_dim, tuple(config.hidden),
+                                       std=None if spaces.discrete else 1.0), norm)
+        self.opt = adam(self.actor.parameters(), config.lr)
+
+    def modules(self) -> dict[str, nn.Module]:
+        return {"actor": self.actor}
+
+    def optimizers(self):
+        return {"actor": self.opt}
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        loss = bc_loss(self.actor.log_prob(batch.obs, batch.act))
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.counters["updates"] += 1
+        return {"loss": loss.item()}

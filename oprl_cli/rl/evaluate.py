@@ -1,0 +1,452 @@
+"""Evaluation: roll policies out in the dataset's evaluation environment.
+
+* The environment is rebuilt from the ``eval_env_spec`` the policy file recorded from its
+  dataset (through :func:`oprl_cli.envs.rewards.make_env`, which knows oprl's own envs), or a
+  gymnasium id given with ``env_id``. Episodes last ``eval_episode_steps`` from the dataset's
+  metadata (maze2d: 300 / 600 / 800), else the spec's ``max_episode_steps``.
+* Actions are deterministic: the Gaussian mean (clipped to the action bounds) or the most
+  likely choice. The uniform random policy draws from the action space with a seeded generator.
+* The ground-truth return sums the environment's reward, or a TASK_REWARDS function applied to
+  the visited transitions (default: the dataset's ``gt_reward`` where one is recorded, so that
+  the evaluation measures exactly what the GT rewards of the dataset measured).
+* Episode ``i`` of evaluation seed ``s`` resets its environment with a seed derived from
+  ``(s, i)``: results do not depend on how many environments run side by side.
+* Scores: raw return, D4RL-normalised ``100 (R - min) / (max - min)`` where the dataset has
+  reference scores, the paper's ``100 (R - random) / (gt - random)`` when both references are
+  given; success rate for mazes (came within ``success_radius`` = 0.5 of the goal).
+  Aggregates over units (policy x seed): mean, standard error, interquartile mean.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from oprl_cli.errors import OprlError
+from oprl_cli.formats.eval_report import EvalReport, read_eval_report
+
+SUCCESS_RADIUS = 0.5
+
+
+# ---- statistics ------------------------------------------------------------------------------
+
+def iqm(x) -> float:
+    """Interquartile mean: the mean of the middle 50% of the sorted values, each value being a
+    1/n slice of probability mass (so for 3 values (0.25 R1 + R2 + 0.25 R3) / 1.5, the paper's
+    formula; for 4k values the mean of the middle 2k)."""
+    v = np.sort(np.asarray(x, np.float64).ravel())
+    n = v.size
+    if n == 0:
+        return float("nan")
+    edges = np.arange(n + 1) / n
+    w = np.clip(np.minimum(edges[1:], 0.75) - np.maximum(edges[:-1], 0.25), 0.0, None)
+    return float((w * v).sum() / w.sum())
+
+
+def standard_error(x) -> float | None:
+    v = np.asarray(x, np.float64).ravel()
+    if v.size < 2:
+        return None
+    return float(v.std(ddof=1) / math.sqrt(v.size))
+
+
+def stats(units, episodes=None) -> dict:
+    u = np.asarray(units, np.float64)
+    out = {"mean": float(u.mean()) if u.size else None, "se": standard_error(u),
+           "iqm": iqm(u) if u.size else None, "units": [float(x) for x in u]}
+    if episodes is not None:
+        out["episode_se"] = standard_error(episodes)
+    return out
+
+
+def d4rl_score(ret, ref_min, ref_max):
+    return 100.0 * (np.asarray(ret, np.float64) - ref_min) / (ref_max - ref_min)
+
+
+def paper_score(ret, random_return, gt_return):
+    """The paper's normalisation: random policy 0, policy trained on the GT reward 100."""
+    return 100.0 * (np.asarray(ret, np.float64) - random_return) / (gt_return - random_return)
+
+
+def summarize(returns: np.ndarray, success: np.ndarray | None, refs: dict) -> dict:
+    """Summary of a (U, N) return table; see the `eval-report` format."""
+    r = np.asarray(returns, np.float64)
+    unit_means = r.mean(axis=1)
+    out = {"return": stats(unit_means, r)}
+    lo, hi = refs.get("d4rl_min"), refs.get("d4rl_max")
+    if lo is not None and hi is not None and hi != lo:
+        out["d4rl_score"] = stats(d4rl_score(unit_means, lo, hi), d4rl_score(r, lo, hi))
+    rr, gr = refs.get("random_return"), refs.get("gt_return")
+    if rr is not None and gr is not None and gr != rr:
+        out["score"] = stats(paper_score(unit_means, rr, gr), paper_score(r, rr, gr))
+    if success is not None:
+        s = np.asarray(success, np.float64)
+        out["success_rate"] = stats(s.mean(axis=1), s)
+    out["units"] = int(r.shape[0])
+    out["episodes_per_unit"] = int(r.shape[1])
+    return out
+
+
+def reference_value(v: str | float | None, what: str) -> float | None:
+    """A reference return: a number, or an eval-report file (its mean raw return)."""
+    if v is None:
+        return None
+    if isinstance(v, (int, float)):
+        return float(v)
+    try:
+        return float(v)
+    except ValueError:
+        pass
+    if not Path(v).exists():
+        raise OprlError(f"{v}: --{what} is neither a number nor an existing eval-report file")
+    rep = read_eval_report(v)
+    return float(np.asarray(rep.returns, np.float64).mean(axis=1).mean())
+
+
+# ---- environments ----------------------------------------------------------------------------
+
+def _register_envs() -> None:
+    """Register oprl's and gymnasium-robotics' envs (quietly: the latter prints on import)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            from oprl_cli.envs import quiet_import_robotics, register_oprl_envs
+
+            quiet_import_robotics()
+            register_oprl_envs()
+            return
+        except ImportError:
+            pass
+        try:
+            import contextlib
+            import io
+
+            with contextlib.redirect_stderr(io.StringIO()):
+                import gymnasium_robotics  # noqa: F401
+        except ImportError:
+            pass
+
+
+def make_env(spec: dict | None = None, env_id: str | None = None):
+    """An environment from a recorded EnvSpec (dict) or a gymnasium id."""
+    import gymnasium as gym
+
+    _register_envs()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if env_id is not None:
+            try:
+                return gym.make(env_id)
+            except Exception as e:  # noqa: BLE001 - gymnasium raises many kinds
+                raise OprlError(f"--env {env_id}: gymnasium cannot make it "
+                                f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
+                                "; check the id (e.g. PointMaze_UMaze-v3)") from e
+        try:
+            from oprl_cli.envs.rewards import make_env as oprl_make_env
+        except ImportError:
+            oprl_make_env = None
+        try:
+            if oprl_make_env is not None:
+                return oprl_make_env(spec)
+            from gymnasium.envs.registration import EnvSpec
+
+            keep = {k: spec[k] for k in ("id", "entry_point", "kwargs", "max_episode_steps")
+                    if spec.get(k) is not None}
+            return gym.make(EnvSpec(**keep))
+        except OprlError:
+            raise
+        except Exception as e:  # noqa: BLE001
+            raise OprlError(f"cannot build the evaluation env {spec.get('id')!r} recorded in "
+                            f"the dataset ({type(e).__name__}: {e}); pass --env ID") from e
+
+
+def flat_obs(o) -> np.ndarray:
+    """Observations as the datasets store them: a Dict's ``observation`` entry, else flat."""
+    if isinstance(o, dict):
+        if "observation" in o:
+            o = o["observation"]
+        else:
+            o = np.concatenate([np.ravel(o[k]) for k in sorted(o)])
+    return np.asarray(o, np.float32).ravel()
+
+
+def episode_seed(seed: int, i: int) -> int:
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(i)]).generate_state(1)[0])
+
+
+@dataclass
+class ActionSpace:
+    discrete: bool
+    n: int  # choices (discrete) or vector size
+    low: np.ndarray | None = None
+    high: np.ndarray | None = None
+
+
+def action_space_of(env) -> ActionSpace:
+    import gymnasium as gym
+
+    sp = env.action_space
+    if isinstance(sp, gym.spaces.Discrete):
+        return ActionSpace(True, int(sp.n))
+    if isinstance(sp, gym.spaces.Box):
+        return ActionSpace(False, int(np.prod(sp.shape)), sp.low.astype(np.float64).ravel(),
+                           sp.high.astype(np.float64).ravel())
+    raise OprlError(f"the evaluation env's action space {sp} is neither Box nor Discrete")
+
+
+# ---- rollouts --------------------------------------------------------------------------------
+
+def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: ActionSpace,
+            reward_fn=None, meta: dict | None = None, goal=None,
+            success_radius: float = SUCCESS_RADIUS, parallel: int = 16, uniform: bool = False,
+            on_episode=None) -> dict:
+    """Run ``episodes`` episodes; returns per-episode ``returns``, ``lengths``, ``success``.
+
+    ``act_fn(obs (P, d)) -> actions`` for the active environments; with ``uniform`` the actions
+    are drawn uniformly from the action space instead (one seeded generator per episode).
+    ``reward_fn(obs, acts, next_obs, meta) -> (T,)`` replaces the env reward when given.
+    """
+    returns = np.zeros(episodes)
+    lengths = np.zeros(episodes, np.int64)
+    success = np.zeros(episodes, bool) if goal is not None else None
+    goal_a = None if goal is None else np.asarray(goal, np.float64).ravel()[:2]
+    envs = [make() for _ in range(min(parallel, episodes))]
+    try:
+        for start in range(0, episodes, len(envs)):
+            idx = list(range(start, min(start + len(envs), episodes)))
+            obs, rngs, traj = [], [], []
+            for k, i in enumerate(idx):
+                s = episode_seed(seed, i)
+                o, _ = envs[k].reset(seed=s)
+                envs[k].action_space.seed(s)
+                rngs.append(np.random.default_rng(s))
+                obs.append(flat_obs(o))
+                traj.append({"o": [], "a": [], "n": [], "r": []})
+                if goal_a is not None and np.linalg.norm(obs[-1][:2] - goal_a) <= success_radius:
+                    success[i] = True
+            active = list(range(len(idx)))
+            t = 0
+            while active and t < max_steps:
+                if uniform:
+                    acts = [_uniform(aspace, rngs[k]) for k in active]
+                else:
+                    a = act_fn(np.stack([obs[k] for k in active]))
+                    acts = [_clip(aspace, a[j]) for j in range(len(active))]
+                still = []
+                for j, k in enumerate(active):
+                    i = idx[k]
+                    o2, r, term, trunc, _ = envs[k].step(acts[j])
+                    o2 = flat_obs(o2)
+                    tr = traj[k]
+                    if reward_fn is not None:
+                        tr["o"].append(obs[k])
+                        tr["a"].append(acts[j])
+                        tr["n"].append(o2)
+                    else:
+                        returns[i] += float(r)
+                    lengths[i] += 1
+                    if goal_a is not None and np.linalg.norm(o2[:2] - goal_a) <= success_radius:
+                        success[i] = True
+                    obs[k] = o2
+                    if not (term or trunc):
+                        still.append(k)
+                active = still
+                t += 1
+            if reward_fn is not None:
+                for k, i in enumerate(idx):
+                    tr = traj[k]
+                    if tr["o"]:
+                        rew = reward_fn(np.stack(tr["o"]), np.asarray(tr["a"]), np.stack(tr["n"]),
+                                        meta or {})
+                        returns[i] = float(np.asarray(rew, np.float64).sum())
+            if on_episode is not None:
+                on_episode(len(idx))
+    finally:
+        for e in envs:
+            e.close()
+    return {"returns": returns, "lengths": lengths, "success": success}
+
+
+def _clip(aspace: ActionSpace, a):
+    if aspace.discrete:
+        return int(a)
+    a = np.asarray(a, np.float64).reshape(-1)
+    return np.clip(a, aspace.low, aspace.high).astype(np.float32)
+
+
+def _uniform(aspace: ActionSpace, rng: np.random.Generator):
+    if aspace.discrete:
+        return int(rng.integers(aspace.n))
+    low = np.where(np.isfinite(aspace.low), aspace.low, -1.0)
+    high = np.where(np.isfinite(aspace.high), aspace.high, 1.0)
+    return rng.uniform(low, high).astype(np.float32)
+
+
+# ---- the whole evaluation --------------------------------------------------------------------
+
+@dataclass
+class Evaluated:
+    """Something to roll out: a loaded policy, or the uniform random policy."""
+
+    label: str
+    act_fn: object | None  # None: uniform random
+    obs_dim: int | None
+    act_dim: int | None
+    discrete: bool | None
+    env_spec: dict | None
+    meta: dict
+    info: dict  # goes to the report's `policies` entry
+
+
+def load_policy(path: str | Path) -> Evaluated:
+    from oprl_cli.formats.common import sha256_file
+    from oprl_cli.formats.policy import read_policy
+    from oprl_cli.formats.weights import to_torch_state
+    from oprl_cli.rl.common import Actor
+
+    pf = read_policy(path)
+    actor = Actor.from_config(pf.policy)
+    try:
+        actor.load_state_dict(to_torch_state(pf.actor_state))
+    except RuntimeError as e:
+        raise OprlError(f"{path}: the actor weights do not fit its recorded architecture "
+                        f"({str(e).splitlines()[0]}); re-create the file") from e
+    actor.eval()
+    spaces = pf.spaces or {}
+    return Evaluated(label=Path(path).name, act_fn=actor.act, obs_dim=int(pf.policy["obs_dim"]),
+                     act_dim=int(pf.policy["act_dim"]),
+                     discrete=bool(spaces.get("discrete", pf.policy["kind"] == "categorical")),
+                     env_spec=pf.eval_env_spec, meta=pf.dataset_meta,
+                     info={"path": str(path), "sha256": sha256_file(path), "algo": pf.algo,
+                           "dataset": pf.dataset, "dataset_sha256": pf.dataset_sha256,
+                           "reward": (pf.dataset_meta or {}).get("reward"),
+                           "training": pf.training})
+
+
+def uniform_policy(env_spec: dict | None, meta: dict, label: str = "uniform-random") -> Evaluated:
+    return Evaluated(label=label, act_fn=None, obs_dim=None, act_dim=None, discrete=None,
+                     env_spec=env_spec, meta=meta, info={"path": None, "algo": "uniform-random"})
+
+
+def resolve_reward(task: str | None, meta: dict):
+    """(label, reward_fn or None) for --task, defaulting to the dataset's gt_reward."""
+    if task in ("env", "environment"):
+        return "env", None
+    name = task
+    if name is None:
+        name = (meta or {}).get("gt_reward")
+        if not name:
+            return "env", None
+    try:
+        from oprl_cli.envs.rewards import get_task_reward
+    except ImportError as e:
+        if task is None:
+            return "env", None
+        raise OprlError(f"--task {task}: task rewards are not available in this installation "
+                        "(oprl_cli.envs.rewards is missing)") from e
+    tr = get_task_reward(name)
+    return f"task:{name}", tr.fn
+
+
+def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id: str | None = None,
+             task: str | None = None, max_steps: int | None = None,
+             random_return=None, gt_return=None, success_radius: float = SUCCESS_RADIUS,
+             progress=None) -> EvalReport:
+    """Evaluate each target under each seed; returns the report (summary filled in)."""
+    if episodes <= 0:
+        raise OprlError(f"--episodes must be positive, got {episodes}")
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise OprlError("no evaluation seeds given")
+    first = targets[0]
+    spec = first.env_spec
+    meta = dict(first.meta or {})
+    if env_id is None and not spec:
+        where = first.info.get("path") or first.info.get("dataset") or "the policy"
+        raise OprlError(f"{where}: its dataset records no evaluation environment "
+                        "(eval_env_spec); pass --env ID (a gymnasium id)")
+    if env_id is None:
+        for t in targets[1:]:
+            if t.env_spec and t.env_spec.get("id") != spec.get("id"):
+                raise OprlError(f"{t.info.get('path')}: was trained for env "
+                                f"{t.env_spec.get('id')}, the others for {spec.get('id')}; "
+                                "evaluate them separately or pass --env")
+
+    def make():
+        return make_env(None if env_id else spec, env_id)
+
+    probe = make()
+    try:
+        aspace = action_space_of(probe)
+        o, _ = probe.reset(seed=0)
+        obs_dim = flat_obs(o).size
+        env_desc = _spec_json(probe, spec, env_id)
+        env_max = getattr(getattr(probe, "spec", None), "max_episode_steps", None)
+    finally:
+        probe.close()
+    for t in targets:
+        if t.act_fn is None:
+            continue
+        name = t.info.get("path")
+        if t.obs_dim != obs_dim:
+            raise OprlError(f"{name}: policy takes {t.obs_dim}-dimensional observations, the "
+                            f"env {env_desc.get('id')} gives {obs_dim}; evaluate it in the env "
+                            "of its dataset")
+        if bool(t.discrete) != aspace.discrete or t.act_dim != aspace.n:
+            want = f"{aspace.n} discrete actions" if aspace.discrete else f"{aspace.n}-dimensional actions"
+            have = f"{t.act_dim} discrete actions" if t.discrete else f"{t.act_dim}-dimensional actions"
+            raise OprlError(f"{name}: policy has {have}, the env {env_desc.get('id')} takes "
+                            f"{want}; evaluate it in the env of its dataset")
+    steps = max_steps or (meta.get("eval_episode_steps") if env_id is None else None) \
+        or (spec or {}).get("max_episode_steps") or env_max or 1000
+    steps = int(steps)
+    reward_label, reward_fn = resolve_reward(task, meta)
+    goal = meta.get("goal") if env_id is None else None
+    refs = {"d4rl_min": meta.get("ref_min_score"), "d4rl_max": meta.get("ref_max_score"),
+            "random_return": reference_value(random_return, "random-return"),
+            "gt_return": reference_value(gt_return, "gt-return"),
+            "success_radius": success_radius if goal is not None else None}
+    if env_id is not None:
+        refs["d4rl_min"] = refs["d4rl_max"] = None  # the dataset's references may not apply
+    rows_r, rows_l, rows_s, up, us = [], [], [], [], []
+    for pi, t in enumerate(targets):
+        for s in seeds:
+            out = rollout(t.act_fn, make, episodes, s, steps, aspace, reward_fn, meta, goal,
+                          success_radius, uniform=t.act_fn is None, on_episode=progress)
+            rows_r.append(out["returns"])
+            rows_l.append(out["lengths"])
+            if out["success"] is not None:
+                rows_s.append(out["success"])
+            up.append(pi)
+            us.append(s)
+    rep = EvalReport(returns=np.stack(rows_r), lengths=np.stack(rows_l),
+                     unit_policy=np.asarray(up, np.int64), unit_seed=np.asarray(us, np.int64),
+                     policies=[t.info for t in targets], env=env_desc, reward=reward_label,
+                     episode_steps=steps, references=refs,
+                     success=np.stack(rows_s) if rows_s else None)
+    rep.summary = summarize(rep.returns, rep.success, refs)
+    return rep
+
+
+def _spec_json(env, spec: dict | None, env_id: str | None) -> dict:
+    if spec and not env_id:
+        return dict(spec)
+    s = getattr(env, "spec", None)
+    if s is None:
+        return {"id": env_id}
+    return {"id": s.id, "entry_point": s.entry_point if isinstance(s.entry_point, str) else None,
+            "kwargs": _safe_json(s.kwargs), "max_episode_steps": s.max_episode_steps}
+
+
+def _safe_json(o):
+    import json
+
+    try:
+        json.dumps(o)
+        return o
+    except TypeError:
+        return {k: str(v) for k, v in (o or {}).items()}

@@ -1,0 +1,234 @@
+"""The training driver: dataset -> algorithm -> policy file, with checkpoints and resume.
+
+:func:`train` seeds torch, sets the thread count, builds the algorithm from its config, loads
+the whole dataset into tensors and runs ``total`` training units (AWR: iterations; others:
+gradient steps). Every ``checkpoint_every`` units (and at least every 5 minutes) it writes a
+checkpoint beside the output (:func:`checkpoint_path_for`); a later call with the same dataset,
+algorithm, config and seed resumes from it and gives the same result as an uninterrupted run.
+:func:`save_policy` writes the `policy` file.
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from oprl_cli.errors import OprlError
+from oprl_cli.formats.common import Provenance
+from oprl_cli.formats.policy import PolicyFile, read_policy, write_policy
+from oprl_cli.rl import ALGORITHMS
+from oprl_cli.rl.common import (Algorithm, Normalization, ReplayBuffer, Spaces, config_from_dict,
+                                config_to_dict, flatten_state, set_threads, unflatten_state)
+
+#: default training length: AWR iterations (the paper's maze2d setting) or gradient steps
+DEFAULT_UNITS = {"awr": 400, "iql": 100_000, "cql": 100_000, "bc": 20_000}
+#: default checkpoint interval in units
+DEFAULT_CHECKPOINT_EVERY = {"awr": 10, "iql": 5_000, "cql": 2_000, "bc": 5_000}
+CHECKPOINT_MAX_AGE_S = 300.0
+
+_CLASSES = {"awr": ("AWR", "AWRConfig"), "iql": ("IQL", "IQLConfig"), "cql": ("CQL", "CQLConfig"),
+            "bc": ("BC", "BCConfig")}
+
+
+def algorithm_classes(name: str):
+    """(algorithm class, config class) for an algorithm name."""
+    if name not in ALGORITHMS:
+        raise OprlError(f"unknown algorithm '{name}'; choose one of {', '.join(ALGORITHMS)}")
+    mod = importlib.import_module(ALGORITHMS[name])
+    a, c = _CLASSES[name]
+    return getattr(mod, a), getattr(mod, c)
+
+
+def make_config(name: str, overrides: dict | None = None):
+    _, cfg_cls = algorithm_classes(name)
+    return config_from_dict(cfg_cls, overrides)
+
+
+def build(name: str, ds, config) -> tuple[Algorithm, Spaces, Normalization]:
+    algo_cls, _ = algorithm_classes(name)
+    spaces = Spaces.from_dataset(ds)
+    if spaces.discrete and not algo_cls.discrete_ok:
+        ok = ", ".join(k for k in ALGORITHMS if algorithm_classes(k)[0].discrete_ok)
+        raise OprlError(f"{ds.source or 'dataset'}: has discrete actions, which {name} does not "
+                        f"support; use one of {ok}")
+    norm = Normalization.from_dataset(ds, spaces, getattr(config, "normalize_obs", True))
+    return algo_cls(config, spaces, norm), spaces, norm
+
+
+def checkpoint_path_for(output: str | Path) -> Path:
+    """``policy.h5`` -> ``policy.ckpt.h5`` (beside it)."""
+    out = Path(output)
+    name = out.name
+    for suf in (".h5", ".hdf5"):
+        if name.endswith(suf):
+            name = name[: -len(suf)]
+            break
+    return out.with_name(f"{name}.ckpt.h5")
+
+
+@dataclass
+class TrainResult:
+    algo: Algorithm
+    name: str
+    config: object
+    spaces: Spaces
+    seed: int
+    units: int  # units done
+    total: int
+    wall_s: float
+    threads: int
+    metrics: dict = field(default_factory=dict)  # mean of the last reporting window
+    resumed_from: int | None = None
+    dataset: str = ""
+    dataset_sha256: str = ""
+    dataset_meta: dict = field(default_factory=dict)
+
+    @property
+    def unit(self) -> str:
+        return self.algo.unit
+
+
+ProgressFn = Callable[[int, int, dict], None]
+
+
+def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0,
+          threads: int | None = None, checkpoint: str | Path | None = None,
+          checkpoint_every: int | None = None, resume: bool = True,
+          dataset_ref: str = "", dataset_sha256: str = "",
+          progress: ProgressFn | None = None, report_every_s: float = 0.25,
+          on_unit: Callable[[int, dict], None] | None = None) -> TrainResult:
+    """Train algorithm ``name`` on dataset ``ds``; see the module docstring.
+
+    ``config``: a config dataclass or dict of overrides. ``progress(units_done, total, metrics)``
+    is called about every ``report_every_s`` seconds. ``on_unit(units_done, metrics)`` after
+    every unit (tests use it to interrupt a run).
+    """
+    if config is None or isinstance(config, dict):
+        config = make_config(name, config)
+    total = DEFAULT_UNITS[name] if total is None else int(total)
+    if total <= 0:
+        raise OprlError(f"the number of training {'iterations' if name == 'awr' else 'steps'} "
+                        f"must be positive, got {total}")
+    every = DEFAULT_CHECKPOINT_EVERY[name] if checkpoint_every is None else int(checkpoint_every)
+    n_threads = set_threads(threads)
+    torch.manual_seed(seed)
+    np.random.seed(seed % (2 ** 32))
+    algo, spaces, norm = build(name, ds, config)
+    buffer = ReplayBuffer(ds, norm, spaces)
+    done = 0
+    resumed = None
+    wall_before = 0.0
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    if ckpt is not None and ckpt.exists() and resume:
+        done, wall_before = _resume(ckpt, algo, name, config, seed, dataset_sha256)
+        resumed = done
+    res = TrainResult(algo, name, config, spaces, seed, done, total, wall_before, n_threads,
+                      resumed_from=resumed, dataset=dataset_ref, dataset_sha256=dataset_sha256,
+                      dataset_meta=dict(ds.meta))
+    algo.prepare(buffer)
+    t0 = time.perf_counter()
+    last_report = 0.0
+    last_ckpt = t0
+    acc: dict[str, float] = {}
+    n_acc = 0
+    if progress is not None:
+        progress(done, total, {})
+    while done < total:
+        m = algo.train_unit(buffer)
+        done += 1
+        for k, v in m.items():
+            acc[k] = acc.get(k, 0.0) + v
+        n_acc += 1
+        if on_unit is not None:
+            on_unit(done, m)
+        now = time.perf_counter()
+        if ckpt is not None and (done % every == 0 or now - last_ckpt > CHECKPOINT_MAX_AGE_S) \
+                and done < total:
+            res.units = done
+            res.wall_s = wall_before + now - t0
+            write_checkpoint(res, ckpt)
+            last_ckpt = time.perf_counter()
+        if progress is not None and (now - last_report >= report_every_s or done == total):
+            res.metrics = {k: v / n_acc for k, v in acc.items()}
+            acc, n_acc = {}, 0
+            progress(done, total, res.metrics)
+            last_report = now
+    if n_acc:
+        res.metrics = {k: v / n_acc for k, v in acc.items()}
+    res.units = done
+    res.wall_s = wall_before + time.perf_counter() - t0
+    if any(not np.isfinite(v) for v in res.metrics.values()):
+        raise OprlError(f"{name} diverged (non-finite {', '.join(k for k, v in res.metrics.items() if not np.isfinite(v))}); "
+                        "lower the learning rates or normalise the rewards (`oprl relabel --normalize standard`)")
+    return res
+
+
+# ---- policy files and checkpoints ------------------------------------------------------------
+
+def _policy_file(res: TrainResult, with_state: bool) -> PolicyFile:
+    actor_state = {k: v.detach().cpu().numpy() for k, v in res.algo.actor.state_dict().items()}
+    meta = res.dataset_meta
+    training = {"units": res.units, "total": res.total, "unit": res.unit, "seed": res.seed,
+                "threads": res.threads, "wall_s": round(res.wall_s, 3),
+                "metrics": res.metrics, "resumed_from": res.resumed_from}
+    pf = PolicyFile(algo=res.name, policy=res.algo.actor.config_json(),
+                    config=config_to_dict(res.config), spaces=res.spaces.to_json(),
+                    dataset=res.dataset, dataset_sha256=res.dataset_sha256,
+                    eval_env_spec=meta.get("eval_env_spec"), dataset_meta=meta,
+                    training=training, actor_state=actor_state)
+    if with_state:
+        arrays, tmeta = flatten_state(res.algo.state_dict())
+        arrays["rng/torch"] = torch.get_rng_state().numpy()
+        pf.train_state = arrays
+        pf.train_meta = tmeta
+        pf.checkpoint = {"units": res.units, "total": res.total}
+    return pf
+
+
+def save_policy(res: TrainResult, path: str | Path, prov: Provenance) -> Path:
+    return write_policy(_policy_file(res, False), path, prov)
+
+
+def write_checkpoint(res: TrainResult, path: str | Path) -> Path:
+    prov = Provenance.make(seed=res.seed)
+    if res.dataset_sha256:
+        prov.inputs = {res.dataset: res.dataset_sha256}
+    return write_policy(_policy_file(res, True), path, prov)
+
+
+def _resume(ckpt: Path, algo: Algorithm, name: str, config, seed: int,
+            dataset_sha256: str) -> tuple[int, float]:
+    pf = read_policy(ckpt, with_train_state=True)
+    if pf.train_state is None or pf.checkpoint is None:
+        raise OprlError(f"{ckpt}: is a policy file, not a checkpoint; move it away or pass "
+                        "--restart")
+    why = []
+    if pf.algo != name:
+        why.append(f"algorithm {pf.algo}")
+    if dataset_sha256 and pf.dataset_sha256 and pf.dataset_sha256 != dataset_sha256:
+        why.append("another dataset")
+    if int(pf.training.get("seed", seed)) != seed:
+        why.append(f"seed {pf.training.get('seed')}")
+    cur = config_to_dict(config)
+    diff = sorted(k for k in set(cur) | set(pf.config) if cur.get(k) != pf.config.get(k))
+    if diff:
+        why.append("config " + ", ".join(diff))
+    if why:
+        raise OprlError(f"{ckpt}: checkpoint of a different run ({'; '.join(why)}); delete it or "
+                        "pass --restart to start over")
+    arrays = dict(pf.train_state)
+    rng = arrays.pop("rng/torch", None)
+    try:
+        algo.load_state_dict(unflatten_state(arrays, pf.train_meta or {}))
+    except (KeyError, RuntimeError, ValueError) as e:
+        raise OprlError(f"{ckpt}: checkpoint does not fit this algorithm ({e}); delete it or "
+                        "pass --restart") from e
+    if rng is not None:
+        torch.set_rng_state(torch.from_numpy(np.ascontiguousarray(rng)))
+    return int(pf.checkpoint["units"]), float(pf.training.get("wall_s", 0.0))

@@ -1,0 +1,176 @@
+"""Pool sampling invariants, the `pool` file kind, and `oprl pool`."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from oprl_cli.errors import FormatError, OprlError
+from oprl_cli.formats.common import Provenance
+from oprl_cli.formats.dataset import dataset_sha256
+from oprl_cli.formats.pool import Pool, read_pool, write_pool
+from oprl_cli.reward.pool import (PoolSpec, chunk_starts, labelled_pairs, pair_keys,
+                                  pool_for_dataset, sample_pairs)
+from reward_helpers import synthetic_dataset, write_synthetic
+
+
+@pytest.fixture(scope="module")
+def ds():
+    return synthetic_dataset(n_episodes=60, mean_len=300, seed=1)
+
+
+def _pool(ds, **kw):
+    spec = PoolSpec(**{"snippets": 100, "pairs": 1500, "heldout": 300, "seed": 0, **kw})
+    return pool_for_dataset(ds, spec, "mem.h5", "f" * 64), spec
+
+
+def test_snippets_stay_inside_episodes_and_never_overlap(ds):
+    pool, _ = _pool(ds, length=37)
+    ends = ds.episode_ends
+    ep = np.searchsorted(ends, pool.starts, side="right")
+    np.testing.assert_array_equal(ep, pool.episodes)
+    assert (pool.starts >= ds.episode_starts[ep]).all()
+    assert (pool.starts + pool.lengths <= ends[ep]).all()  # never crosses an episode end
+    assert (pool.lengths == 37).all()
+    assert (np.diff(pool.starts) >= 37).all()  # sorted, non-overlapping
+    # short episodes (10, 30, 49 steps) hold no 50-step snippet
+    pool50, _ = _pool(ds)
+    assert not np.isin(pool50.episodes, [0, 1, 2]).any()
+
+
+def test_heldout_pairs_use_their_own_snippets(ds):
+    pool, _ = _pool(ds)
+    held = pool.heldout_snippet
+    assert held.sum() == 50 and (~held).sum() == 100
+    assert not held[pool.pairs].any() and held[pool.heldout].all()
+    assert pool.num_pairs == 1500 and len(pool.heldout) == 300
+    k = pair_keys(pool.starts[pool.pairs[:, 0]], pool.starts[pool.pairs[:, 1]])
+    assert np.unique(k).shape[0] == pool.num_pairs  # no pair twice, in either order
+    assert (pool.pairs[:, 0] != pool.pairs[:, 1]).all()
+    # orientation is random: A is the earlier snippet about half the time
+    frac = (pool.pairs[:, 0] < pool.pairs[:, 1]).mean()
+    assert 0.4 < frac < 0.6
+
+
+def test_same_seed_same_pool_other_seed_other_pool(ds):
+    a, _ = _pool(ds, seed=4)
+    b, _ = _pool(ds, seed=4)
+    c, _ = _pool(ds, seed=5)
+    np.testing.assert_array_equal(a.starts, b.starts)
+    np.testing.assert_array_equal(a.pairs, b.pairs)
+    assert not np.array_equal(a.starts, c.starts)
+
+
+def test_small_dataset_shrinks_with_a_note_and_tiny_one_fails(ds):
+    pool, spec = _pool(ds, snippets=5000, pairs=10**6)
+    assert spec.notes and pool.num_snippets <= 60 * 330 // 50
+    assert pool.num_pairs == (~pool.heldout_snippet).sum() * ((~pool.heldout_snippet).sum() - 1) // 2
+    with pytest.raises(OprlError, match="smaller --length"):
+        _pool(ds, length=10_000)
+
+
+def test_sample_pairs_dense_and_sparse_are_distinct():
+    rng = np.random.default_rng(0)
+    idx = np.arange(10, 30)
+    for n in (5, 150, 190):  # sparse path, dense path, all pairs
+        p = sample_pairs(idx, n, rng)
+        assert p.shape == (n, 2) and np.isin(p, idx).all()
+        assert np.unique(np.sort(p, 1), axis=0).shape[0] == n
+    with pytest.raises(OprlError):
+        sample_pairs(idx, 191, rng)
+
+
+def test_chunk_offsets_vary_with_the_seed():
+    s = np.array([0, 120]), np.array([120, 260])
+    a, _ = chunk_starts(*s, 50, np.random.default_rng(0))
+    assert ((a[:2] - 0) % 50 == a[0] % 50).all() and a[0] <= 20
+    offs = {int(chunk_starts(*s, 50, np.random.default_rng(k))[0][0]) for k in range(20)}
+    assert len(offs) > 3
+
+
+def test_labelled_pairs_match_rows_in_either_order(ds):
+    pool, _ = _pool(ds)
+    from oprl_cli.formats.labels import Labels
+
+    sa, sb, ln = pool.pair_rows([3, 9])
+    lab = Labels("mem.h5", "f" * 64, None, [sb[0], sa[1]], [sa[0], sb[1]], ln, [-1, -1],
+                 [0, 1], ["t", "t"], [0.0, 0.0])
+    m = labelled_pairs(pool, lab)
+    assert m.sum() == 2 and m[3] and m[9]
+
+
+# ---- file kind ---------------------------------------------------------------------------------
+
+def test_pool_file_round_trip(tmp_path, ds):
+    pool, _ = _pool(ds)
+    p = write_pool(pool, tmp_path / "p.h5", Provenance.make([], seed=0))
+    back = read_pool(p)
+    for k in ("starts", "episodes", "lengths", "pairs", "heldout", "heldout_snippet"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(pool, k))
+    assert back.dataset == "mem.h5" and back.dataset_sha256 == "f" * 64
+    assert back.snippet_length == 50 and back.seed == 0 and back.spec == pool.spec
+    assert back.sha256 and back.dataset_steps == len(ds)
+
+
+def test_pool_file_rejections(tmp_path, ds):
+    pool, _ = _pool(ds)
+    p = write_pool(pool, tmp_path / "p.h5", Provenance.make([], seed=0))
+    # wrong kind
+    d = write_synthetic(tmp_path / "d.h5")
+    with pytest.raises(FormatError, match="not a 'pool' file"):
+        read_pool(d)
+    # missing field
+    bad = tmp_path / "missing.h5"
+    bad.write_bytes(p.read_bytes())
+    with h5py.File(bad, "a") as h5:
+        del h5["heldout"]
+    with pytest.raises(FormatError, match="missing dataset 'heldout'"):
+        read_pool(bad)
+    # index out of range
+    bad2 = tmp_path / "range.h5"
+    bad2.write_bytes(p.read_bytes())
+    with h5py.File(bad2, "a") as h5:
+        h5["pairs"][0, 0] = 10**6
+    with pytest.raises(FormatError, match="outside"):
+        read_pool(bad2)
+    # a pool pairing a snippet with itself cannot be written
+    pool2 = Pool(**{**{k: getattr(pool, k) for k in ("dataset", "dataset_sha256",
+                                                     "snippet_length", "starts", "episodes",
+                                                     "lengths", "heldout")},
+                    "pairs": np.array([[1, 1]])})
+    with pytest.raises(FormatError, match="itself"):
+        write_pool(pool2, tmp_path / "x.h5", Provenance.make([]))
+    assert not (tmp_path / "x.h5").exists()
+
+
+# ---- command -----------------------------------------------------------------------------------
+
+def test_pool_command(cli, tmp_path):
+    d = write_synthetic(tmp_path / "data.h5", n_episodes=40, mean_len=250)
+    r = cli("pool", d, "--snippets", "80", "--pairs", "900", "--heldout", "100", "--seed", "3")
+    assert r.code == 0, r.err
+    out = tmp_path / "data.pool.h5"
+    assert r.out.strip() == str(out)
+    pool = read_pool(out)
+    assert pool.dataset == str(d) and pool.dataset_sha256 == dataset_sha256(d)
+    assert pool.num_pairs == 900 and pool.seed == 3
+    # never overwrites: the second run gets a new name; -o existing needs --force
+    r2 = cli("pool", d, "--snippets", "80", "--pairs", "900", "--seed", "3")
+    assert r2.code == 0 and r2.out.strip().endswith("data.pool-2.h5")
+    r3 = cli("pool", d, "-o", out)
+    assert r3.code == 2 and len(r3.err.strip().splitlines()) == 1 and "--force" in r3.err
+    # stdin input, --json
+    r4 = cli("pool", "--json", "-o", tmp_path / "j.h5", "--snippets", "20", "--pairs", "50",
+             input=f"{d}\n")
+    assert r4.code == 0 and '"pairs": 50' in r4.out
+
+
+def test_pool_command_bad_input(cli, tmp_path):
+    d = write_synthetic(tmp_path / "data.h5", n_episodes=10, mean_len=100)
+    for args, what in (((tmp_path / "nope.h5",), "no such file"),
+                       ((d, "--length", "0"), "--length"),
+                       ((d, "--length", "5000"), "smaller --length")):
+        r = cli("pool", *args)
+        assert r.code == 2, (args, r.err)
+        assert len(r.err.strip().splitlines()) == 1 and what in r.err

@@ -1,0 +1,135 @@
+"""Training driver and `oprl train-policy`: checkpoints, resume, policy files, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from oprl_cli.formats.common import Provenance
+from oprl_cli.formats.dataset import dataset_sha256, write_dataset
+from oprl_cli.formats.policy import read_policy
+from oprl_cli.rl.train import checkpoint_path_for, make_config, train
+from rl_fixtures import bandit, chain, pendulum
+
+TINY = {
+    "awr": ({"actor_hidden": [8], "critic_hidden": [8], "actor_steps": 5, "critic_steps": 3}, 6),
+    "iql": ({"hidden": [8]}, 12),
+    "cql": ({"hidden": [8], "n_actions": 2, "batch_size": 32}, 12),
+    "bc": ({"hidden": [8]}, 12),
+}
+
+
+class Interrupt(Exception):
+    pass
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_interrupted_run_resumes_to_the_same_policy(tmp_path, algo):
+    ds = bandit(T=400)
+    cfg, total = TINY[algo]
+    full = train(ds, algo, config=cfg, total=total, seed=7, threads=1)
+    ck = tmp_path / "p.ckpt.h5"
+
+    def boom(done, m):
+        if done == total // 2 + 1:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        train(ds, algo, config=cfg, total=total, seed=7, threads=1, checkpoint=ck,
+              checkpoint_every=total // 2, on_unit=boom)
+    assert ck.exists() and read_policy(ck, with_train_state=True).checkpoint["units"] == total // 2
+    res = train(ds, algo, config=cfg, total=total, seed=7, threads=1, checkpoint=ck,
+                checkpoint_every=total // 2)
+    assert res.resumed_from == total // 2 and res.units == total
+    a, b = full.algo.state_dict()["modules"], res.algo.state_dict()["modules"]
+    for name in a:
+        for k in a[name]:
+            np.testing.assert_array_equal(a[name][k].numpy(), b[name][k].numpy(), err_msg=f"{name}.{k}")
+
+
+def test_same_seed_same_policy_other_seed_differs():
+    ds = bandit(T=300)
+    runs = [train(ds, "bc", config={"hidden": [8]}, total=10, seed=s, threads=1).algo.actor
+            for s in (1, 1, 2)]
+    w = [r.net[0].weight.detach().numpy() for r in runs]
+    np.testing.assert_array_equal(w[0], w[1])
+    assert not np.array_equal(w[0], w[2])
+
+
+def test_checkpoint_of_another_run_is_refused(tmp_path):
+    from oprl_cli.errors import OprlError
+
+    ds = bandit(T=200)
+    ck = tmp_path / "x.ckpt.h5"
+    with pytest.raises(Interrupt):
+        train(ds, "bc", config={"hidden": [8]}, total=10, seed=0, threads=1, checkpoint=ck,
+              checkpoint_every=2, on_unit=lambda d, m: (_ for _ in ()).throw(Interrupt) if d == 3 else None)
+    with pytest.raises(OprlError, match="different run.*config lr"):
+        train(ds, "bc", config={"hidden": [8], "lr": 0.1}, total=10, seed=0, threads=1,
+              checkpoint=ck)
+
+
+@pytest.fixture(scope="module")
+def pend_h5(tmp_path_factory):
+    p = tmp_path_factory.mktemp("pend") / "pend.h5"
+    write_dataset(pendulum(episodes=4, steps=20), p, Provenance.make(seed=0))
+    return p
+
+
+def test_cli_train_policy_writes_a_policy_and_resumes(cli, tmp_path, pend_h5):
+    out = tmp_path / "p.h5"
+    sets = ["--set", "actor_steps=5", "--set", "critic_steps=3", "--hidden", "16"]
+    # a checkpoint as an interrupted CLI run leaves it (same config, dataset, seed)
+    cfg = make_config("awr", {"actor_steps": 5, "critic_steps": 3, "actor_hidden": [16],
+                              "critic_hidden": [16]})
+    from oprl_cli.formats.dataset import read_dataset
+
+    ds = read_dataset(str(pend_h5))
+    ck = checkpoint_path_for(out)
+    with pytest.raises(Interrupt):
+        train(ds, "awr", config=cfg, total=4, seed=1, threads=1, checkpoint=ck,
+              checkpoint_every=2, dataset_ref=str(pend_h5), dataset_sha256=dataset_sha256(pend_h5),
+              on_unit=lambda d, m: (_ for _ in ()).throw(Interrupt) if d == 3 else None)
+    r = cli("train-policy", str(pend_h5), "--algo", "awr", "--iterations", "4", *sets,
+            "--seed", "1", "--threads", "1", "-o", str(out), "--json")
+    assert r.code == 0, r.err
+    info = json.loads(r.out)
+    assert info["output"] == str(out) and info["resumed_from"] == 2 and info["units"] == 4
+    assert not ck.exists()  # removed after a finished run
+    pf = read_policy(out)
+    assert pf.algo == "awr" and pf.dataset_sha256 == dataset_sha256(pend_h5)
+    assert pf.config["actor_steps"] == 5 and pf.policy["hidden"] == [16]
+    # the same command from scratch gives the same weights
+    out2 = tmp_path / "q.h5"
+    r2 = cli("train-policy", str(pend_h5), "--algo", "awr", "--iterations", "4", *sets,
+             "--seed", "1", "--threads", "1", "-o", str(out2))
+    assert r2.code == 0 and r2.out.strip() == str(out2)
+    pf2 = read_policy(out2)
+    for k in pf.actor_state:
+        np.testing.assert_array_equal(pf.actor_state[k], pf2.actor_state[k])
+    # an existing output is not overwritten
+    r3 = cli("train-policy", str(pend_h5), "--algo", "bc", "--steps", "2", "-o", str(out))
+    assert r3.code == 2 and "already exists" in r3.err
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--algo", "cql"], "discrete actions"),
+    (["--algo", "awr", "--steps", "5"], "--steps is for"),
+    (["--algo", "bc", "--iterations", "5"], "--iterations is for awr"),
+    (["--algo", "sac"], "unknown --algo"),
+    (["--algo", "bc", "--set", "nonsense=1"], "unknown BCConfig option"),
+    (["--algo", "bc", "--steps", "0"], "must be positive"),
+])
+def test_cli_bad_input_one_line_exit_2(cli, tmp_path, args, msg):
+    p = tmp_path / "chain.h5"
+    write_dataset(chain(episodes=5), p, Provenance.make())
+    r = cli("train-policy", str(p), *args, "-o", str(tmp_path / "x.h5"))
+    assert r.code == 2, r.err
+    assert msg in r.err and len(r.err.strip().splitlines()) == 1, r.err
+
+
+def test_cli_missing_dataset_exit_2(cli, tmp_path):
+    r = cli("train-policy", str(tmp_path / "nope.h5"), "-o", str(tmp_path / "x.h5"))
+    assert r.code == 2 and "no such file" in r.err and len(r.err.strip().splitlines()) == 1
