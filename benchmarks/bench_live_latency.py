@@ -126,8 +126,8 @@ def run(args, work: Path, tag: str, speculate: bool):
     print(f"  p50 {np.percentile(lat, 50):.3f} s   p95 {np.percentile(lat, 95):.3f} s   "
           f"max {lat.max():.3f} s   mean {lat.mean():.3f} s")
     if speculate:
-        print(f"  speculation: {rec['speculation_hits']} of {len(rec['speculation_waits_s'])} answers found their "
-              f"successor ready; wait for it p50 "
+        print(f"  speculation: {rec['speculation_hits']} of {len(rec['speculation_waits_s'])} "
+              f"answers found their successor ready; wait for it p50 "
               f"{np.percentile(rec['speculation_waits_s'], 50):.3f} s, p95 "
               f"{np.percentile(rec['speculation_waits_s'], 95):.3f} s")
     if len(tr):
@@ -137,33 +137,29 @@ def run(args, work: Path, tag: str, speculate: bool):
     return out, rec, lat
 
 
-def verify(args, ds, pool, initial, out: Path, rec: dict) -> None:
+def verify(args, work: Path, tag: str = "speculative") -> int:
+    """Recompute the session sequentially (in a fresh process: no threads ever ran there) and
+    count the pairs shown that differ from it."""
     from oprl_cli.formats.labels import read_labels
+    from oprl_cli.formats.pool import read_pool
     from oprl_cli.interactive.live import LiveLearner, labels_slice
-    from oprl_cli.reward.model import load_reward_model
+    from oprl_cli.reward.model import configure_threads, load_reward_model
+    from oprl_cli.reward.pool import load_dataset_checked
 
-    import threading as _th
-
-    print("threads before verify:", [t.name for t in _th.enumerate()])
-    import glob
-    time.sleep(2)
-    st = []
-    for f in glob.glob("/proc/self/task/*/stat"):
-        parts = open(f).read().split()
-        st.append((parts[1], parts[2], int(parts[13]) + int(parts[14])))
-    print("native threads (name, state, cpu ticks):", st)
-    lab = read_labels(out)
-    n0 = len(initial)
+    configure_threads()
+    pool = read_pool(work / "pool.h5")
+    ds, _ = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=work / "pool.h5")
+    lab = read_labels(work / f"live-{tag}.h5")
+    n0 = len(read_labels(work / "initial.h5"))
     rows = labels_slice(lab, slice(n0, None))
-    ref = LiveLearner(ds, pool, args.acq, load_reward_model(out.parent / "reward.h5"),
-                      seed=args.seed)
+    ref = LiveLearner(ds, pool, args.acq, load_reward_model(work / "reward.h5"), seed=args.seed)
     t0 = time.perf_counter()
     picks = ref.reference_picks(labels_slice(lab, slice(0, n0)), rows)
     bad = sum(int(picks[j] != int(rows.pair_index[j])) for j in range(len(rows)))
     print(f"\nverify: {len(rows) - bad} of {len(rows)} pairs shown equal the sequential "
-          f"recomputation ({time.perf_counter() - t0:.0f} s)")
-    if bad:
-        sys.exit(1)
+          f"recomputation (one pass of refit + pick per answer in a fresh process, "
+          f"{time.perf_counter() - t0:.0f} s)")
+    return bad
 
 
 def main() -> None:
@@ -183,7 +179,10 @@ def main() -> None:
     ap.add_argument("--verify", action="store_true", help="check against a sequential "
                     "recomputation")
     ap.add_argument("--workdir", default=None)
+    ap.add_argument("--verify-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.verify_only:
+        sys.exit(1 if verify(args, Path(args.workdir)) else 0)
     if not Path(args.dataset).exists():
         sys.exit(f"{args.dataset}: not found; make it with `oprl collect maze2d-umaze -o "
                  f"{args.dataset}`")
@@ -196,12 +195,17 @@ def main() -> None:
           f"torch threads {torch.get_num_threads()}, load average {os.getloadavg()}")
     work = Path(args.workdir or tempfile.mkdtemp(prefix="oprl-bench-live-"))
     work.mkdir(parents=True, exist_ok=True)
-    ds, pool, initial = setup(args, work)
-    out, rec, _ = run(args, work, "speculative", True)
+    setup(args, work)
+    run(args, work, "speculative", True)
     if args.baseline:
         run(args, work, "sequential", False)
     if args.verify:
-        verify(args, ds, pool, initial, out, rec)
+        import subprocess
+
+        rc = subprocess.call([sys.executable, __file__, "--verify-only", "--workdir", str(work),
+                              "--acq", args.acq, "--seed", str(args.seed)])
+        if rc:
+            sys.exit(rc)
     print(f"\nload average at the end {os.getloadavg()}; files in {work}")
 
 

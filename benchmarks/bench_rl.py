@@ -3,7 +3,7 @@
     python benchmarks/bench_rl.py [--threads 2] [--seconds 3] [--repeats 3] [--dataset PATH]
 
 Part 1: each algorithm's ``update(batch)`` at batch 256 with 256x256 networks on synthetic
-halfcheetah-sized data (17-D observations, 6-D actions; discrete-free), best and median of
+halfcheetah-sized data (17-D observations, 6-D actions), best and median of
 ``--repeats`` timed windows of ``--seconds`` each after a warm-up. For AWR one update is one
 critic and one actor step. d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70,
 AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each.
@@ -30,8 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-D3RLPY = {"bc": 198.0, "iql": 70.0, "awr": 67.0, "cql": 12.6}  # awr vs d3rlpy's AWAC
-D3RLPY_NAME = {"bc": "BC", "iql": "IQL", "awr": "AWAC", "cql": "CQL"}
+D3RLPY = {"bc": 198.0, "iql": 70.0, "awr": 67.0, "cql": 12.6, "bcq": 4.9}  # awr vs AWAC
+D3RLPY_NAME = {"bc": "BC", "iql": "IQL", "awr": "AWAC", "cql": "CQL", "bcq": "BCQ"}
 
 
 def synthetic(T: int, obs_dim: int, act_dim: int, ep_len: int, seed: int = 0):
@@ -55,8 +55,13 @@ def steps_per_second(algo: str, ds, seconds: float, repeats: int) -> tuple[float
     from oprl_cli.rl.common import ReplayBuffer
     from oprl_cli.rl.train import build, make_config
 
-    over = {"actor_hidden": [256, 256], "critic_hidden": [256, 256]} if algo == "awr" else \
-        {"hidden": [256, 256]}
+    h = [256, 256]
+    if algo == "awr":
+        over = {"actor_hidden": h, "critic_hidden": h}
+    elif algo == "bcq":  # every network 256x256, its VAE included (d3rlpy's default encoders)
+        over = {"actor_hidden": h, "critic_hidden": h, "vae_hidden": h}
+    else:
+        over = {"hidden": h}
     over["batch_size"] = 256
     cfg = make_config(algo, over)
     torch.manual_seed(0)
@@ -130,7 +135,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--algos", default="bc,iql,awr,cql")
+    ap.add_argument("--algos", default="bc,iql,awr,cql,bcq")
     ap.add_argument("--dataset", default=None, help="1M dataset for the AWR run (default: "
                     "/work/data/maze2d-umaze when present, else synthetic)")
     ap.add_argument("--iterations", type=int, default=3, help="AWR iterations to time")
@@ -142,7 +147,8 @@ def main() -> None:
     n = set_threads(args.threads)
     load = os.getloadavg()
     print(f"torch threads {n}; cores {os.cpu_count()}; load average at start "
-          f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+          f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; GOMP_SPINCOUNT="
+          f"{os.environ.get('GOMP_SPINCOUNT', '(unset)')}")
     ds = synthetic(100_000, 17, 6, 1000)
     print("\ngradient steps per second, batch 256, 256x256 networks (best / median of "
           f"{args.repeats} x {args.seconds:.0f} s)")

@@ -65,6 +65,11 @@ def ground_truth_rewards(ds: Dataset) -> tuple[np.ndarray, str]:
     if not is_relabelled(ds.meta):
         return ds.rewards.astype(np.float32), "stored"
     name = ds.meta.get("gt_reward")
+    if name in ("env", "environment"):
+        raise OprlError(f"{ds.source or 'dataset'}: its rewards were relabelled "
+                        f"({reward_record(ds.meta).get('source')}) and its ground truth is the "
+                        "environment's reward, which cannot be recomputed from the data; relabel "
+                        "the original dataset")
     if not name:
         raise OprlError(f"{ds.source or 'dataset'}: its rewards were relabelled "
                         f"({reward_record(ds.meta).get('source')}) and it records no gt_reward "

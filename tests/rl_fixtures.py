@@ -79,7 +79,8 @@ def pendulum(episodes: int = 6, steps: int = 30, seed: int = 0, with_env: bool =
     meta = {"name": "pendulum-random", "task": "pendulum",
             "action_space": {"type": "box", "shape": [1], "low": [-2.0], "high": [2.0]},
             "observation_space": {"type": "box", "shape": [3]},
-            "description": "test data"}
+            "description": "test data", "gt_reward": "env",
+            "reward": {"source": "ground-truth", "name": "env"}}
     if with_env:
         meta.update({"env_spec": spec, "eval_env_spec": spec, "eval_episode_steps": steps})
     return Dataset(np.asarray(O, np.float32), np.asarray(A, np.float32), np.asarray(R, np.float32),

@@ -59,6 +59,20 @@ def test_eval_is_deterministic_under_a_seed(cli, tmp_path, files):
     assert "units" in s and len(s["units"]) == 2
 
 
+def test_a_bcq_policy_is_rebuilt_and_evaluated(cli, tmp_path):
+    ds = pendulum(episodes=2, steps=10)
+    res = train(ds, "bcq", config={"actor_hidden": [8], "critic_hidden": [8],
+                                   "vae_hidden": [8], "eval_samples": 5}, total=3, seed=0,
+                threads=1)
+    p = save_policy(res, tmp_path / "bcq.h5", Provenance.make(seed=0))
+    outs = []
+    for n in "ab":
+        r = cli("eval", str(p), "--episodes", "2", "-o", str(tmp_path / f"{n}.h5"))
+        assert r.code == 0, r.err
+        outs.append(read_eval_report(tmp_path / f"{n}.h5").returns)
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
 def test_several_policies_and_the_papers_normalisation(cli, tmp_path, files):
     r = cli("eval", str(files["pol"]), "--uniform-random", "--episodes", "3", "-o",
             str(tmp_path / "rand.h5"))

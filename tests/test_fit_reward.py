@@ -308,3 +308,16 @@ def test_cli_bad_inputs_exit_2_with_one_line(files, cli, tmp_path_factory):
     _bad(cli("fit-reward", lpath, "--dataset", dpath, "--hidden", "64,x"), "--hidden")
     _bad(cli("fit-reward", lpath, "--dataset", dpath, "-o", lpath), "already exists")
     assert not (tmp / "x.h5").exists()
+
+
+def test_fit_refuses_labels_of_another_dataset(files):
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.formats.labels import read_labels
+
+    tmp, dpath, lpath, _ = files
+    ds = read_dataset(dpath)
+    lab = read_labels(lpath)
+    fit_reward(ds, lab, RewardConfig(hidden=(8,), members=1, epochs=1), seed=0)  # matches
+    lab.dataset_sha256 = "f" * 64
+    with pytest.raises(FormatError, match="labels are for another dataset"):
+        fit_reward(ds, lab, RewardConfig(hidden=(8,), members=1, epochs=1), seed=0)

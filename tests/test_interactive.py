@@ -21,7 +21,7 @@ from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, 
 PY = sys.executable
 
 
-# ---- fixtures ------------------------------------------------------------------------------------
+# ---- fixtures -----------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
@@ -69,7 +69,7 @@ def queries(setup):
     return read_queries(setup["q"])
 
 
-# ---- the prompt through a pty ----------------------------------------------------------------------
+# ---- the prompt through a pty -------------------------------------------------------------------
 
 def test_prompt_answers_undo_skip_equal_quit_then_resume(setup, tmp_path):
     q = queries(setup)
@@ -165,7 +165,7 @@ def test_sigkill_mid_session_loses_no_answer(setup, tmp_path):
 @pytest.mark.parametrize("env, reply, marker", [
     ({"TERM": "xterm-kitty", "KITTY_WINDOW_ID": "1"}, None, "\x1b_Ga=T"),
     ({"TERM": "xterm-256color", "TERM_PROGRAM": "iTerm.app"}, None, "\x1b]1337;File="),
-    ({"TERM": "xterm-256color"}, "\x1b[?62;4;22c", "\x1bPq"),  # sixel via the DA1 reply
+    ({"TERM": "xterm-256color"}, "\x1b[?62;4;22c", "\x1bP0;1;0q"),  # sixel via DA1
     ({"TERM": "xterm-256color", "COLORTERM": "truecolor"}, "\x1b[?62;22c", "\u2580"),
 ])
 def test_inline_image_protocols(setup, tmp_path, env, reply, marker):
@@ -206,7 +206,7 @@ def test_detect_protocol_from_environment():
     assert detect_protocol(t, {"TERM": "xterm"}) == "none"
 
 
-# ---- the session logic without a terminal -----------------------------------------------------------
+# ---- the session logic without a terminal -------------------------------------------------------
 
 class ScriptUI:
     """A UI whose 'person' answers from a script; records what was shown."""
@@ -216,7 +216,8 @@ class ScriptUI:
 
         self.keys = list(keys)
         self.keymap = KEYMAP
-        self.delay = delay
+        self.delays = list(delay) if isinstance(delay, (list, tuple)) else [delay]
+        self.n = 0
         self.shown = []
         self.messages = []
 
@@ -226,8 +227,10 @@ class ScriptUI:
             view.render()
 
     def next_action(self, view):
-        if self.delay:
-            time.sleep(self.delay)
+        d = self.delays[self.n % len(self.delays)]
+        self.n += 1
+        if d:
+            time.sleep(d)
         return self.keymap.get(self.keys.pop(0), "unknown") if self.keys else "quit"
 
     def message(self, text):
@@ -279,7 +282,7 @@ def test_session_logic_and_store(setup, tmp_path):
         LabelStore(path, "x", "0" * 64, None, Provenance())
 
 
-# ---- live active learning -------------------------------------------------------------------------------
+# ---- live active learning -----------------------------------------------------------------------
 
 def _state_dict_equal(a, b) -> bool:
     sa, sb = a.state_dict(), b.state_dict()
@@ -318,8 +321,9 @@ def test_live_speculation_equals_sequential_reference(setup, tmp_path):
     spec = Speculator(learner, on_ready=lambda st: cache.prefetch([learner.pair(st.pair)]))
     source = ActiveSource(learner, spec, 6, first, learner.initial(base))
     session = Session(store, source, "human:test")
-    # some answers come at once (speculation still running), some after a pause
-    ui = ScriptUI(["1", "2", "s", "=", "u", "2", "1", "1", "2"], delay=0.2)
+    # some answers come at once (speculation still running: cancellations), some after a
+    # pause long enough for the successors to be ready (hits)
+    ui = ScriptUI(["1", "2", "s", "=", "u", "2", "1", "1", "2"], delay=[1.0, 0.0])
     try:
         assert run_session(session, ui, render_for=cache.lazy) == "done"
     finally:
@@ -413,3 +417,93 @@ def test_bad_interactive_input(setup, tmp_path):
     r = run_cli("label", "--interactive", setup["q"], "-o", tmp_path / "b.h5", env=env)
     assert r.code == 2 and "terminal" in r.err and len(r.err.strip().splitlines()) == 1
     assert not (tmp_path / "b.h5").exists()
+
+
+# ---- image encoders: decode what was emitted and compare with the picture -----------------------
+
+def _decode_sixel(data: bytes) -> np.ndarray:
+    import re
+
+    s = data.decode()
+    assert s.startswith("\x1bP0;1;0q") and s.endswith("\x1b\\")
+    body = s[len("\x1bP0;1;0q"):-2]
+    m = re.match(r'"1;1;(\d+);(\d+)', body)
+    w, h = int(m.group(1)), int(m.group(2))
+    body = body[m.end():]
+    img = np.zeros((h + 6, w, 3), np.int64)
+    pal = {}
+    x = y = 0
+    color = 0
+    i = 0
+    while i < len(body):
+        ch = body[i]
+        if ch == "#":
+            m = re.match(r"#(\d+)(;2;(\d+);(\d+);(\d+))?", body[i:])
+            color = int(m.group(1))
+            if m.group(2):
+                pal[color] = [int(m.group(k)) * 255 // 100 for k in (3, 4, 5)]
+            i += m.end()
+            continue
+        if ch == "$":
+            x = 0
+        elif ch == "-":
+            x, y = 0, y + 6
+        elif ch == "!":
+            m = re.match(r"!(\d+)(.)", body[i:])
+            n, c = int(m.group(1)), m.group(2)
+            for _ in range(n):
+                bits = ord(c) - 63
+                for k in range(6):
+                    if bits >> k & 1:
+                        img[y + k, x] = pal[color]
+                x += 1
+            i += m.end()
+            continue
+        else:
+            bits = ord(ch) - 63
+            for k in range(6):
+                if bits >> k & 1:
+                    img[y + k, x] = pal[color]
+            x += 1
+        i += 1
+    return img[:h]
+
+
+def test_sixel_encoding_round_trips():
+    from oprl_cli.interactive.terminal import sixel_encode
+
+    rng = np.random.default_rng(0)
+    img = np.zeros((20, 30, 3), np.uint8)
+    img[:, :15] = (255, 0, 0)
+    img[5:13, 10:25] = (0, 0, 255)
+    img[17:, :] = (0, 200, 0)
+    img[0, 29] = rng.integers(0, 255, 3)
+    dec = _decode_sixel(sixel_encode(img, colors=16))
+    assert dec.shape == img.shape
+    assert np.abs(dec - img.astype(np.int64)).max() <= 6  # sixel colours are in percent
+
+
+def test_blocks_encoding_round_trips():
+    import re
+
+    from oprl_cli.interactive.terminal import blocks_encode
+
+    img = np.zeros((8, 6, 3), np.uint8)
+    img[:4] = (250, 10, 10)
+    img[4:, 3:] = (10, 10, 250)
+    out = blocks_encode(img, max_cols=80, max_rows=40)
+    lines = out.rstrip("\r\n").split("\r\n")
+    assert len(lines) == 4  # 8 pixel rows -> 4 cell rows of upper-half blocks
+    dec = np.zeros((8, 6, 3), np.int64)
+    for r, line in enumerate(lines):
+        x = 0
+        fg = bg = None
+        for m in re.finditer(r"\x1b\[38;2;(\d+);(\d+);(\d+);48;2;(\d+);(\d+);(\d+)m|\u2580", line):
+            if m.group(0) == "\u2580":
+                dec[2 * r, x], dec[2 * r + 1, x] = fg, bg
+                x += 1
+            else:
+                g = [int(v) for v in m.groups()]
+                fg, bg = g[:3], g[3:]
+        assert x == 6
+    assert np.array_equal(dec, img.astype(np.int64))

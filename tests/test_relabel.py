@@ -97,6 +97,14 @@ def test_gt_of_a_relabelled_dataset_without_gt_reward_exits_2(cli, tmp_path, sou
     assert r.code == 2 and "relabelled" in r.err and len(r.err.strip().splitlines()) == 1
 
 
+def test_gt_cannot_be_recomputed_when_it_is_the_env_reward(cli, tmp_path):
+    src = write_dataset(pendulum(episodes=2, steps=5), tmp_path / "p.h5", Provenance.make())
+    z = tmp_path / "z.h5"
+    assert cli("relabel", str(src), "--reward", "avg", "-o", str(z)).code == 0
+    r = cli("relabel", str(z), "--reward", "gt", "-o", str(tmp_path / "g.h5"))
+    assert r.code == 2 and "environment's reward" in r.err and len(r.err.strip().splitlines()) == 1
+
+
 def test_random_and_model_rewards(cli, tmp_path, sources):
     model_mod = pytest.importorskip("oprl_cli.reward.model")
     src = sources["hdf5"]

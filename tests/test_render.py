@@ -134,7 +134,8 @@ def test_cartpole_pole_below_track_and_off_track_arrow():
         return int((np.abs(a - cp.POLE).sum(1) < 20).sum())
 
     t_down = 100  # theta = pi: hanging straight down, cart still on the track
-    assert abs(ds.observations[t_down, 2] - math.pi) < 0.05 and abs(ds.observations[t_down, 0]) < 2.4
+    assert abs(ds.observations[t_down, 2] - math.pi) < 0.05
+    assert abs(ds.observations[t_down, 0]) < 2.4
     assert pole_below(frames[t_down]) > 10 and pole_below(frames[0]) == 0
     arrow = (190, 30, 30)
     assert count(frames[0], arrow) == 0  # x = -1: on the track
@@ -200,7 +201,7 @@ def test_mujoco_without_qpos_uses_observations(cheetah_ds):
     assert len(fr) == 5 and fr[0].size == (64, 64)
 
 
-# ---- the command ----------------------------------------------------------------------------------
+# ---- the command --------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
 def maze_queries(tmp_path_factory):

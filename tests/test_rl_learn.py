@@ -65,6 +65,18 @@ def test_cql_bandit_finds_the_best_action():
     assert q[1] > q[0] + 5
 
 
+def test_bcq_bandit_finds_the_best_supported_action():
+    # BCQ only chooses among (slightly perturbed) actions its VAE decodes from latents in
+    # [-0.5, 0.5], i.e. the centre of the behaviour's support: a* = 0.25 lies inside it
+    ds = bandit(T=2000, astar=0.25, seed=0)
+    cfg = {"actor_hidden": H, "critic_hidden": H, "vae_hidden": [64, 64]}
+    res = train(ds, "bcq", config=cfg, total=700, seed=0, threads=1)
+    a = _mean_action(res, ds)
+    assert abs(a - 0.25) < 0.15, a
+    np.testing.assert_array_equal(res.algo.actor.act(ds.observations[:5]),
+                                  res.algo.actor.act(ds.observations[:5]))  # deterministic
+
+
 EYE = np.eye(5, dtype=np.float32)
 
 

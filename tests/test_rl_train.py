@@ -18,6 +18,8 @@ TINY = {
     "iql": ({"hidden": [8]}, 12),
     "cql": ({"hidden": [8], "n_actions": 2, "batch_size": 32}, 12),
     "bc": ({"hidden": [8]}, 12),
+    "bcq": ({"actor_hidden": [8], "critic_hidden": [8], "vae_hidden": [8], "n_samples": 2,
+             "eval_samples": 4, "batch_size": 32}, 12),
 }
 
 
@@ -133,3 +135,42 @@ def test_cli_bad_input_one_line_exit_2(cli, tmp_path, args, msg):
 def test_cli_missing_dataset_exit_2(cli, tmp_path):
     r = cli("train-policy", str(tmp_path / "nope.h5"), "-o", str(tmp_path / "x.h5"))
     assert r.code == 2 and "no such file" in r.err and len(r.err.strip().splitlines()) == 1
+
+
+def test_ctrl_c_keeps_the_checkpoint_and_a_rerun_resumes(tmp_path, pend_h5):
+    """A real interruption: SIGINT to a running `oprl train-policy`, then the same command."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "p.h5"
+    ck = checkpoint_path_for(out)
+    cmd = [sys.executable, "-m", "oprl_cli", "train-policy", str(pend_h5), "--algo", "bc",
+           "--steps", "100000000", "--hidden", "8", "--checkpoint-every", "50", "--threads", "1",
+           "-o", str(out)]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, OMP_NUM_THREADS="1"))
+    try:
+        t0 = time.time()
+        while not ck.exists() and time.time() - t0 < 120 and p.poll() is None:
+            time.sleep(0.2)
+        assert ck.exists(), p.stderr.read() if p.poll() is not None else "no checkpoint in 120 s"
+        time.sleep(0.5)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130 and "interrupted" in err
+    assert ck.exists() and not out.exists()
+    done = read_policy(ck, with_train_state=True).checkpoint["units"]
+    assert done >= 50 and done % 50 == 0
+    # the same command with a reachable length resumes from the checkpoint
+    cmd[cmd.index("100000000")] = str(done + 20)
+    r = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["resumed_from"] == done and info["units"] == done + 20
+    assert out.exists() and not ck.exists()

@@ -45,7 +45,7 @@ def degradation_table(res) -> Table:
 @app.command("degradation")
 def degradation_cmd(
     dataset: InputArg = None,
-    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bc.")]
+    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bcq, bc.")]
         = "awr",
     seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per reward (0..N-1); "
                                        "seed s is evaluated with evaluation seed s.")] = 3,
@@ -54,7 +54,7 @@ def degradation_cmd(
     iterations: Annotated[Optional[int], typer.Option(
         "--iterations", help="AWR iterations per training (default 400, the paper's).")] = None,
     steps: Annotated[Optional[int], typer.Option(
-        "--steps", help="Gradient steps per training for iql / cql / bc.")] = None,
+        "--steps", help="Gradient steps per training for iql / cql / bcq / bc.")] = None,
     sets: Annotated[Optional[list[str]], typer.Option(
         "--set", help="Algorithm config field KEY=VALUE (repeatable), e.g. --set "
         "actor_steps=500.")] = None,

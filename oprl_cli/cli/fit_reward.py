@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -176,8 +177,11 @@ def fit_reward_cmd(
            f"({metrics['equal_pairs']} equal), {cfg.epochs} epochs, train loss "
            f"{metrics['final_loss']:.4f}, train accuracy {metrics['train_accuracy']:.3f}")
     if "heldout_accuracy" in metrics:
-        msg += (f"; held-out pairwise accuracy {metrics['heldout_accuracy']:.3f} on "
-                f"{metrics['heldout_pairs']} pairs")
+        acc = metrics["heldout_accuracy"]
+        msg += (f"; held-out pairwise accuracy {acc:.3f} on {metrics['heldout_pairs']} pairs"
+                if math.isfinite(acc) else "; no held-out pair has distinct ground-truth "
+                "returns, so no held-out accuracy")
     log(msg + f" ({metrics['fit_s']:.2f} s)")
-    emit(out, json_, **{k: v for k, v in metrics.items() if k != "loss_curve"},
-         loss_curve=metrics["loss_curve"], dataset=str(ds_path), labels=str(labels_path))
+    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+             for k, v in metrics.items()}
+    emit(out, json_, **clean, dataset=str(ds_path), labels=str(labels_path))

@@ -104,7 +104,7 @@ def render_cmd(
     if out.exists() and not out.is_dir():
         raise OprlError(f"{out}: exists and is not a folder; choose another -o")
     names = [f"q{i:03d}-pair{int(pi[i])}" if pi[i] >= 0 else f"q{i:03d}" for i in range(K)]
-    targets = [out / f"{n}.gif" for n in names] + ([out / f"{n}.png" for n in names] if png else [])
+    targets = [out / f"{n}.{ext}" for n in names for ext in (("gif", "png") if png else ("gif",))]
     clash = [t for t in targets if t.exists()]
     if clash and not force:
         raise OprlError(f"{clash[0]}: already exists ({len(clash)} of the files would be "

@@ -351,6 +351,7 @@ def label_interactive(*, queries: str | None, output, active: str | None, model:
 
         extra = (f"; answer -> next pair on screen: p50 {np.percentile(lat, 50):.3f} s, "
                  f"p95 {np.percentile(lat, 95):.3f} s")
-    log(f"{'quit' if res.status == 'quit' else 'done'}: {res.answered_now} answers this run, "
-        f"{res.total_labels} labels in {res.path}{extra}")
+    n = res.answered_now
+    log(f"{'quit' if res.status == 'quit' else 'done'}: {n} answer{'s' if n != 1 else ''} this "
+        f"run, {res.total_labels} labels in {res.path}{extra}")
     emit(res.path, as_json, added=res.answered_now, labels=res.total_labels, status=res.status)

@@ -409,7 +409,7 @@ class Speculator:
             self._thread.join(timeout)
 
 
-# ---- the pair source for a Session ----------------------------------------------------------------
+# ---- the pair source for a Session --------------------------------------------------------------
 
 class ActiveSource:
     """Live active learning as a :class:`~oprl_cli.interactive.session.Session` pair source."""
@@ -478,7 +478,7 @@ class ActiveSource:
         self.spec.close()
 
 
-# ---- resumable sessions -----------------------------------------------------------------------------
+# ---- resumable sessions -------------------------------------------------------------------------
 
 def sidecar_path(labels_path: str | os.PathLike) -> Path:
     p = Path(labels_path)

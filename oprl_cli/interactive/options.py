@@ -11,8 +11,9 @@ InteractiveOpt = Annotated[bool, typer.Option(
     "--interactive", "-i", help="A person answers at a prompt on the terminal (keys 1/a = A, "
     "2/b = B, = equal, s skip, u undo, r replay, ? help, q quit); keys are read from the "
     "controlling terminal, so it works in a pipeline. Every answer is saved before the next "
-    "pair is shown; re-running resumes. With --oracle the simulated teacher answers in the "
-    "same flow.")]
+    "pair is shown; re-running resumes (the default -o is <queries>.labels.h5, or "
+    "<pool>.live-labels.h5 with --active, so a plain re-run finds it). With --oracle the "
+    "simulated teacher answers in the same flow.")]
 ActiveOpt = Annotated[Optional[str], typer.Option(
     "--active", help="Live active learning on this pool (with --interactive): after each "
     "answer the model is refitted (--epochs, warm start) and the next pair is the one --acq "

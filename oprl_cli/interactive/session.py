@@ -246,7 +246,7 @@ class StaticSource:
         self._again = pair
 
 
-# ---- the session ---------------------------------------------------------------------------------
+# ---- the session --------------------------------------------------------------------------------
 
 @dataclass
 class Event:
@@ -305,7 +305,7 @@ class Session:
         return Event("unknown", pair, None, "")
 
 
-# ---- who answers ---------------------------------------------------------------------------------
+# ---- who answers --------------------------------------------------------------------------------
 
 class Answerer(Protocol):
     def next_action(self, view: "PairView") -> str: ...

@@ -251,7 +251,7 @@ def _chunks(data: bytes, n: int = 4096):
 
 
 def kitty_transmit(frames_rgb: list[np.ndarray], image_id: int, delay_ms: int,
-                   cols: int | None = None) -> bytes:
+                   cells: tuple[int, int] | None = None) -> bytes:
     """Kitty graphics: transmit and place frame 0, add the others as animation frames, loop.
 
     ``frames_rgb``: (H, W, 3) uint8 arrays. Raw RGB, zlib-compressed (``f=24,o=z``), sent in
@@ -259,7 +259,7 @@ def kitty_transmit(frames_rgb: list[np.ndarray], image_id: int, delay_ms: int,
     """
     out = io.BytesIO()
     h, w = frames_rgb[0].shape[:2]
-    place = f",c={cols}" if cols else ""
+    place = f",c={cells[0]},r={cells[1]}" if cells else ""
     for k, fr in enumerate(frames_rgb):
         payload = base64.standard_b64encode(zlib.compress(np.ascontiguousarray(fr).tobytes(), 1))
         first = True
@@ -301,7 +301,8 @@ def sixel_encode(rgb: np.ndarray, colors: int = 64) -> bytes:
     idx = np.asarray(im, np.int16)
     pal = np.asarray(im.getpalette()[: 3 * colors], np.int32).reshape(-1, 3)
     h, w = idx.shape
-    out = [f"{ESC}Pq\"1;1;{w};{h}"]
+    # P2 = 1: zero bits leave pixels as they are, so the colour passes of a band overlay
+    out = [f"{ESC}P0;1;0q\"1;1;{w};{h}"]
     used = np.unique(idx)
     for c in used:
         r, g, b = (pal[c] * 100 + 127) // 255
@@ -372,7 +373,7 @@ def open_viewer(cmd: str, path: str) -> None:
         raise OprlError(f"--viewer {cmd!r} could not be started ({e.strerror})") from e
 
 
-# ---- the prompt ----------------------------------------------------------------------------------
+# ---- the prompt ---------------------------------------------------------------------------------
 
 class TerminalUI:
     """Shows pairs on the terminal and turns keys into actions (see :mod:`..session`).
@@ -430,9 +431,9 @@ class TerminalUI:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     # ---- drawing ---------------------------------------------------------------------------
-    def _line(self, row: int, text: str, style: str = "") -> None:
-        cols = self.tty.size()[0]
-        text = text[: max(10, cols - 1)]
+    def _line(self, row: int, text: str, style: str = "", cut: bool = True) -> None:
+        if cut:  # one screen line (paths are never cut: they wrap)
+            text = text[: max(10, self.tty.size()[0] - 1)]
         self.tty.write(f"{ESC}[{row};1H{ESC}[2K{style}{text}{ESC}[0m")
 
     def show(self, view) -> None:
@@ -472,7 +473,7 @@ class TerminalUI:
             if self.plain:
                 self.tty.write(txt + "\r\n")
             else:
-                self._line(self._image_row, txt)
+                self._line(self._image_row, txt, cut=False)
             if self.viewer and self.last_paths:
                 open_viewer(self.viewer, self.last_paths[0])
             return
@@ -500,15 +501,30 @@ class TerminalUI:
         proto = "none" if self.plain else self.protocol
         if proto == "kitty":
             frames = [np.asarray(f.convert("RGB")) for f in pr.frames]
-            cols, _, xpix, _ = self.tty.size()
-            fit = cols - 1 if xpix and cols and frames[0].shape[1] > xpix else None
-            pr.extra["kitty"] = kitty_transmit(frames, self.IMAGE_ID, int(1000 / self.fps), fit)
+            scale, cell = self._fit_scale(frames[0].shape[1], frames[0].shape[0])
+            cells = None
+            if scale < 1.0 and cell is not None:  # let the terminal scale it into the space
+                cells = (max(1, int(frames[0].shape[1] * scale / cell[0])),
+                         max(1, int(frames[0].shape[0] * scale / cell[1])))
+            pr.extra["kitty"] = kitty_transmit(frames, self.IMAGE_ID, int(1000 / self.fps),
+                                               cells)
         elif proto == "iterm":
             pr.extra["iterm"] = iterm_image(pr.gif)
         if self.gif_dir is not None:
             from oprl_cli.render.compose import png_bytes
 
             pr.extra["png"] = png_bytes(pr.summary)
+
+    def _fit_scale(self, w: int, h: int) -> tuple[float, tuple[float, float] | None]:
+        """Scale (<= 1) that fits a w x h pixel image below the header, and the cell size in
+        pixels; (1, None) when the terminal does not report its pixel size."""
+        cols, rows, xpix, ypix = self.tty.size()
+        if not (xpix and ypix and cols and rows):
+            return 1.0, None
+        cw, ch = xpix / cols, ypix / rows
+        avail_w = (cols - 1) * cw
+        avail_h = max(1, rows - self._image_row - 1) * ch
+        return min(1.0, avail_w / w, avail_h / h), (cw, ch)
 
     def _save(self, view, pr) -> None:
         from pathlib import Path
@@ -527,12 +543,12 @@ class TerminalUI:
         fr = np.asarray(self._anim_frames[i].convert("RGB"))
         cols, rows, xpix = self._fit
         if self.protocol == "sixel":
-            if xpix and fr.shape[1] > xpix:
+            s, _ = self._fit_scale(fr.shape[1], fr.shape[0])
+            if s < 1.0:
                 from PIL import Image
 
-                s = xpix / fr.shape[1]
-                fr = np.asarray(Image.fromarray(fr).resize((int(fr.shape[1] * s),
-                                                            int(fr.shape[0] * s))))
+                fr = np.asarray(Image.fromarray(fr).resize((max(1, int(fr.shape[1] * s)),
+                                                            max(1, int(fr.shape[0] * s)))))
             return sixel_encode(fr)
         return blocks_encode(fr, max(10, cols - 1), max(4, rows - self._image_row - 1))
 

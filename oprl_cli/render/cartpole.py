@@ -92,7 +92,8 @@ class CartPoleRenderer:
             ay = self.track_v - CART_H * self.scale / 2 - 12
             ax = w - 4 if sgn > 0 else 4
             d.line((ax - sgn * 22, ay, ax, ay), fill=(190, 30, 30), width=2)
-            d.polygon([(ax, ay), (ax - sgn * 7, ay - 4), (ax - sgn * 7, ay + 4)], fill=(190, 30, 30))
+            d.polygon([(ax, ay), (ax - sgn * 7, ay - 4), (ax - sgn * 7, ay + 4)],
+                      fill=(190, 30, 30))
             d.text((ax - sgn * 26, ay), f"x={x:+.1f}", fill=(190, 30, 30), font=f,
                    anchor="rm" if sgn > 0 else "lm")
         d.text((4, self.size[1] - 3), f"x {x:+.2f}  \u03b8 {wrap_deg(theta):+.0f}\u00b0",

@@ -99,8 +99,8 @@ def side_by_side(frames_a: Sequence[Image.Image], frames_b: Sequence[Image.Image
         im = Image.new("RGB", (lay.width, lay.height), BG)
         d = ImageDraw.Draw(im)
         step = f"t {t + 1}/{n}"
-        _label_bar(d, lay.label_box(0), "A", COLOR_A, (caption_a + "  " if caption_a else "") + step)
-        _label_bar(d, lay.label_box(1), "B", COLOR_B, (caption_b + "  " if caption_b else "") + step)
+        for side, letter, col, cap in ((0, "A", COLOR_A, caption_a), (1, "B", COLOR_B, caption_b)):
+            _label_bar(d, lay.label_box(side), letter, col, (cap + "  " if cap else "") + step)
         fa = frames_a[min(t, len(frames_a) - 1)]
         fb = frames_b[min(t, len(frames_b) - 1)]
         im.paste(fa.convert("RGB"), lay.panel_box(0)[:2])
@@ -190,7 +190,9 @@ def read_gif_frames(path_or_bytes) -> list[np.ndarray]:
     """Decode a GIF into RGB arrays (H, W, 3), one per frame (for tests and tools)."""
     from PIL import ImageSequence
 
-    src = io.BytesIO(path_or_bytes) if isinstance(path_or_bytes, (bytes, bytearray)) else path_or_bytes
+    src = path_or_bytes
+    if isinstance(src, (bytes, bytearray)):
+        src = io.BytesIO(src)
     with Image.open(src) as im:
         return [np.asarray(f.convert("RGB")).copy() for f in ImageSequence.Iterator(im)]
 

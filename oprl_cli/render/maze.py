@@ -140,7 +140,8 @@ class MazeRenderer:
         if self.goal is not None:
             u, v = self.to_px(self.goal, c)[0]
             rad = max(4.0, 0.28 * c)
-            d.ellipse((u - rad, v - rad, u + rad, v + rad), outline=GOAL, width=max(2, int(c / 16)))
+            d.ellipse((u - rad, v - rad, u + rad, v + rad), outline=GOAL,
+                      width=max(2, int(c / 16)))
             d.ellipse((u - 2, v - 2, u + 2, v + 2), fill=GOAL)
         return im
 

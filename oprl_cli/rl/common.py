@@ -424,6 +424,15 @@ def gaussian_log_prob(mu: torch.Tensor, log_std, act: torch.Tensor) -> torch.Ten
     return (-0.5 * z.pow(2) - log_std - 0.5 * LOG_2PI).sum(-1)
 
 
+def policy_from_config(d: dict) -> nn.Module:
+    """Rebuild an exported policy network from its JSON description (the `policy` file)."""
+    if d.get("kind") == "bcq":
+        from oprl_cli.rl.bcq import BCQPolicy
+
+        return BCQPolicy.from_config(d)
+    return Actor.from_config(d)
+
+
 def _log1m_tanh2(u: torch.Tensor) -> torch.Tensor:
     """log(1 - tanh(u)^2), numerically stable."""
     return 2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))

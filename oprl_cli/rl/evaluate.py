@@ -306,10 +306,14 @@ def load_policy(path: str | Path) -> Evaluated:
     from oprl_cli.formats.common import sha256_file
     from oprl_cli.formats.policy import read_policy
     from oprl_cli.formats.weights import to_torch_state
-    from oprl_cli.rl.common import Actor
+    from oprl_cli.rl.common import policy_from_config
 
     pf = read_policy(path)
-    actor = Actor.from_config(pf.policy)
+    try:
+        actor = policy_from_config(pf.policy)
+    except (TypeError, KeyError, ValueError) as e:
+        raise OprlError(f"{path}: its policy description cannot be rebuilt ({e}); re-create "
+                        "the file with `oprl train-policy`") from e
     try:
         actor.load_state_dict(to_torch_state(pf.actor_state))
     except RuntimeError as e:
@@ -339,7 +343,7 @@ def resolve_reward(task: str | None, meta: dict):
     name = task
     if name is None:
         name = (meta or {}).get("gt_reward")
-        if not name:
+        if not name or name in ("env", "environment"):  # the dataset's GT is the env reward
             return "env", None
     try:
         from oprl_cli.envs.rewards import get_task_reward

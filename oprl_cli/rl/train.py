@@ -27,13 +27,13 @@ from oprl_cli.rl.common import (Algorithm, Normalization, ReplayBuffer, Spaces, 
                                 config_to_dict, flatten_state, set_threads, unflatten_state)
 
 #: default training length: AWR iterations (the paper's maze2d setting) or gradient steps
-DEFAULT_UNITS = {"awr": 400, "iql": 100_000, "cql": 100_000, "bc": 20_000}
+DEFAULT_UNITS = {"awr": 400, "iql": 100_000, "cql": 100_000, "bc": 20_000, "bcq": 100_000}
 #: default checkpoint interval in units
-DEFAULT_CHECKPOINT_EVERY = {"awr": 10, "iql": 5_000, "cql": 2_000, "bc": 5_000}
+DEFAULT_CHECKPOINT_EVERY = {"awr": 10, "iql": 5_000, "cql": 2_000, "bc": 5_000, "bcq": 2_000}
 CHECKPOINT_MAX_AGE_S = 300.0
 
 _CLASSES = {"awr": ("AWR", "AWRConfig"), "iql": ("IQL", "IQLConfig"), "cql": ("CQL", "CQLConfig"),
-            "bc": ("BC", "BCConfig")}
+            "bc": ("BC", "BCConfig"), "bcq": ("BCQ", "BCQConfig")}
 
 
 def algorithm_classes(name: str):
