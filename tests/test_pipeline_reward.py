@@ -63,7 +63,8 @@ def test_shell_loop_equals_learn_reward(tmp_path):
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == str(tmp_path / "sh" / "reward.h5")
     r = subprocess.run([sys.executable, "-m", "oprl_cli", "learn-reward", str(data), "--acq",
-                        "ensem-dis", "--rounds", str(rounds), "--seed", "3", *pool_opts.split(), *small.split(),
+                        "ensem-dis", "--rounds", str(rounds), "--seed", "3", *pool_opts.split(),
+                        *small.split(),
                         "-o", str(tmp_path / "lr")], capture_output=True, text=True,
                        timeout=900)
     assert r.returncode == 0, r.stderr

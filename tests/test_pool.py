@@ -65,7 +65,8 @@ def test_same_seed_same_pool_other_seed_other_pool(ds):
 def test_small_dataset_shrinks_with_a_note_and_tiny_one_fails(ds):
     pool, spec = _pool(ds, snippets=5000, pairs=10**6)
     assert spec.notes and pool.num_snippets <= 60 * 330 // 50
-    assert pool.num_pairs == (~pool.heldout_snippet).sum() * ((~pool.heldout_snippet).sum() - 1) // 2
+    n_c = int((~pool.heldout_snippet).sum())
+    assert pool.num_pairs == n_c * (n_c - 1) // 2
     with pytest.raises(OprlError, match="smaller --length"):
         _pool(ds, length=10_000)
 

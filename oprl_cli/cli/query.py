@@ -46,7 +46,8 @@ def query_cmd(
         "--model they train the scoring model.", show_default=False)] = None,
     acq_beta: Annotated[Optional[float], typer.Option(
         "--acq-beta", help="Bradley-Terry temperature of information gain [default: the "
-        "model's beta; the paper's code used 10].", show_default=False)] = None,
+        "model's beta, 1, the temperature it is trained with; the paper's code used 10, which "
+        "did worse on maze2d-umaze].", show_default=False)] = None,
     budget_s: Annotated[Optional[float], typer.Option(
         "--budget-s", help="Anytime search: stop scoring after about this many seconds and "
         "return the best pairs found so far.", show_default=False)] = None,

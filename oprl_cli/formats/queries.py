@@ -15,7 +15,7 @@ import numpy as np
 
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import (Provenance, create_h5, json_attr, open_kind, read_array,
-                                     sha256_file, str_attr)
+                                     str_attr)
 from oprl_cli.formats.schema import Attr, Field, Schema
 
 ACQUISITIONS = ("random", "ensem-dis", "ensem-info", "drop-dis", "drop-info")
@@ -125,7 +125,3 @@ def read_queries(path: str | os.PathLike) -> Queries:
         )
     q.check(p)
     return q
-
-
-def queries_sha256(path: str | os.PathLike) -> str:
-    return sha256_file(path)

@@ -14,8 +14,11 @@ ensemble member or an MC-dropout mask). No network runs here.
   and the binary entropy ``H`` in nats (at most ``log 2``). High when the samples are each
   confident but disagree with each other.
 
-``beta`` is the Bradley-Terry temperature; the paper's public code uses 10 for information
-gain, while the reward model itself is trained with ``beta = 1`` (``sigmoid(R_A - R_B)``).
+``beta`` is the Bradley-Terry temperature. oprl's default (``oprl query --acq-beta``) is the
+model's own ``config.beta`` = 1: the likelihood the model is trained with
+(``sigmoid(R_A - R_B)``). The paper's public code uses 10; on maze2d-umaze (rational oracle,
+5 + 10 queries, 3 seeds) ensem-info reached a mean held-out accuracy of 0.900 with beta 1 and
+0.868 with beta 10 (benchmarks/acquisition_table.py, ``--acq-beta 10``).
 """
 
 from __future__ import annotations

@@ -14,6 +14,8 @@ It writes exactly what the separate commands would, with the same seeds (round `
 ``queries-RR.h5``         ``oprl query POOL --model reward.h5 --labels labels.h5 --seed S+r``
 ``labels.h5``             ``oprl label --oracle queries-RR.h5 -o labels.h5 --seed S+r``
 ``reward.h5``             ``oprl fit-reward labels.h5 --init reward.h5 --epochs 1 --seed S+r``
+                          (``--batch-size 1``, learn-reward's default; round 0: ``--epochs 5``
+                          without ``--init``)
 ``reward-RR.h5``          each round's model (with ``keep_models``)
 ``summary.json``          per round: labels, held-out accuracy, timings, the queries
 ========================  ==========================================================

@@ -244,7 +244,7 @@ def check_pool_dataset(pool: Pool, ds, where: str | None = None) -> None:
                           "crosses an episode end)", "re-create the pool with `oprl pool`")
 
 
-# ---- finding datasets ------------------------------------------------------------------------------
+# ---- finding datasets --------------------------------------------------------------------------
 
 def locate_dataset(ref: str, sha256: str | None, near: str | os.PathLike | None = None) -> str:
     """Path of the dataset a pool/queries/labels file refers to.
@@ -284,7 +284,7 @@ def load_dataset_checked(ref: str, sha256: str, near=None):
     return read_dataset(path), path
 
 
-# ---- a pool from whatever the user passed ------------------------------------------------------------
+# ---- a pool from whatever the user passed ------------------------------------------------------
 
 def input_kind(path: str) -> str:
     """'pool' or 'dataset' for a command input that may be either (detected by file kind)."""
