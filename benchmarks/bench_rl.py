@@ -3,8 +3,9 @@
     python benchmarks/bench_rl.py [--threads 2] [--seconds 3] [--repeats 3] [--dataset PATH]
 
 Part 1: each algorithm's ``update(batch)`` at batch 256 with 256x256 networks on synthetic
-halfcheetah-sized data (17-D observations, 6-D actions), best and median of
-``--repeats`` timed windows of ``--seconds`` each after a warm-up. For AWR one update is one
+halfcheetah-sized data (17-D observations, 6-D actions): best and median of ``--repeats``
+timed windows of ``--seconds`` each, interleaved across algorithms, after a warm-up. On a shared
+machine the best window is the closest to the uncontended speed. For AWR one update is one
 critic and one actor step. d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70,
 AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each.
 
@@ -49,7 +50,8 @@ def synthetic(T: int, obs_dim: int, act_dim: int, ep_len: int, seed: int = 0):
                    nxt, {}, {"name": "synthetic", "action_space": box})
 
 
-def steps_per_second(algo: str, ds, seconds: float, repeats: int) -> tuple[float, float]:
+def make_stepper(algo: str, ds):
+    """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks)."""
     import torch
 
     from oprl_cli.rl.common import ReplayBuffer
@@ -63,9 +65,8 @@ def steps_per_second(algo: str, ds, seconds: float, repeats: int) -> tuple[float
     else:
         over = {"hidden": h}
     over["batch_size"] = 256
-    cfg = make_config(algo, over)
     torch.manual_seed(0)
-    a, sp, nm = build(algo, ds, cfg)
+    a, sp, nm = build(algo, ds, make_config(algo, over))
     buf = ReplayBuffer(ds, nm, sp)
     if algo == "awr":
         targets = torch.randn(len(buf))
@@ -78,21 +79,31 @@ def steps_per_second(algo: str, ds, seconds: float, repeats: int) -> tuple[float
     else:
         def step():
             a.update(buf.sample(256))
-    t_end = time.perf_counter() + min(seconds, 2.0)
-    while time.perf_counter() < t_end:  # warm-up
+    return step
+
+
+def time_window(step, seconds: float) -> float:
+    n = 0
+    t0 = time.perf_counter()
+    while True:
         step()
-    rates = []
+        n += 1
+        dt = time.perf_counter() - t0
+        if dt >= seconds:
+            return n / dt
+
+
+def steps_per_second(algos: list[str], ds, seconds: float, repeats: int) -> dict:
+    """Best and median rate per algorithm over ``repeats`` windows, interleaved round-robin
+    (so that a burst of load elsewhere hits every algorithm alike)."""
+    steppers = {a: make_stepper(a, ds) for a in algos}
+    for a, f in steppers.items():  # warm-up
+        time_window(f, min(seconds, 1.0))
+    rates: dict[str, list[float]] = {a: [] for a in algos}
     for _ in range(repeats):
-        n = 0
-        t0 = time.perf_counter()
-        while True:
-            step()
-            n += 1
-            dt = time.perf_counter() - t0
-            if dt >= seconds:
-                break
-        rates.append(n / dt)
-    return max(rates), statistics.median(rates)
+        for a, f in steppers.items():
+            rates[a].append(time_window(f, seconds))
+    return {a: (max(r), statistics.median(r)) for a, r in rates.items()}
 
 
 def awr_full_run(path: str | None, iterations: int) -> dict:
@@ -133,8 +144,8 @@ def awr_full_run(path: str | None, iterations: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seconds", type=float, default=1.0, help="length of one timed window")
+    ap.add_argument("--repeats", type=int, default=8, help="timed windows per algorithm")
     ap.add_argument("--algos", default="bc,iql,awr,cql,bcq")
     ap.add_argument("--dataset", default=None, help="1M dataset for the AWR run (default: "
                     "/work/data/maze2d-umaze when present, else synthetic)")
@@ -151,10 +162,12 @@ def main() -> None:
           f"{os.environ.get('GOMP_SPINCOUNT', '(unset)')}")
     ds = synthetic(100_000, 17, 6, 1000)
     print("\ngradient steps per second, batch 256, 256x256 networks (best / median of "
-          f"{args.repeats} x {args.seconds:.0f} s)")
+          f"{args.repeats} windows of {args.seconds:g} s)")
     print(f"{'algo':6} {'best':>8} {'median':>8}   {'d3rlpy 2.8.1':>14} {'ratio':>6}  goal 3x")
-    for algo in args.algos.split(","):
-        best, med = steps_per_second(algo, ds, args.seconds, args.repeats)
+    algos = args.algos.split(",")
+    res = steps_per_second(algos, ds, args.seconds, args.repeats)
+    for algo in algos:
+        best, med = res[algo]
         ref = D3RLPY.get(algo)
         ratio = best / ref if ref else float("nan")
         ok = "yes" if ratio >= 3 else "NO"

@@ -107,6 +107,21 @@ def read_provenance(h5) -> dict:
     return out
 
 
+def jsonable(o):
+    """Plain JSON values from numpy scalars/arrays; non-finite floats become null."""
+    if isinstance(o, dict):
+        return {str(k): jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [jsonable(v) for v in o]
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, np.ndarray):
+        return jsonable(o.tolist())
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
+
+
 def write_attrs(h5, attrs: dict) -> None:
     for k, v in attrs.items():
         if isinstance(v, (dict, list, tuple)):

@@ -35,6 +35,7 @@ from oprl_cli.formats.common import (
     Provenance,
     atomic_path,
     json_attr,
+    jsonable,
     open_h5,
     read_array,
     read_provenance,
@@ -514,7 +515,7 @@ def write_dataset(ds: Dataset, path: str | os.PathLike, prov: Provenance,
         with atomic_path(path) as tmp:
             with h5py.File(tmp, "w") as h5:
                 write_attrs(h5, prov.attrs(SCHEMA.kind, SCHEMA.version))
-                write_attrs(h5, {"meta": _jsonable(ds.meta)})
+                write_attrs(h5, {"meta": jsonable(ds.meta)})
                 h5.create_dataset("observations", data=ds.observations.astype(np.float32))
                 h5.create_dataset("next_observations",
                                   data=ds.next_observations.astype(np.float32))
@@ -529,20 +530,6 @@ def write_dataset(ds: Dataset, path: str | os.PathLike, prov: Provenance,
         return path
     _write_minari(ds, path, prov)
     return path
-
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
 
 
 def _gym_space(desc: dict | None, sample: np.ndarray, discrete: bool):
@@ -612,7 +599,7 @@ def _write_minari(ds: Dataset, dest: Path, prov: Provenance) -> None:
         made = root / dataset_id
         with h5py.File(made / "data" / "main_data.hdf5", "a") as h5:
             write_attrs(h5, prov.attrs(SCHEMA.kind, SCHEMA.version))
-            write_attrs(h5, {MINARI_META_ATTR: _jsonable(ds.meta)})
+            write_attrs(h5, {MINARI_META_ATTR: jsonable(ds.meta)})
         with atomic_path(dest) as tmp:
             os.rename(made, tmp)
     finally:

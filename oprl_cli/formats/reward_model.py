@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from oprl_cli.errors import FormatError
-from oprl_cli.formats.common import (Provenance, create_h5, json_attr, open_kind,
+from oprl_cli.formats.common import (Provenance, create_h5, json_attr, jsonable, open_kind,
                                      read_provenance, str_attr)
 from oprl_cli.formats.schema import Attr, Field, Schema
 from oprl_cli.formats.weights import read_weights, write_weights
@@ -61,7 +61,7 @@ def write_reward_model(path, *, config: dict, obs_dim: int, act_dim: int,
     """Write a reward-model file atomically. ``state``: tensor name -> float32 array."""
     attrs = {"config": json.dumps(config, sort_keys=True), "obs_dim": int(obs_dim),
              "act_dim": int(act_dim), "discrete_actions": int(bool(discrete_actions)),
-             "metrics": json.dumps(_jsonable(metrics or {}), sort_keys=True)}
+             "metrics": json.dumps(jsonable(metrics or {}), sort_keys=True)}
     for k, v in (extra or {}).items():
         if v is not None:
             attrs[k] = v
@@ -113,15 +113,3 @@ def read_reward_model(path) -> dict:
     return out
 
 
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
