@@ -150,8 +150,11 @@ def test_ctrl_c_keeps_the_checkpoint_and_a_rerun_resumes(tmp_path, pend_h5):
     cmd = [sys.executable, "-m", "oprl_cli", "train-policy", str(pend_h5), "--algo", "bc",
            "--steps", "100000000", "--hidden", "8", "--checkpoint-every", "50", "--threads", "1",
            "-o", str(out)]
+    # default SIGINT disposition in the child, so that Python turns it into KeyboardInterrupt
+    # even when this test runs in a background job (where the shell ignores SIGINT)
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env=dict(os.environ, OMP_NUM_THREADS="1"))
+                         env=dict(os.environ, OMP_NUM_THREADS="1"),
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         t0 = time.time()
         while not ck.exists() and time.time() - t0 < 120 and p.poll() is None:

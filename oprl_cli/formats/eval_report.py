@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from oprl_cli.errors import FormatError
-from oprl_cli.formats.common import (Provenance, create_h5, json_attr, open_kind, read_array,
-                                     read_provenance, str_attr)
+from oprl_cli.formats.common import (Provenance, create_h5, json_attr, jsonable, open_kind,
+                                     read_array, read_provenance, str_attr)
 from oprl_cli.formats.schema import Attr, Field, Schema
 
 SCHEMA = Schema(
@@ -72,8 +72,8 @@ class EvalReport:
 def write_eval_report(rep: EvalReport, path: str | os.PathLike, prov: Provenance) -> Path:
     attrs = {"policies": rep.policies, "env": rep.env, "reward": rep.reward,
              "episode_steps": int(rep.episode_steps), "deterministic": int(rep.deterministic),
-             "references": json.dumps(_jsonable(rep.references)),
-             "summary": json.dumps(_jsonable(rep.summary))}
+             "references": json.dumps(jsonable(rep.references)),
+             "summary": json.dumps(jsonable(rep.summary))}
     path = Path(path)
     with create_h5(path, SCHEMA, prov, attrs) as h5:
         h5.create_dataset("returns", data=np.asarray(rep.returns, np.float64))
@@ -107,19 +107,6 @@ def read_eval_report(path: str | os.PathLike) -> EvalReport:
             deterministic=bool(int(h5.attrs["deterministic"])),
             provenance=read_provenance(h5), path=p)
 
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.generic):
-        o = o.item()
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
 
 
 def describe(h5, path: str) -> dict:

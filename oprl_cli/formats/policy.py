@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from oprl_cli.errors import FormatError
-from oprl_cli.formats.common import (Provenance, create_h5, json_attr, open_kind, read_array,
-                                     read_provenance, str_attr)
+from oprl_cli.formats.common import (Provenance, create_h5, json_attr, jsonable, open_kind,
+                                     read_array, read_provenance, str_attr)
 from oprl_cli.formats.schema import Attr, Field, Schema
 from oprl_cli.formats.weights import read_weights, write_weights
 
@@ -85,8 +85,8 @@ def write_policy(pf: PolicyFile, path: str | os.PathLike, prov: Provenance) -> P
     """Write a policy (or checkpoint, when ``train_state`` is set) atomically."""
     attrs = {"algo": pf.algo, "policy": pf.policy, "config": pf.config, "spaces": pf.spaces,
              "dataset": pf.dataset, "dataset_sha256": pf.dataset_sha256,
-             "eval_env_spec": json.dumps(pf.eval_env_spec), "dataset_meta": _jsonable(pf.dataset_meta),
-             "training": _jsonable(pf.training)}
+             "eval_env_spec": json.dumps(jsonable(pf.eval_env_spec)),
+             "dataset_meta": jsonable(pf.dataset_meta), "training": jsonable(pf.training)}
     if pf.checkpoint is not None:
         attrs["checkpoint"] = pf.checkpoint
     path = Path(path)
@@ -140,19 +140,6 @@ def read_policy(path: str | os.PathLike, with_train_state: bool = False) -> Poli
             train_state=ts, train_meta=tm, checkpoint=json_attr(h5, "checkpoint", None),
             provenance=read_provenance(h5), path=p)
 
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
-    return o
 
 
 def describe(h5, path: str) -> dict:

@@ -190,7 +190,8 @@ class AWR(Algorithm):
         for _ in range(c.actor_steps):
             idx = buffer.sample_indices(c.batch_size)
             batch = Batch(buffer.obs.index_select(0, idx), buffer.act.index_select(0, idx),
-                          None, None, None, weight=weights.index_select(0, idx))  # type: ignore[arg-type]
+                          None, None, None,  # type: ignore[arg-type]  (the actor needs no more)
+                          weight=weights.index_select(0, idx))
             aloss += self.update_actor(batch)
         self.counters["updates"] += c.actor_steps
         return {"critic_loss": closs / max(c.critic_steps, 1),

@@ -138,7 +138,8 @@ class Normalization:
 
     obs_shift: np.ndarray  # (obs_dim,) subtract, then divide by obs_scale
     obs_scale: np.ndarray
-    act_shift: np.ndarray  # (act_dim,) env action = act_shift + act_scale * normalised; (0,) discrete
+    act_shift: np.ndarray  # (act_dim,) env action = act_shift + act_scale * normalised
+    #                        ((0,) for discrete actions)
     act_scale: np.ndarray
 
     @classmethod
@@ -194,11 +195,13 @@ class ReplayBuffer:
         shift = norm.obs_shift
         scale = norm.obs_scale
         self.obs = torch.from_numpy(((ds.observations - shift) / scale).astype(np.float32))
-        self.next_obs = torch.from_numpy(((ds.next_observations - shift) / scale).astype(np.float32))
+        self.next_obs = torch.from_numpy(((ds.next_observations - shift) / scale)
+                                         .astype(np.float32))
         if spaces.discrete:
             a = ds.actions.astype(np.int64)
             if a.min() < 0 or a.max() >= spaces.act_dim:
-                raise OprlError(f"{ds.source or 'dataset'}: discrete actions outside 0..{spaces.act_dim - 1}")
+                raise OprlError(f"{ds.source or 'dataset'}: discrete actions outside "
+                                f"0..{spaces.act_dim - 1}")
             self.act = torch.from_numpy(a)
         else:
             a = (ds.actions.astype(np.float32) - norm.act_shift) / norm.act_scale

@@ -401,8 +401,10 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
                             f"env {env_desc.get('id')} gives {obs_dim}; evaluate it in the env "
                             "of its dataset")
         if bool(t.discrete) != aspace.discrete or t.act_dim != aspace.n:
-            want = f"{aspace.n} discrete actions" if aspace.discrete else f"{aspace.n}-dimensional actions"
-            have = f"{t.act_dim} discrete actions" if t.discrete else f"{t.act_dim}-dimensional actions"
+            def kind(n, disc):
+                return f"{n} discrete actions" if disc else f"{n}-dimensional actions"
+
+            want, have = kind(aspace.n, aspace.discrete), kind(t.act_dim, t.discrete)
             raise OprlError(f"{name}: policy has {have}, the env {env_desc.get('id')} takes "
                             f"{want}; evaluate it in the env of its dataset")
     steps = max_steps or (meta.get("eval_episode_steps") if env_id is None else None) \

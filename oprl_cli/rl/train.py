@@ -163,9 +163,10 @@ def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0
         res.metrics = {k: v / n_acc for k, v in acc.items()}
     res.units = done
     res.wall_s = wall_before + time.perf_counter() - t0
-    if any(not np.isfinite(v) for v in res.metrics.values()):
-        raise OprlError(f"{name} diverged (non-finite {', '.join(k for k, v in res.metrics.items() if not np.isfinite(v))}); "
-                        "lower the learning rates or normalise the rewards (`oprl relabel --normalize standard`)")
+    bad = [k for k, v in res.metrics.items() if not np.isfinite(v)]
+    if bad:
+        raise OprlError(f"{name} diverged (non-finite {', '.join(bad)}); lower the learning rates "
+                        "or normalise the rewards (`oprl relabel --normalize standard`)")
     return res
 
 
