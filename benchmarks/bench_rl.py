@@ -1,11 +1,11 @@
 """Gradient steps per second of oprl's offline RL algorithms, and one full AWR run's wall time.
 
-    python benchmarks/bench_rl.py [--threads 2] [--seconds 3] [--repeats 3] [--dataset PATH]
+    python benchmarks/bench_rl.py [--threads N] [--seconds 1] [--repeats 8] [--dataset PATH]
 
 Part 1: each algorithm's ``update(batch)`` at batch 256 with 256x256 networks on synthetic
 halfcheetah-sized data (17-D observations, 6-D actions): best and median of ``--repeats``
-timed windows of ``--seconds`` each, interleaved across algorithms, after a warm-up. On a shared
-machine the best window is the closest to the uncontended speed. For AWR one update is one
+timed windows of ``--seconds`` each after a warm-up. On a shared machine the best window is
+the closest to the uncontended speed. For AWR one update is one
 critic and one actor step. d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70,
 AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each.
 
@@ -93,17 +93,12 @@ def time_window(step, seconds: float) -> float:
             return n / dt
 
 
-def steps_per_second(algos: list[str], ds, seconds: float, repeats: int) -> dict:
-    """Best and median rate per algorithm over ``repeats`` windows, interleaved round-robin
-    (so that a burst of load elsewhere hits every algorithm alike)."""
-    steppers = {a: make_stepper(a, ds) for a in algos}
-    for a, f in steppers.items():  # warm-up
-        time_window(f, min(seconds, 1.0))
-    rates: dict[str, list[float]] = {a: [] for a in algos}
-    for _ in range(repeats):
-        for a, f in steppers.items():
-            rates[a].append(time_window(f, seconds))
-    return {a: (max(r), statistics.median(r)) for a, r in rates.items()}
+def steps_per_second(algo: str, ds, seconds: float, repeats: int) -> tuple[float, float]:
+    """Best and median rate over ``repeats`` windows of ``seconds`` after a warm-up."""
+    step = make_stepper(algo, ds)
+    time_window(step, min(seconds, 1.0))  # warm-up
+    rates = [time_window(step, seconds) for _ in range(repeats)]
+    return max(rates), statistics.median(rates)
 
 
 def awr_full_run(path: str | None, iterations: int) -> dict:
@@ -143,7 +138,8 @@ def awr_full_run(path: str | None, iterations: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=0, help="torch threads; 0 (default): what "
+                    "`oprl train-policy` uses for each algorithm (1; CQL min(cores, 4))")
     ap.add_argument("--seconds", type=float, default=1.0, help="length of one timed window")
     ap.add_argument("--repeats", type=int, default=8, help="timed windows per algorithm")
     ap.add_argument("--algos", default="bc,iql,awr,cql,bcq")
@@ -154,29 +150,33 @@ def main() -> None:
     args = ap.parse_args()
 
     from oprl_cli.rl.common import set_threads
+    from oprl_cli.rl.train import default_threads
 
-    n = set_threads(args.threads)
+    def threads_for(algo):
+        return set_threads(args.threads if args.threads > 0 else default_threads(algo))
+
     load = os.getloadavg()
-    print(f"torch threads {n}; cores {os.cpu_count()}; load average at start "
-          f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; GOMP_SPINCOUNT="
-          f"{os.environ.get('GOMP_SPINCOUNT', '(unset)')}")
+    print(f"cores {os.cpu_count()}; load average at start {load[0]:.2f} {load[1]:.2f} "
+          f"{load[2]:.2f}; OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}")
     ds = synthetic(100_000, 17, 6, 1000)
     print("\ngradient steps per second, batch 256, 256x256 networks (best / median of "
           f"{args.repeats} windows of {args.seconds:g} s)")
-    print(f"{'algo':6} {'best':>8} {'median':>8}   {'d3rlpy 2.8.1':>14} {'ratio':>6}  goal 3x")
-    algos = args.algos.split(",")
-    res = steps_per_second(algos, ds, args.seconds, args.repeats)
-    for algo in algos:
-        best, med = res[algo]
+    print(f"{'algo':6} {'threads':>7} {'best':>8} {'median':>8}   {'d3rlpy 2.8.1':>14} "
+          f"{'ratio':>6}  goal 3x")
+    for algo in args.algos.split(","):
+        nt = threads_for(algo)
+        best, med = steps_per_second(algo, ds, args.seconds, args.repeats)
         ref = D3RLPY.get(algo)
         ratio = best / ref if ref else float("nan")
         ok = "yes" if ratio >= 3 else "NO"
-        print(f"{algo:6} {best:8.1f} {med:8.1f}   {D3RLPY_NAME[algo]:>8} {ref:5.1f} {ratio:6.2f}  {ok}")
+        print(f"{algo:6} {nt:7d} {best:8.1f} {med:8.1f}   {D3RLPY_NAME[algo]:>8} {ref:5.1f} "
+              f"{ratio:6.2f}  {ok}")
     print("(awr: one update = 1 critic + 1 actor step; compared with d3rlpy's AWAC)")
     if not args.skip_full_run:
         path = args.dataset
         if path is None and Path("/work/data/maze2d-umaze").exists():
             path = "/work/data/maze2d-umaze"
+        threads_for("awr")
         r = awr_full_run(path, args.iterations)
         print(f"\nfull AWR run (paper defaults, 400 iterations) on {r['dataset']} "
               f"({r['transitions']:,} transitions):")

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The demo pipeline on a small built-in default: a 60k-step U-maze dataset, a reward learnt from
 # 15 simulated preference answers, an AWR policy trained offline on the learnt reward, and its
-# evaluation. Run it with `make demo` (which sets up .venv first). About 3-5 minutes on 2 cores.
+# evaluation. Run it with `make demo` (which sets up .venv first). About 3-7 minutes on 2 cores.
 set -euo pipefail
 OUT=${OUT:-demo-out}
 SEED=${SEED:-0}

@@ -49,8 +49,9 @@ def degradation_cmd(
         = "awr",
     seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per reward (0..N-1); "
                                        "seed s is evaluated with evaluation seed s.")] = 3,
-    workers: Annotated[int, typer.Option("--workers", "-j", help="Parallel worker processes "
-                                         "(one torch thread each).")] = 1,
+    workers: Annotated[Optional[int], typer.Option(
+        "--workers", "-j", help="Parallel worker processes, one torch thread each (default: "
+        "one per CPU core; 1 trains in this process).")] = None,
     iterations: Annotated[Optional[int], typer.Option(
         "--iterations", help="AWR iterations per training (default 400, the paper's).")] = None,
     steps: Annotated[Optional[int], typer.Option(
@@ -85,6 +86,10 @@ def degradation_cmd(
     total = iterations if algo == "awr" else steps
     if total is not None and total <= 0:
         raise OprlError("the training length must be positive")
+    if workers is None:
+        import os
+
+        workers = max(1, os.cpu_count() or 1)
     src = read_input_path(dataset, "dataset")
     out = derive_output(output, src, "degradation", ".json", force)
     wd = work_dir or out.with_name(out.name[:-5] + ".runs" if out.name.endswith(".json")

@@ -68,7 +68,8 @@ def train_policy_cmd(
     keep_checkpoint: Annotated[bool, typer.Option("--keep-checkpoint", help="Keep the "
                                                   "checkpoint after a finished run.")] = False,
     threads: Annotated[Optional[int], typer.Option(
-        "--threads", help="torch threads (default: min(cores, 4)).")] = None,
+        "--threads", help="torch threads (default: 1, which is fastest for these small "
+        "networks; cql: min(cores, 4)).")] = None,
     output: OutputOpt = None,
     seed: SeedOpt = 0,
     force: ForceOpt = False,

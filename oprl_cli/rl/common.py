@@ -35,16 +35,12 @@ LOG_2PI = math.log(2 * math.pi)
 def set_threads(n: int | None = None) -> int:
     """Set torch's intra-op threads: ``n``, or min(cores, 4) when ``n`` is None or <= 0.
 
-    Small networks gain little from more threads and lose to their synchronisation; 4 is a good
-    ceiling for the 128- and 256-unit networks used here. Returns the number set.
+    (The training driver picks per algorithm, see :func:`oprl_cli.rl.train.default_threads`.)
+    Returns the number set.
     """
     if n is None or n <= 0:
         n = max(1, min(os.cpu_count() or 1, 4))
     torch.set_num_threads(int(n))
-    try:
-        torch.set_num_interop_threads(1)
-    except RuntimeError:  # only settable before any parallel work; harmless afterwards
-        pass
     return int(n)
 
 

@@ -87,7 +87,7 @@ def _report(key: str, done: int, total: int, metrics: dict) -> None:
             pass
 
 
-def run_job(job: Job, threads: int = 1) -> dict:
+def run_job(job: Job, threads: int | None = 1) -> dict:
     """Train and evaluate one (condition, seed); reuses a finished result in the work folder."""
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.dataset import read_dataset
@@ -244,7 +244,7 @@ def _run_inline(job: Job, progress) -> dict:
     old = _QUEUE
     _QUEUE = _Direct()
     try:
-        return run_job(job, threads=0)
+        return run_job(job, threads=None)  # the training default
     finally:
         _QUEUE = old
 

@@ -11,6 +11,7 @@ algorithm, config and seed resumes from it and gives the same result as an unint
 from __future__ import annotations
 
 import importlib
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,21 @@ DEFAULT_UNITS = {"awr": 400, "iql": 100_000, "cql": 100_000, "bc": 20_000, "bcq"
 #: default checkpoint interval in units
 DEFAULT_CHECKPOINT_EVERY = {"awr": 10, "iql": 5_000, "cql": 2_000, "bc": 5_000, "bcq": 2_000}
 CHECKPOINT_MAX_AGE_S = 300.0
+
+
+def default_threads(name: str) -> int:
+    """torch threads for training ``name`` when none are asked for.
+
+    The networks here are small (batch 256, 64-400 units): a step is many short kernels, and
+    every parallel region pays an OpenMP wake-up, which under oprl's ``OMP_WAIT_POLICY=PASSIVE``
+    (set in ``oprl_cli/__init__.py`` so that shared machines do not spin) costs more than a
+    second thread gains. Measured with ``benchmarks/bench_rl.py`` on 2 cores, steps/s with 1 vs
+    2 threads: BC 554 vs 259, IQL 131 vs 70, AWR 283 vs 119, BCQ 29 vs 30, CQL 8.7 vs 14.6. So
+    one thread, except for CQL, whose 8,000-row critic batches do use more cores.
+    """
+    if name == "cql":
+        return max(1, min(os.cpu_count() or 1, 4))
+    return 1
 
 _CLASSES = {"awr": ("AWR", "AWRConfig"), "iql": ("IQL", "IQLConfig"), "cql": ("CQL", "CQLConfig"),
             "bc": ("BC", "BCConfig"), "bcq": ("BCQ", "BCQConfig")}
@@ -116,7 +132,7 @@ def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0
         raise OprlError(f"the number of training {'iterations' if name == 'awr' else 'steps'} "
                         f"must be positive, got {total}")
     every = DEFAULT_CHECKPOINT_EVERY[name] if checkpoint_every is None else int(checkpoint_every)
-    n_threads = set_threads(threads)
+    n_threads = set_threads(default_threads(name) if threads is None else threads)
     torch.manual_seed(seed)
     np.random.seed(seed % (2 ** 32))
     algo, spaces, norm = build(name, ds, config)
