@@ -148,7 +148,7 @@ def test_ctrl_c_keeps_the_checkpoint_and_a_rerun_resumes(tmp_path, pend_h5):
     out = tmp_path / "p.h5"
     ck = checkpoint_path_for(out)
     cmd = [sys.executable, "-m", "oprl_cli", "train-policy", str(pend_h5), "--algo", "bc",
-           "--steps", "100000000", "--hidden", "8", "--checkpoint-every", "50", "--threads", "1",
+           "--steps", "100000000", "--hidden", "8", "--checkpoint-every", "200", "--threads", "1",
            "-o", str(out)]
     # default SIGINT disposition in the child, so that Python turns it into KeyboardInterrupt
     # even when this test runs in a background job (where the shell ignores SIGINT)
@@ -169,7 +169,7 @@ def test_ctrl_c_keeps_the_checkpoint_and_a_rerun_resumes(tmp_path, pend_h5):
     assert p.returncode == 130, err  # typer 0.29 turns Ctrl-C into exit code 130
     assert ck.exists() and not out.exists()
     done = read_policy(ck, with_train_state=True).checkpoint["units"]
-    assert done >= 50 and done % 50 == 0
+    assert done >= 200 and done % 200 == 0
     # the same command with a reachable length resumes from the checkpoint
     cmd[cmd.index("100000000")] = str(done + 20)
     r = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=120)

@@ -10,8 +10,11 @@ algorithm, config and seed resumes from it and gives the same result as an unint
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -209,14 +212,38 @@ def _policy_file(res: TrainResult, with_state: bool) -> PolicyFile:
 
 
 def save_policy(res: TrainResult, path: str | Path, prov: Provenance) -> Path:
-    return write_policy(_policy_file(res, False), path, prov)
+    pf = _policy_file(res, False)
+    with _defer_sigint():
+        return write_policy(pf, path, prov)
+
+
+@contextlib.contextmanager
+def _defer_sigint():
+    """Hold Ctrl-C back while a file is written; raise it right after.
+
+    A KeyboardInterrupt inside h5py's write could leave HDF5 in a state that hangs at exit.
+    """
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, signal.SIG_DFL, None):
+        yield
+        return
+    got: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        if got:
+            raise KeyboardInterrupt
 
 
 def write_checkpoint(res: TrainResult, path: str | Path) -> Path:
     prov = Provenance.make(seed=res.seed)
     if res.dataset_sha256:
         prov.inputs = {res.dataset: res.dataset_sha256}
-    return write_policy(_policy_file(res, True), path, prov)
+    pf = _policy_file(res, True)
+    with _defer_sigint():
+        return write_policy(pf, path, prov)
 
 
 def _resume(ckpt: Path, algo: Algorithm, name: str, config, seed: int,
