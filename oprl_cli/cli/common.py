@@ -151,3 +151,16 @@ def progress(transient: bool = True) -> Iterator[Progress]:
 def check_positive(value: int | float, name: str) -> None:
     if value <= 0:
         raise OprlError(f"{name} must be positive, got {value}")
+
+
+def training_length(algo: str, iterations: int | None, steps: int | None) -> int | None:
+    """The training length a command was given: --iterations for awr, --steps for the rest."""
+    if algo == "awr" and steps is not None:
+        raise OprlError("--steps is for iql / cql / bcq / bc; AWR trains in --iterations")
+    if algo != "awr" and iterations is not None:
+        raise OprlError(f"--iterations is for awr; {algo} trains in --steps")
+    total = iterations if algo == "awr" else steps
+    if total is not None and total <= 0:
+        raise OprlError(f"--{'iterations' if algo == 'awr' else 'steps'} must be positive, "
+                        f"got {total}")
+    return total

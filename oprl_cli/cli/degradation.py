@@ -11,7 +11,7 @@ import typer
 from rich.table import Table
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, console, derive_output,
+from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, console, derive_output,
                                  emit, log, progress, read_input_path)
 from oprl_cli.errors import OprlError
 
@@ -79,13 +79,7 @@ def degradation_cmd(
     from oprl_cli.formats.common import atomic_path, current_command
     from oprl_cli.rl.degradation import run_degradation
 
-    if algo == "awr" and steps is not None:
-        raise OprlError("--steps is for iql / cql / bc; AWR trains in --iterations")
-    if algo != "awr" and iterations is not None:
-        raise OprlError(f"--iterations is for awr; {algo} trains in --steps")
-    total = iterations if algo == "awr" else steps
-    if total is not None and total <= 0:
-        raise OprlError("the training length must be positive")
+    total = training_length(algo, iterations, steps)
     if workers is None:
         import os
 

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
+from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
                                  derive_output, emit, log, progress, read_input_path)
 from oprl_cli.errors import OprlError
 
@@ -85,13 +85,7 @@ def train_policy_cmd(
 
     if algo not in ALGORITHMS:
         raise OprlError(f"unknown --algo '{algo}'; choose one of {', '.join(ALGORITHMS)}")
-    if algo == "awr" and steps is not None:
-        raise OprlError("--steps is for iql / cql / bcq / bc; AWR trains in --iterations")
-    if algo != "awr" and iterations is not None:
-        raise OprlError(f"--iterations is for awr; {algo} trains in --steps")
-    total = iterations if algo == "awr" else steps
-    if total is not None and total <= 0:
-        raise OprlError(f"--{'iterations' if algo == 'awr' else 'steps'} must be positive, got {total}")
+    total = training_length(algo, iterations, steps)
     src = read_input_path(dataset, "dataset")
     ds = read_dataset(src)
     overrides = parse_sets(sets)
