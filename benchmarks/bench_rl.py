@@ -1,13 +1,17 @@
 """Gradient steps per second of oprl's offline RL algorithms, and one full AWR run's wall time.
 
     python benchmarks/bench_rl.py [--threads N] [--seconds 1] [--repeats 8] [--dataset PATH]
+                                  [--precision float32|bfloat16|both]
 
 Part 1: each algorithm's ``update(batch)`` at batch 256 with 256x256 networks on synthetic
 halfcheetah-sized data (17-D observations, 6-D actions): best and median of ``--repeats``
 timed windows of ``--seconds`` each after a warm-up. On a shared machine the best window is
 the closest to the uncontended speed. For AWR one update is one
 critic and one actor step. d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70,
-AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each.
+AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each. ``--precision`` sets the
+``precision`` option of the algorithms that have one (BC, IQL, CQL; "both": a row for each,
+timed in alternating windows). The "cpu" column is the best window's steps per second of this
+process's CPU time: with one thread, about the uncontended speed when other work shares the cores.
 
 Part 2: the wall time of one full AWR run with the paper's defaults (128-64 networks, 400
 iterations of 500 critic + 1,000 actor steps, TD(lambda) targets recomputed over the dataset
@@ -50,7 +54,15 @@ def synthetic(T: int, obs_dim: int, act_dim: int, ep_len: int, seed: int = 0):
                    nxt, {}, {"name": "synthetic", "action_space": box})
 
 
-def make_stepper(algo: str, ds):
+def has_precision(algo: str) -> bool:
+    from dataclasses import fields
+
+    from oprl_cli.rl.train import algorithm_classes
+
+    return any(f.name == "precision" for f in fields(algorithm_classes(algo)[1]))
+
+
+def make_stepper(algo: str, ds, precision: str | None = None):
     """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks)."""
     import torch
 
@@ -65,6 +77,8 @@ def make_stepper(algo: str, ds):
     else:
         over = {"hidden": h}
     over["batch_size"] = 256
+    if precision is not None:
+        over["precision"] = precision
     torch.manual_seed(0)
     a, sp, nm = build(algo, ds, make_config(algo, over))
     buf = ReplayBuffer(ds, nm, sp)
@@ -83,22 +97,35 @@ def make_stepper(algo: str, ds):
 
 
 def time_window(step, seconds: float) -> float:
+    return timed_window(step, seconds)[0]
+
+
+def timed_window(step, seconds: float) -> tuple[float, float]:
+    """(steps per wall-clock second, steps per second of this process's CPU time)."""
     n = 0
     t0 = time.perf_counter()
+    c0 = time.process_time()
     while True:
         step()
         n += 1
         dt = time.perf_counter() - t0
         if dt >= seconds:
-            return n / dt
+            return n / dt, n / max(time.process_time() - c0, 1e-9)
 
 
-def steps_per_second(algo: str, ds, seconds: float, repeats: int) -> tuple[float, float]:
-    """Best and median rate over ``repeats`` windows of ``seconds`` after a warm-up."""
-    step = make_stepper(algo, ds)
-    time_window(step, min(seconds, 1.0))  # warm-up
-    rates = [time_window(step, seconds) for _ in range(repeats)]
-    return max(rates), statistics.median(rates)
+def steps_per_second(algo: str, ds, seconds: float, repeats: int,
+                     precisions: list[str | None]) -> list[tuple[float, float, float]]:
+    """(best, median, cpu) rates over ``repeats`` windows of ``seconds`` after a warm-up, for
+    each precision; the precisions' windows alternate (drift hits all alike). ``cpu``: steps
+    per CPU-second in the window of the best rate."""
+    steps = [make_stepper(algo, ds, p) for p in precisions]
+    for step in steps:
+        time_window(step, min(seconds, 1.0))  # warm-up
+    rates: list[list[tuple[float, float]]] = [[] for _ in steps]
+    for _ in range(repeats):
+        for r, step in zip(rates, steps):
+            r.append(timed_window(step, seconds))
+    return [(max(r)[0], statistics.median(x[0] for x in r), max(r)[1]) for r in rates]
 
 
 def awr_full_run(path: str | None, iterations: int) -> dict:
@@ -147,10 +174,14 @@ def main() -> None:
                     "/work/data/maze2d-umaze when present, else synthetic)")
     ap.add_argument("--iterations", type=int, default=3, help="AWR iterations to time")
     ap.add_argument("--skip-full-run", action="store_true")
+    ap.add_argument("--precision", default="float32", choices=["float32", "bfloat16", "both"],
+                    help="`precision` of BC, IQL and CQL (default float32); both: one row each")
     args = ap.parse_args()
 
-    from oprl_cli.rl.common import set_threads
+    from oprl_cli.rl.common import set_threads, tune_allocator
     from oprl_cli.rl.train import default_threads
+
+    tune_allocator()  # as `oprl train-policy` does
 
     def threads_for(algo):
         return set_threads(args.threads if args.threads > 0 else default_threads(algo))
@@ -161,17 +192,22 @@ def main() -> None:
     ds = synthetic(100_000, 17, 6, 1000)
     print("\ngradient steps per second, batch 256, 256x256 networks (best / median of "
           f"{args.repeats} windows of {args.seconds:g} s)")
-    print(f"{'algo':6} {'threads':>7} {'best':>8} {'median':>8}   {'d3rlpy 2.8.1':>14} "
-          f"{'ratio':>6}  goal 3x")
+    print(f"{'algo':6} {'precision':>9} {'threads':>7} {'best':>8} {'median':>8} {'cpu':>8}   "
+          f"{'d3rlpy 2.8.1':>14} {'ratio':>6}  goal 3x")
+    wanted = ["float32", "bfloat16"] if args.precision == "both" else [args.precision]
     for algo in args.algos.split(","):
         nt = threads_for(algo)
-        best, med = steps_per_second(algo, ds, args.seconds, args.repeats)
-        ref = D3RLPY.get(algo)
-        ratio = best / ref if ref else float("nan")
-        ok = "yes" if ratio >= 3 else "NO"
-        print(f"{algo:6} {nt:7d} {best:8.1f} {med:8.1f}   {D3RLPY_NAME[algo]:>8} {ref:5.1f} "
-              f"{ratio:6.2f}  {ok}")
+        precs: list[str | None] = list(wanted) if has_precision(algo) else [None]
+        rows = steps_per_second(algo, ds, args.seconds, args.repeats, precs)
+        for prec, (best, med, cpu) in zip(precs, rows):
+            ref = D3RLPY.get(algo)
+            ratio = best / ref if ref else float("nan")
+            ok = "yes" if ratio >= 3 else "NO"
+            print(f"{algo:6} {prec or '-':>9} {nt:7d} {best:8.1f} {med:8.1f} {cpu:8.1f}   "
+                  f"{D3RLPY_NAME.get(algo, '-'):>8} {ref or float('nan'):5.1f} {ratio:6.2f}  {ok}")
     print("(awr: one update = 1 critic + 1 actor step; compared with d3rlpy's AWAC)")
+    load = os.getloadavg()
+    print(f"load average after the step timings {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     if not args.skip_full_run:
         path = args.dataset
         if path is None and Path("/work/data/maze2d-umaze").exists():

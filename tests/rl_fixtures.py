@@ -10,11 +10,12 @@ BOX1 = {"type": "box", "shape": [1], "low": [-1.0], "high": [1.0]}
 
 
 def bandit(T: int = 2000, astar: float = 0.5, seed: int = 0, obs_dim: int = 2,
-           scale: float = 1.0) -> Dataset:
-    """One-step episodes; behaviour a ~ U(-1, 1); reward -scale * (a - astar)^2."""
+           scale: float = 1.0, low: float = -1.0, high: float = 1.0) -> Dataset:
+    """One-step episodes; behaviour a ~ U(low, high) (the action space stays [-1, 1]); reward
+    -scale * (a - astar)^2."""
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(T, obs_dim)).astype(np.float32)
-    a = rng.uniform(-1, 1, (T, 1)).astype(np.float32)
+    a = rng.uniform(low, high, (T, 1)).astype(np.float32)
     r = (-scale * (a[:, 0] - astar) ** 2).astype(np.float32)
     return Dataset(obs, a, r, np.ones(T, bool), np.zeros(T, bool), obs.copy(), {},
                    {"name": "bandit", "action_space": BOX1})

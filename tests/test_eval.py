@@ -73,6 +73,20 @@ def test_a_bcq_policy_is_rebuilt_and_evaluated(cli, tmp_path):
     np.testing.assert_array_equal(outs[0], outs[1])
 
 
+def test_a_bear_policy_is_rebuilt_and_evaluated(cli, tmp_path):
+    from oprl_cli.rl.evaluate import load_policy
+
+    ds = pendulum(episodes=2, steps=10)
+    res = train(ds, "bear", config={"actor_hidden": [8], "critic_hidden": [8],
+                                    "vae_hidden": [8], "eval_samples": 5, "warmup_steps": 1},
+                total=3, seed=0, threads=1)
+    p = save_policy(res, tmp_path / "bear.h5", Provenance.make(seed=0))
+    obs = ds.observations[:7]
+    np.testing.assert_array_equal(load_policy(p).act_fn(obs), res.algo.actor.act(obs))
+    r = cli("eval", str(p), "--episodes", "2", "-o", str(tmp_path / "e.h5"))
+    assert r.code == 0, r.err
+
+
 def test_several_policies_and_the_papers_normalisation(cli, tmp_path, files):
     r = cli("eval", str(files["pol"]), "--uniform-random", "--episodes", "3", "-o",
             str(tmp_path / "rand.h5"))

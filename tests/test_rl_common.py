@@ -131,3 +131,135 @@ def test_policy_file_round_trip_and_rejects_damage(tmp_path):
         h5.attrs["kind"] = "labels"
     with pytest.raises(FormatError, match="not a 'policy' file"):
         read_policy(tmp_path / "other.h5")
+
+
+def _two_behaviours(T_old: int = 3000, T_new: int = 600):
+    """One-step episodes: the old part acts at -0.5, the most recent T_new rows at +0.5."""
+    from oprl_cli.formats.dataset import Dataset
+    from rl_fixtures import BOX1
+
+    rng = np.random.default_rng(0)
+    T = T_old + T_new
+    obs = rng.normal(size=(T, 2)).astype(np.float32)
+    a = np.where(np.arange(T) < T_old, -0.5, 0.5).astype(np.float32)[:, None]
+    a = np.clip(a + rng.normal(0, 0.05, a.shape), -1, 1).astype(np.float32)
+    return Dataset(obs, a, np.zeros(T, np.float32), np.ones(T, bool), np.zeros(T, bool),
+                   obs.copy(), {}, {"name": "two", "action_space": BOX1})
+
+
+def test_recent_window_keeps_whole_last_episodes():
+    from oprl_cli.rl.common import ReplayBuffer, recent_start
+    from rl_fixtures import chain
+
+    ds = chain(episodes=300, length=10)  # 3,000 rows, episodes start every 10
+    assert recent_start(ds, 0) == 0 and recent_start(ds, 10 ** 9) == 0
+    assert recent_start(ds, 25) == 2980  # the last 25 rows begin mid-episode: move to 2980
+    assert recent_start(ds, 30) == 2970
+    spaces = Spaces.from_dataset(ds)
+    norm = Normalization.from_dataset(ds, spaces)
+    buf = ReplayBuffer(ds, norm, spaces, window=25)
+    assert len(buf) == 20
+    want = (ds.observations[2980:] - norm.obs_shift) / norm.obs_scale
+    np.testing.assert_allclose(buf.obs.numpy(), want, rtol=1e-6)
+    np.testing.assert_array_equal(buf.act.numpy(), ds.actions[2980:])
+    assert np.flatnonzero(buf.ends.numpy()).tolist() == [9, 19]
+    assert buf.next_is_shift
+
+
+def test_awr_recent_transitions_trains_on_the_recent_behaviour_only():
+    ds = _two_behaviours()
+    cfg = {"actor_lr": 0.01, "actor_steps": 200, "critic_steps": 20, "actor_hidden": [32],
+           "critic_hidden": [32]}
+    obs = torch.zeros(64, 2)
+    means = {}
+    for w in (0, 600):
+        res = train(ds, "awr", config=dict(cfg, recent_transitions=w), total=3, seed=0)
+        with torch.no_grad():
+            means[w] = float(res.algo.actor.act(obs.numpy()).mean())
+    assert means[0] < -0.2  # the whole data: mostly the old behaviour
+    assert means[600] > 0.35  # only the last 600 rows: the new one
+
+
+def test_fused_adam_equals_torch_adam_bit_for_bit():
+    from oprl_cli.rl.common import FusedAdam, mlp
+
+    out = []
+    for cls in (torch.optim.Adam, FusedAdam):
+        torch.manual_seed(0)
+        net, q = mlp(5, (16,), 3), EnsembleMLP(2, 5, (8,), 1)
+        s, unused = torch.nn.Parameter(torch.tensor(0.3)), torch.nn.Parameter(torch.tensor(0.1))
+        opt = cls([{"params": list(net.parameters()), "lr": 1e-3},
+                   {"params": list(q.parameters()), "lr": 3e-4}, {"params": [s], "lr": 1e-2},
+                   {"params": [unused], "lr": 1e-2}], lr=1e-3, fused=True)
+        g = torch.Generator().manual_seed(1)
+        for _ in range(5):
+            x = torch.randn(8, 5, generator=g)
+            loss = net(x).pow(2).mean() + q(x).pow(2).mean() + (s * x.sum()) ** 2
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        out.append(([p.detach().clone() for p in [*net.parameters(), *q.parameters(), s]],
+                    opt.state_dict()["state"]))
+    (p0, s0), (p1, s1) = out
+    for a, b in zip(p0, p1):
+        assert torch.equal(a, b)
+    assert s0.keys() == s1.keys() and len(s0) == 9  # no state for the parameter without grad
+    for k in s0:
+        for name in s0[k]:
+            assert torch.equal(s0[k][name], s1[k][name])
+
+
+def test_mixed_precision_keeps_outputs_float32_and_close():
+    from oprl_cli.errors import OprlError
+    from oprl_cli.rl.common import check_precision, mixed_precision, mlp
+
+    torch.manual_seed(0)
+    net, q = mlp(5, (64, 64), 3), EnsembleMLP(2, 5, (64, 64), 1)
+    x = torch.randn(32, 5)
+    ref = net(x), q(x)
+    with mixed_precision("bfloat16"):
+        low = net(x), q(x)
+    with mixed_precision("float32"):
+        same = net(x), q(x)
+    for r, lo, sa in zip(ref, low, same):
+        assert lo.dtype == torch.float32
+        assert torch.equal(r, sa)
+        torch.testing.assert_close(lo, r, rtol=0.05, atol=0.02)
+        assert not torch.equal(lo, r)
+    y = net(x)  # the scope ended
+    assert torch.equal(y, ref[0])
+    grads = []  # gradients (through the float32 output layer's bfloat16 backward) agree too
+    for p in ("float32", "bfloat16"):
+        q.zero_grad()
+        xi = x.clone().requires_grad_()
+        with mixed_precision(p):
+            q(xi).pow(2).sum().backward()
+        grads.append([xi.grad, *(w.grad for w in q.parameters())])
+    for a, b in zip(*grads):
+        assert float((b - a).norm() / a.norm()) < 0.06  # torch.autocast: the same errors
+    with pytest.raises(OprlError, match="unknown precision"):
+        check_precision("float16")
+
+
+def test_cql_chunked_critic_loss_equals_one_evaluation(monkeypatch):
+    import oprl_cli.rl.cql as cql
+    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+
+    ds = bandit(T=300)
+    runs = []
+    for rows in (10 ** 6, 7):  # one chunk; 7 critic inputs = one state per chunk
+        monkeypatch.setattr(cql, "CRITIC_CHUNK_ROWS", rows)
+        torch.manual_seed(0)
+        cfg = make_config("cql", {"hidden": [16], "n_actions": 2, "batch_size": 10,
+                                  "lagrange_threshold": 1.0})
+        algo, spaces, norm = build("cql", ds, cfg)
+        batch = ReplayBuffer(ds, norm, spaces).sample(10)
+        algo.opt.zero_grad()
+        m = algo._backward(batch)
+        grads = [p.grad.clone() for g in algo.opt.param_groups for p in g["params"]]
+        runs.append((grads, {k: float(v) for k, v in m.items()}))
+    (g0, m0), (g1, m1) = runs
+    for a, b in zip(g0, g1):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert m0 == pytest.approx(m1, rel=1e-5)

@@ -20,6 +20,8 @@ TINY = {
     "bc": ({"hidden": [8]}, 12),
     "bcq": ({"actor_hidden": [8], "critic_hidden": [8], "vae_hidden": [8], "n_samples": 2,
              "eval_samples": 4, "batch_size": 32}, 12),
+    "bear": ({"actor_hidden": [8], "critic_hidden": [8], "vae_hidden": [8], "n_mmd_samples": 2,
+              "n_target_samples": 2, "batch_size": 32, "warmup_steps": 8}, 12),
 }
 
 
@@ -177,3 +179,31 @@ def test_ctrl_c_keeps_the_checkpoint_and_a_rerun_resumes(tmp_path, pend_h5):
     info = json.loads(r.stdout)
     assert info["resumed_from"] == done and info["units"] == done + 20
     assert out.exists() and not ck.exists()
+
+
+@pytest.mark.parametrize("algo", ["bc", "iql", "cql"])
+def test_bfloat16_run_is_repeatable_and_resumes_to_the_same_policy(tmp_path, algo):
+    ds = bandit(T=400)
+    cfg, total = TINY[algo]
+    cfg = {**cfg, "precision": "bfloat16"}
+    full = train(ds, algo, config=cfg, total=total, seed=7, threads=1)
+    again = train(ds, algo, config=cfg, total=total, seed=7, threads=1)
+    ck = tmp_path / "p.ckpt.h5"
+
+    def boom(done, m):
+        if done == total // 2 + 1:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        train(ds, algo, config=cfg, total=total, seed=7, threads=1, checkpoint=ck,
+              checkpoint_every=total // 2, on_unit=boom)
+    res = train(ds, algo, config=cfg, total=total, seed=7, threads=1, checkpoint=ck,
+                checkpoint_every=total // 2)
+    assert res.resumed_from == total // 2
+    a = full.algo.state_dict()["modules"]
+    for other in (again, res):
+        b = other.algo.state_dict()["modules"]
+        for name in a:
+            for k in a[name]:
+                np.testing.assert_array_equal(a[name][k].numpy(), b[name][k].numpy(),
+                                              err_msg=f"{name}.{k}")

@@ -156,7 +156,7 @@ def check_positive(value: int | float, name: str) -> None:
 def training_length(algo: str, iterations: int | None, steps: int | None) -> int | None:
     """The training length a command was given: --iterations for awr, --steps for the rest."""
     if algo == "awr" and steps is not None:
-        raise OprlError("--steps is for iql / cql / bcq / bc; AWR trains in --iterations")
+        raise OprlError("--steps is for iql / cql / bcq / bear / bc; AWR trains in --iterations")
     if algo != "awr" and iterations is not None:
         raise OprlError(f"--iterations is for awr; {algo} trains in --steps")
     total = iterations if algo == "awr" else steps

@@ -45,8 +45,8 @@ def degradation_table(res) -> Table:
 @app.command("degradation")
 def degradation_cmd(
     dataset: InputArg = None,
-    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bcq, bc.")]
-        = "awr",
+    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bcq, "
+                                      "bear, bc.")] = "awr",
     seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per reward (0..N-1); "
                                        "seed s is evaluated with evaluation seed s.")] = 3,
     workers: Annotated[Optional[int], typer.Option(
@@ -55,7 +55,7 @@ def degradation_cmd(
     iterations: Annotated[Optional[int], typer.Option(
         "--iterations", help="AWR iterations per training (default 400, the paper's).")] = None,
     steps: Annotated[Optional[int], typer.Option(
-        "--steps", help="Gradient steps per training for iql / cql / bcq / bc.")] = None,
+        "--steps", help="Gradient steps per training for iql / cql / bcq / bear / bc.")] = None,
     sets: Annotated[Optional[list[str]], typer.Option(
         "--set", help="Algorithm config field KEY=VALUE (repeatable), e.g. --set "
         "actor_steps=500.")] = None,

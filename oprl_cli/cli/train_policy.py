@@ -1,4 +1,4 @@
-"""`oprl train-policy`: offline RL (awr, iql, cql, bc) on a dataset -> a policy file."""
+"""`oprl train-policy`: offline RL (awr, iql, cql, bc, bcq, bear) on a dataset -> a policy file."""
 
 from __future__ import annotations
 
@@ -40,18 +40,19 @@ def format_metrics(m: dict) -> str:
 @app.command("train-policy")
 def train_policy_cmd(
     dataset: InputArg = None,
-    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bcq "
-                                      "(these two: continuous actions only) or bc.")] = "awr",
+    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bcq, "
+                                      "bear (these three: continuous actions only) or bc.")]
+        = "awr",
     iterations: Annotated[Optional[int], typer.Option(
         "--iterations", help="AWR iterations (each: critic_steps critic and actor_steps actor "
         "updates, TD(lambda) targets recomputed over the dataset). Default 400 (the paper's "
         "maze2d / hopper setting; it used 1,000 for halfcheetah).")] = None,
     steps: Annotated[Optional[int], typer.Option(
-        "--steps", help="Gradient steps for iql / cql / bcq / bc. Defaults: iql, cql and bcq "
-        "100,000, bc 20,000.")] = None,
+        "--steps", help="Gradient steps for iql / cql / bcq / bear / bc. Defaults: iql, cql, bcq "
+        "and bear 100,000, bc 20,000.")] = None,
     hidden: Annotated[Optional[str], typer.Option(
         "--hidden", help="Hidden layer sizes of every network, e.g. 256,256 (AWR default "
-        "128,64; BCQ 400,300 (its VAE keeps 750,750); others 256,256).")] = None,
+        "128,64; BCQ and BEAR 400,300 (their VAEs keep 750,750); others 256,256).")] = None,
     batch_size: Annotated[Optional[int], typer.Option("--batch-size", help="Batch size "
                                                        "(default 256).")] = None,
     sets: Annotated[Optional[list[str]], typer.Option(
@@ -96,7 +97,7 @@ def train_policy_cmd(
             raise OprlError(f"--hidden {hidden}: expected sizes like 256,256") from e
         if not h or min(h) <= 0:
             raise OprlError(f"--hidden {hidden}: expected positive sizes like 256,256")
-        if algo in ("awr", "bcq"):  # bcq: perturbation and critic networks (not the VAE)
+        if algo in ("awr", "bcq", "bear"):  # bcq, bear: actor and critics (not the VAE)
             overrides.setdefault("actor_hidden", h)
             overrides.setdefault("critic_hidden", h)
         else:

@@ -40,9 +40,10 @@ SCHEMA = Schema(
         Field("act_scale", "float32", "(act_dim,)", "see `act_shift`", required=False),
     ),
     attrs=(
-        Attr("algo", "str", "training algorithm: `awr`, `iql`, `cql`, `bcq` or `bc`"),
+        Attr("algo", "str", "training algorithm: `awr`, `iql`, `cql`, `bcq`, `bear` or `bc`"),
         Attr("policy", "json", "actor architecture: `kind` (`gaussian`, `tanh-gaussian`, "
-             "`categorical`, `bcq`), `obs_dim`, `act_dim`, `hidden`, `std`, `tanh_mean`, ..."),
+             "`categorical`, `bcq`, `bear`), `obs_dim`, `act_dim`, `hidden`, `std`, "
+             "`tanh_mean`, ..."),
         Attr("config", "json", "the algorithm's full config (hyperparameters)"),
         Attr("spaces", "json", "`obs_dim`, `act_dim` (choices when discrete), `discrete`, "
              "action bounds `low` / `high` (null = unbounded)"),

@@ -3,7 +3,8 @@
 * :mod:`oprl_cli.rl.common` -- replay batches from a :class:`~oprl_cli.formats.dataset.Dataset`,
   MLPs (plain and fused ensembles), the policy network every algorithm exports, TD(lambda).
 * :mod:`oprl_cli.rl.awr`, :mod:`~oprl_cli.rl.iql`, :mod:`~oprl_cli.rl.cql`,
-  :mod:`~oprl_cli.rl.bc`, :mod:`~oprl_cli.rl.bcq` -- the algorithms (config dataclass, networks, pure losses,
+  :mod:`~oprl_cli.rl.bc`, :mod:`~oprl_cli.rl.bcq`, :mod:`~oprl_cli.rl.bear` -- the algorithms
+  (config dataclass, networks, pure losses,
   ``update(batch) -> dict[str, float]``, ``state_dict``).
 * :mod:`oprl_cli.rl.train` -- the driver: seeding, threads, progress, checkpoints and resume,
   writing the `policy` file.
@@ -22,4 +23,5 @@ ALGORITHMS: dict[str, str] = {
     "cql": "oprl_cli.rl.cql",
     "bc": "oprl_cli.rl.bc",
     "bcq": "oprl_cli.rl.bcq",
+    "bear": "oprl_cli.rl.bear",
 }

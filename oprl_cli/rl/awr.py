@@ -51,7 +51,10 @@ class AWRConfig:
     actor_init_scale: float = 0.01  # U(-s, s) init of the actor's output layer
     bound_loss_weight: float = 10.0  # penalty on means outside the action bounds
     normalize_advantages: bool = True  # standardise A over the dataset before exp()
-    normalize_obs: bool = True
+    normalize_obs: bool = True  # standardise states with the whole dataset's mean and std
+    recent_transitions: int = 0  # train on only the last N transitions (whole episodes); 0 = all.
+    #   The paper's code filled a 50,000-transition ring buffer with the dataset in order, so it
+    #   trained on about the last 50,000 (its normaliser still saw every state): 50000 mimics it.
     value_chunk: int = 2048  # rows per critic evaluation over the dataset (cache-sized: fastest)
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from torch import nn
 
 from oprl_cli.rl.common import (Actor, ActorConfig, Algorithm, Batch, Normalization, Spaces,
-                                adam)
+                                adam, check_precision, mixed_precision)
 
 
 @dataclass
@@ -23,6 +23,7 @@ class BCConfig:
     lr: float = 1e-3  # Adam
     batch_size: int = 256
     normalize_obs: bool = True
+    precision: str = "float32"  # or "bfloat16": hidden layers in bfloat16 (float32 weights, loss)
 
 
 def bc_loss(logp):
@@ -36,6 +37,7 @@ class BC(Algorithm):
 
     def __init__(self, config: BCConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)
+        check_precision(config.precision)
         kind = "categorical" if spaces.discrete else "gaussian"
         self.actor = Actor(ActorConfig(kind, spaces.obs_dim, spaces.act_dim, tuple(config.hidden),
                                        std=None if spaces.discrete else 1.0), norm)
@@ -48,7 +50,8 @@ class BC(Algorithm):
         return {"actor": self.opt}
 
     def update(self, batch: Batch) -> dict[str, float]:
-        loss = bc_loss(self.actor.log_prob(batch.obs, batch.act))
+        with mixed_precision(self.config.precision):
+            loss = bc_loss(self.actor.log_prob(batch.obs, batch.act))
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()

@@ -9,6 +9,10 @@
   with torch's global generator (seeded by the driver, saved in checkpoints).
 * :func:`mlp`, :class:`EnsembleMLP` -- plain MLPs and a fused ensemble (one batched matmul per
   layer for all members: the twin critics of IQL and CQL).
+* :func:`mixed_precision` -- inside it, those networks run their hidden layers in bfloat16
+  (the ``precision`` option of BC, IQL and CQL); weights, outputs and losses stay float32.
+* :func:`tune_allocator` -- keeps glibc from returning large freed blocks to the kernel after
+  every step (CQL's big critic batches otherwise page-fault on every allocation).
 * :class:`Actor` -- the policy network every algorithm trains and the `policy` file stores.
 * :func:`td_lambda_returns` -- TD(lambda) returns of every transition, vectorised over the whole
   dataset with an associative scan (no Python loop over time steps).
@@ -17,15 +21,19 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
 import math
 import os
+import platform
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from oprl_cli.errors import OprlError
 
@@ -42,6 +50,35 @@ def set_threads(n: int | None = None) -> int:
         n = max(1, min(os.cpu_count() or 1, 4))
     torch.set_num_threads(int(n))
     return int(n)
+
+
+_ALLOCATOR_TUNED = False
+
+
+def tune_allocator() -> bool:
+    """Let glibc's malloc keep freed memory for reuse instead of handing it back to the kernel.
+
+    By default blocks above a (dynamic) threshold are mmap-ed and unmapped again on free, and
+    free memory at the top of the heap is trimmed; a training step that allocates and frees
+    tens of MB of activations then pays for page faults on fresh zeroed pages every step
+    (measured: CQL at batch 256, about 12,000 minor faults per step). Raising the mmap threshold
+    to 32 MB and the trim threshold to 512 MB removes them; the process keeps its peak heap.
+    Process-wide, idempotent; a no-op (False) off glibc.
+    """
+    global _ALLOCATOR_TUNED
+    if _ALLOCATOR_TUNED:
+        return True
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        libc = ctypes.CDLL(None)
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        ok = libc.mallopt(m_mmap_threshold, 32 << 20) == 1
+        ok = libc.mallopt(m_trim_threshold, 512 << 20) == 1 and ok
+    except (OSError, AttributeError):
+        return False
+    _ALLOCATOR_TUNED = ok
+    return ok
 
 
 def config_from_dict(cls, d: dict | None):
@@ -181,34 +218,51 @@ class Batch:
     weight: torch.Tensor | None = None  # AWR: clipped exp(advantage / temperature)
 
 
-class ReplayBuffer:
-    """The whole dataset as preloaded, normalised tensors; batches are gathered by index."""
+def recent_start(ds, window: int) -> int:
+    """First row of the most recent ``window`` transitions, moved forward to an episode start so
+    that only whole episodes are kept (unless the last episode alone is longer). 0 = all."""
+    T = len(ds)
+    if window is None or window <= 0 or window >= T:
+        return 0
+    lo = T - int(window)
+    starts = ds.episode_starts
+    later = starts[starts >= lo]
+    return int(later[0]) if len(later) else lo
 
-    def __init__(self, ds, norm: Normalization, spaces: Spaces):
+
+class ReplayBuffer:
+    """The dataset (or its most recent ``window`` transitions) as preloaded, normalised tensors;
+    batches are gathered by index."""
+
+    def __init__(self, ds, norm: Normalization, spaces: Spaces, window: int = 0):
         T = len(ds)
         if T == 0:
             raise OprlError(f"{ds.source or 'dataset'}: holds no transitions; nothing to train on")
+        self.start = recent_start(ds, window)
+        rows = slice(self.start, T)
+        T -= self.start
         shift = norm.obs_shift
         scale = norm.obs_scale
-        self.obs = torch.from_numpy(((ds.observations - shift) / scale).astype(np.float32))
-        self.next_obs = torch.from_numpy(((ds.next_observations - shift) / scale)
+        self.obs = torch.from_numpy(((ds.observations[rows] - shift) / scale).astype(np.float32))
+        self.next_obs = torch.from_numpy(((ds.next_observations[rows] - shift) / scale)
                                          .astype(np.float32))
         if spaces.discrete:
-            a = ds.actions.astype(np.int64)
+            a = ds.actions[rows].astype(np.int64)
             if a.min() < 0 or a.max() >= spaces.act_dim:
                 raise OprlError(f"{ds.source or 'dataset'}: discrete actions outside "
                                 f"0..{spaces.act_dim - 1}")
             self.act = torch.from_numpy(a)
         else:
-            a = (ds.actions.astype(np.float32) - norm.act_shift) / norm.act_scale
+            a = (ds.actions[rows].astype(np.float32) - norm.act_shift) / norm.act_scale
             self.act = torch.from_numpy(np.clip(a, -1.0, 1.0).astype(np.float32))
-        self.rew = torch.from_numpy(ds.rewards.astype(np.float32))
-        self.done = torch.from_numpy(ds.terminals.astype(np.float32))
+        self.rew = torch.from_numpy(ds.rewards[rows].astype(np.float32))
+        self.done = torch.from_numpy(ds.terminals[rows].astype(np.float32))
         ends = np.zeros(T, bool)
-        ends[ds.episode_ends - 1] = True
+        e = ds.episode_ends - 1 - self.start
+        ends[e[e >= 0]] = True
         self.ends = torch.from_numpy(ends)  # last transition of each episode
         # within an episode next_obs[t] == obs[t+1]: lets AWR evaluate V once per state
-        nonend = np.flatnonzero(~ends[:-1])
+        nonend = np.flatnonzero(~ends[:-1]) + self.start
         self.next_is_shift = bool(np.array_equal(ds.next_observations[nonend],
                                                  ds.observations[nonend + 1]))
         self.size = T
@@ -230,20 +284,74 @@ class ReplayBuffer:
 
 # ---- networks --------------------------------------------------------------------------------
 
+PRECISIONS = {"float32": None, "bfloat16": torch.bfloat16}
+
+
+class _Compute:
+    dtype: torch.dtype | None = None  # hidden-layer dtype inside mixed_precision(); None: float32
+
+
+def check_precision(precision: str) -> str:
+    """Validate a ``precision`` config value ("float32" or "bfloat16")."""
+    if precision not in PRECISIONS:
+        raise OprlError(f"unknown precision '{precision}'; choose one of "
+                        f"{', '.join(PRECISIONS)}")
+    return precision
+
+
+@contextlib.contextmanager
+def mixed_precision(precision: str):
+    """Inside, :class:`MLP` and :class:`EnsembleMLP` run their hidden layers in ``precision``.
+
+    "bfloat16": inputs, weights and biases of the hidden layers are cast to bfloat16 for each
+    matmul (oneDNN's AMX / AVX512-BF16 kernels: about 3x float32 at 256x256, more on big
+    batches; slow on CPUs without them); the output layer's values, the parameters, their
+    gradients, the optimizer and every loss stay float32 (an ensemble's output layer
+    back-propagates with bfloat16 products, see :class:`_Float32Output`). "float32": no change.
+    """
+    prev = _Compute.dtype
+    _Compute.dtype = PRECISIONS[check_precision(precision)]
+    try:
+        yield
+    finally:
+        _Compute.dtype = prev
+
+
+class MLP(nn.Sequential):
+    """A ReLU MLP (a ``Sequential`` of Linear and ReLU layers), bfloat16-capable."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        dt = _Compute.dtype
+        if dt is None or len(self) == 1:
+            for m in self:
+                x = m(x)
+            return x
+        x = x.to(dt)
+        last = len(self) - 1
+        for i, m in enumerate(self):
+            if i == last:
+                return m(x.float())  # float32 output layer: full-precision values
+            if isinstance(m, nn.Linear):
+                x = F.linear(x, m.weight.to(dt), m.bias.to(dt))
+            else:
+                x = m(x)
+        return x
+
+
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int,
-        out_init_scale: float | None = None) -> nn.Sequential:
+        out_init_scale: float | None = None) -> MLP:
     """ReLU MLP; ``out_init_scale`` draws the last layer's weights from U(-s, s), bias 0."""
     layers: list[nn.Module] = []
     d = in_dim
     for h in hidden:
-        layers += [nn.Linear(d, h), nn.ReLU()]
+        layers += [nn.Linear(d, h), nn.ReLU(inplace=True)]  # in place: on a fresh matmul output
         d = h
     last = nn.Linear(d, out_dim)
     if out_init_scale is not None:
         nn.init.uniform_(last.weight, -out_init_scale, out_init_scale)
         nn.init.zeros_(last.bias)
     layers.append(last)
-    return nn.Sequential(*layers)
+    return MLP(*layers)
 
 
 class EnsembleLinear(nn.Module):
@@ -257,10 +365,36 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.dim() == 2:  # the same input for every member
-            return torch.matmul(x, self.weight) + self.bias
-        return torch.baddbmm(self.bias, x, self.weight)
+    def forward(self, x: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """``dtype``: compute in it (x must have it already; weights are cast)."""
+        w, b = self.weight, self.bias
+        if dtype is not None:
+            w, b = w.to(dtype), b.to(dtype)
+        if x.dim() == 2:  # the same input for every member (a stride-0 batch: no copy)
+            x = x.expand(w.shape[0], *x.shape)
+        return torch.baddbmm(b, x, w)
+
+
+class _Float32Output(torch.autograd.Function):
+    """``b + h @ w`` for bfloat16 ``h`` (E, B, in) and float32 ``w`` (E, in, out), ``b``:
+    the output layer under :func:`mixed_precision`. The forward pass is float32 (full-precision
+    values); the backward pass computes the gradients of ``h`` and ``w`` with bfloat16 products
+    like every hidden layer -- avoiding float32 batched matmuls with a size-1 dimension, which
+    took about 40% of a CQL critic chunk's forward and backward time (profiled, 2 x 2046 rows)."""
+
+    @staticmethod
+    def forward(ctx, h, w, b):
+        ctx.save_for_backward(h, w)
+        return torch.baddbmm(b, h.float(), w)
+
+    @staticmethod
+    def backward(ctx, g):
+        h, w = ctx.saved_tensors
+        gl = g.to(h.dtype)
+        gh = torch.bmm(gl, w.to(h.dtype).transpose(1, 2)) if ctx.needs_input_grad[0] else None
+        gw = torch.bmm(h.transpose(1, 2), gl).float() if ctx.needs_input_grad[1] else None
+        gb = g.sum(1, keepdim=True) if ctx.needs_input_grad[2] else None
+        return gh, gw, gb
 
 
 class EnsembleMLP(nn.Module):
@@ -273,10 +407,18 @@ class EnsembleMLP(nn.Module):
         self.members = members
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        dt = _Compute.dtype
+        last = len(self.layers) - 1
+        if dt is not None and last > 0:
+            x = x.to(dt)
+            for i, layer in enumerate(self.layers):
+                if i == last:  # float32 output values
+                    return _Float32Output.apply(x, layer.weight, layer.bias)
+                x = torch.relu_(layer(x, dt))
         for i, layer in enumerate(self.layers):
             x = layer(x)
-            if i < len(self.layers) - 1:
-                x = torch.relu(x)
+            if i < last:
+                x = torch.relu_(x)  # in place: on a fresh matmul output
         return x
 
 
@@ -429,6 +571,10 @@ def policy_from_config(d: dict) -> nn.Module:
         from oprl_cli.rl.bcq import BCQPolicy
 
         return BCQPolicy.from_config(d)
+    if d.get("kind") == "bear":
+        from oprl_cli.rl.bear import BEARPolicy
+
+        return BEARPolicy.from_config(d)
     return Actor.from_config(d)
 
 
@@ -445,11 +591,56 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     torch._foreach_lerp_(tp, sp, tau)
 
 
+class FusedAdam(torch.optim.Adam):
+    """``torch.optim.Adam(fused=True)`` with a lean ``step`` and ``zero_grad``.
+
+    ``step`` makes the same ``torch._fused_adam_`` call per parameter group on the same state
+    (so results, ``state_dict`` and checkpoints are identical) but skips torch's per-call
+    bookkeeping -- re-collecting the state, grouping tensors by device, profiler hooks --
+    which costs about as much as the kernel itself for networks this small. Steps that need the
+    general path (first step: lazy state; amsgrad, closures, ...) take torch's.
+    """
+
+    def step(self, closure=None):
+        if closure is not None:
+            return super().step(closure)
+        work = []
+        for g in self.param_groups:
+            if not g["fused"] or g["amsgrad"] or g["capturable"] or g["differentiable"] or \
+                    g.get("decoupled_weight_decay", False) or torch.is_tensor(g["lr"]):
+                return super().step()
+            ps = [p for p in g["params"] if p.grad is not None]
+            if not ps:
+                continue
+            sts = [self.state.get(p) for p in ps]
+            if any(not st for st in sts):
+                return super().step()
+            work.append((g, ps, sts))
+        with torch.no_grad():
+            for g, ps, sts in work:
+                steps = [st["step"] for st in sts]
+                torch._foreach_add_(steps, 1)
+                beta1, beta2 = g["betas"]
+                torch._fused_adam_(ps, [p.grad for p in ps], [st["exp_avg"] for st in sts],
+                                   [st["exp_avg_sq"] for st in sts], [], steps, amsgrad=False,
+                                   lr=g["lr"], beta1=float(beta1), beta2=float(beta2),
+                                   weight_decay=g["weight_decay"], eps=g["eps"],
+                                   maximize=g["maximize"], grad_scale=None, found_inf=None)
+        return None
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        if not set_to_none:
+            return super().zero_grad(False)
+        for g in self.param_groups:
+            for p in g["params"]:
+                p.grad = None
+
+
 def adam(params, lr: float) -> torch.optim.Optimizer:
     """Adam with the fused CPU kernel where available (much less per-step overhead)."""
     params = list(params)
     try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
+        return FusedAdam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError):
         return torch.optim.Adam(params, lr=lr, foreach=True)
 

@@ -13,8 +13,10 @@ Per gradient step, on one batch (following the authors' code and CORL):
   that the gap stays near the threshold; a negative threshold (the paper's -1.0, the authors'
   convention) disables this and uses the fixed ``min_q_weight``.
 
-All sampled actions at ``s`` and ``s'`` come from one actor evaluation; all Q-values of a step
-from one fused twin-critic evaluation.
+All sampled actions at ``s`` and ``s'`` come from one actor evaluation; the critic loss's
+Q-values from fused twin-critic evaluations over chunks of the batch's states, each
+back-propagated at once (cache-sized; see :meth:`CQL.update`). ``precision="bfloat16"`` runs the
+networks' hidden layers in bfloat16 (:func:`oprl_cli.rl.common.mixed_precision`).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import torch
 from torch import nn
 
 from oprl_cli.rl.common import (Actor, ActorConfig, Algorithm, Batch, EnsembleMLP, Normalization,
-                                Spaces, adam, soft_update)
+                                Spaces, adam, check_precision, mixed_precision, soft_update)
 
 
 @dataclass
@@ -51,6 +53,11 @@ class CQLConfig:
     deterministic_backup: bool = True
     reward_scale: float = 1.0
     normalize_obs: bool = True
+    precision: str = "float32"  # or "bfloat16": hidden layers in bfloat16 (float32 weights, losses)
+
+
+#: critic inputs per chunk of the critic loss's evaluation (see CQL.update)
+CRITIC_CHUNK_ROWS = 2048
 
 
 def td_loss(qs: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -85,6 +92,7 @@ class CQL(Algorithm):
     def __init__(self, config: CQLConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)
         c = config
+        check_precision(c.precision)
         h = tuple(c.hidden)
         A = spaces.act_dim
         self.actor = Actor(ActorConfig("tanh-gaussian", spaces.obs_dim, A, h), norm)
@@ -112,7 +120,21 @@ class CQL(Algorithm):
         """One CQL step. As in CORL, every loss is computed from the current parameters and
         then all networks step; the parameter sets are disjoint (the actor loss sees the
         critics with their gradients switched off, the critic loss sees detached actions), so
-        one backward pass and one fused Adam step over all of them equal separate updates."""
+        backward passes of the separate losses and one fused Adam step over all parameters
+        equal separate updates. The critic loss, a mean over the batch's states, is evaluated
+        and back-propagated in chunks of about ``CRITIC_CHUNK_ROWS`` critic inputs (gradients
+        accumulate): the activations of a chunk stay in cache, where the whole
+        ``(3 n_actions + 1) x batch`` evaluation at once would stream through memory."""
+        self.opt.zero_grad(set_to_none=True)
+        with mixed_precision(self.config.precision):
+            m = self._backward(batch)
+        self.opt.step()
+        soft_update(self.q_target, self.q, self.config.tau)
+        self.counters["updates"] += 1
+        return {k: v.item() for k, v in m.items()}
+
+    def _backward(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """Every loss's gradient into ``.grad``; returns the metrics (0-d tensors)."""
         c = self.config
         B = batch.obs.shape[0]
         A = self.spaces.act_dim
@@ -121,16 +143,17 @@ class CQL(Algorithm):
         acts, logps, _ = self.actor.rsample(obs2, n=N + 1)  # (N+1, 2B, A), (N+1, 2B)
         pi_a, pi_logp = acts[0, :B], logps[0, :B]  # with gradient: actor and alpha losses
         alpha = self.log_alpha.detach().exp()
-        losses = []
-        if c.auto_alpha:
-            losses.append(alpha_loss(self.log_alpha, pi_logp, self.target_entropy))
 
-        # actor: critic weights frozen for this forward pass only
+        # actor (and alpha): critic weights frozen for this forward pass only
         self.q.requires_grad_(False)
         q_pi = self.q(torch.cat([batch.obs, pi_a], -1)).squeeze(-1).min(0).values
         self.q.requires_grad_(True)
         p_loss = actor_loss(pi_logp, q_pi, alpha)
-        losses.append(p_loss)
+        if c.auto_alpha:
+            torch.stack([alpha_loss(self.log_alpha, pi_logp, self.target_entropy),
+                         p_loss]).sum().backward()
+        else:
+            p_loss.backward()
 
         # critics: TD + conservative penalty on detached sampled actions
         acts = acts.detach()
@@ -145,26 +168,34 @@ class CQL(Algorithm):
         cur, cur_logp = acts[1:, :B], logps[1:, :B]  # pi(.|s)
         nxt, nxt_logp = acts[1:, B:], logps[1:, B:]  # pi(.|s'), evaluated at s
         sampled = torch.cat([rand, cur, nxt], 0)  # (3N, B, A)
+        K = 3 * N + 1
         obs_rep = batch.obs.unsqueeze(0).expand(3 * N, B, -1)
         q_in = torch.cat([torch.cat([batch.obs, batch.act], -1).unsqueeze(0),
-                          torch.cat([obs_rep, sampled], -1)], 0).reshape((3 * N + 1) * B, -1)
-        q_all = self.q(q_in).squeeze(-1).view(2, 3 * N + 1, B)
-        q_data, q_samp = q_all[:, 0], q_all[:, 1:]
+                          torch.cat([obs_rep, sampled], -1)], 0)  # (K, B, D + A)
         log_density = torch.cat([torch.full((N, B), -A * math.log(2.0)), cur_logp, nxt_logp], 0)
-        gap = cql_gap(q_samp, log_density, q_data, c.cql_temperature)  # (2,)
-        td = td_loss(q_data, target)
-        if c.lagrange_threshold >= 0:
+        lagrange = c.lagrange_threshold >= 0
+        if lagrange:
             alpha_prime = self.log_alpha_prime.exp().clamp(0.0, 1e6)
-            penalty = alpha_prime.detach() * c.min_q_weight * (gap - c.lagrange_threshold)
-            losses.append(-(alpha_prime * c.min_q_weight *
-                            (gap.detach() - c.lagrange_threshold)).mean())
+            weight = alpha_prime.detach() * c.min_q_weight
         else:
-            penalty = c.min_q_weight * gap
-        losses.append(td + penalty.sum())
-        self.opt.zero_grad(set_to_none=True)
-        torch.stack(losses).sum().backward()
-        self.opt.step()
-        soft_update(self.q_target, self.q, c.tau)
-        self.counters["updates"] += 1
-        return {"q_loss": td.item(), "cql_gap": gap.mean().item(), "actor_loss": p_loss.item(),
-                "alpha": alpha.item(), "q": q_data.mean().item()}
+            weight = c.min_q_weight
+        per = max(1, CRITIC_CHUNK_ROWS // K)  # states per chunk
+        td_sum = gap_sum = q_sum = None
+        for s in range(0, B, per):
+            n = min(B, s + per) - s
+            x = q_in[:, s:s + n]
+            q_all = self.q(x.reshape(K * n, -1)).squeeze(-1).view(2, K, n)
+            q_data, q_samp = q_all[:, 0], q_all[:, 1:]
+            f = n / B  # chunk means -> its share of the batch means
+            gap = cql_gap(q_samp, log_density[:, s:s + n], q_data, c.cql_temperature) * f
+            td = td_loss(q_data, target[s:s + n]) * f
+            (td + (weight * gap).sum()).backward()
+            parts = (td.detach(), gap.detach(), q_data.detach().sum())
+            if td_sum is None:
+                td_sum, gap_sum, q_sum = parts
+            else:
+                td_sum, gap_sum, q_sum = td_sum + parts[0], gap_sum + parts[1], q_sum + parts[2]
+        if lagrange:
+            (-(alpha_prime * c.min_q_weight * (gap_sum - c.lagrange_threshold)).mean()).backward()
+        return {"q_loss": td_sum, "cql_gap": gap_sum.mean(), "actor_loss": p_loss.detach(),
+                "alpha": alpha, "q": q_sum / (2 * B)}

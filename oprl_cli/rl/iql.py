@@ -23,7 +23,8 @@ import torch
 from torch import nn
 
 from oprl_cli.rl.common import (Actor, ActorConfig, Algorithm, Batch, EnsembleMLP, Normalization,
-                                Spaces, adam, mlp, soft_update)
+                                Spaces, adam, check_precision, mixed_precision, mlp,
+                                soft_update)
 
 
 @dataclass
@@ -40,6 +41,7 @@ class IQLConfig:
     exp_adv_max: float = 100.0  # clip of the actor's weights
     reward_scale: float = 1.0
     normalize_obs: bool = True
+    precision: str = "float32"  # or "bfloat16": hidden layers in bfloat16 (float32 weights, losses)
 
 
 def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
@@ -65,6 +67,7 @@ class IQL(Algorithm):
     def __init__(self, config: IQLConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)
         c = config
+        check_precision(c.precision)
         h = tuple(c.hidden)
         self.discrete = spaces.discrete
         if self.discrete:
@@ -101,16 +104,17 @@ class IQL(Algorithm):
         networks' parameters are disjoint, so one backward pass and one fused Adam step over
         all of them equal three separate updates."""
         c = self.config
-        with torch.no_grad():
-            q_t = self._q(self.q_target, batch.obs, batch.act).min(0).values
-            next_v = self.v(batch.next_obs).squeeze(-1)
-            target = c.reward_scale * batch.rew + c.discount * (1.0 - batch.done) * next_v
-        v = self.v(batch.obs).squeeze(-1)
-        adv = q_t - v
-        v_loss = expectile_loss(adv, c.expectile)
-        q_loss = critic_loss(self._q(self.q, batch.obs, batch.act), target)
-        a_loss = actor_loss(self.actor.log_prob(batch.obs, batch.act), adv.detach(), c.beta,
-                            c.exp_adv_max)
+        with mixed_precision(c.precision):
+            with torch.no_grad():
+                q_t = self._q(self.q_target, batch.obs, batch.act).min(0).values
+                next_v = self.v(batch.next_obs).squeeze(-1)
+                target = c.reward_scale * batch.rew + c.discount * (1.0 - batch.done) * next_v
+            v = self.v(batch.obs).squeeze(-1)
+            adv = q_t - v
+            v_loss = expectile_loss(adv, c.expectile)
+            q_loss = critic_loss(self._q(self.q, batch.obs, batch.act), target)
+            a_loss = actor_loss(self.actor.log_prob(batch.obs, batch.act), adv.detach(), c.beta,
+                                c.exp_adv_max)
         self.opt.zero_grad(set_to_none=True)
         (v_loss + q_loss + a_loss).backward()
         self.opt.step()

@@ -28,12 +28,15 @@ from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.policy import PolicyFile, read_policy, write_policy
 from oprl_cli.rl import ALGORITHMS
 from oprl_cli.rl.common import (Algorithm, Normalization, ReplayBuffer, Spaces, config_from_dict,
-                                config_to_dict, flatten_state, set_threads, unflatten_state)
+                                config_to_dict, flatten_state, set_threads, tune_allocator,
+                                unflatten_state)
 
 #: default training length: AWR iterations (the paper's maze2d setting) or gradient steps
-DEFAULT_UNITS = {"awr": 400, "iql": 100_000, "cql": 100_000, "bc": 20_000, "bcq": 100_000}
+DEFAULT_UNITS = {"awr": 400, "iql": 100_000, "cql": 100_000, "bc": 20_000, "bcq": 100_000,
+                 "bear": 100_000}
 #: default checkpoint interval in units
-DEFAULT_CHECKPOINT_EVERY = {"awr": 10, "iql": 5_000, "cql": 2_000, "bc": 5_000, "bcq": 2_000}
+DEFAULT_CHECKPOINT_EVERY = {"awr": 10, "iql": 5_000, "cql": 2_000, "bc": 5_000, "bcq": 2_000,
+                            "bear": 2_000}
 CHECKPOINT_MAX_AGE_S = 300.0
 
 
@@ -52,7 +55,7 @@ def default_threads(name: str) -> int:
     return 1
 
 _CLASSES = {"awr": ("AWR", "AWRConfig"), "iql": ("IQL", "IQLConfig"), "cql": ("CQL", "CQLConfig"),
-            "bc": ("BC", "BCConfig"), "bcq": ("BCQ", "BCQConfig")}
+            "bc": ("BC", "BCConfig"), "bcq": ("BCQ", "BCQConfig"), "bear": ("BEAR", "BEARConfig")}
 
 
 def algorithm_classes(name: str):
@@ -136,10 +139,11 @@ def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0
                         f"must be positive, got {total}")
     every = DEFAULT_CHECKPOINT_EVERY[name] if checkpoint_every is None else int(checkpoint_every)
     n_threads = set_threads(default_threads(name) if threads is None else threads)
+    tune_allocator()
     torch.manual_seed(seed)
     np.random.seed(seed % (2 ** 32))
     algo, spaces, norm = build(name, ds, config)
-    buffer = ReplayBuffer(ds, norm, spaces)
+    buffer = ReplayBuffer(ds, norm, spaces, getattr(config, "recent_transitions", 0))
     done = 0
     resumed = None
     wall_before = 0.0
@@ -260,7 +264,9 @@ def _resume(ckpt: Path, algo: Algorithm, name: str, config, seed: int,
     if int(pf.training.get("seed", seed)) != seed:
         why.append(f"seed {pf.training.get('seed')}")
     cur = config_to_dict(config)
-    diff = sorted(k for k in set(cur) | set(pf.config) if cur.get(k) != pf.config.get(k))
+    # a field added since the checkpoint was written counts as its default there
+    saved = {**config_to_dict(type(config)()), **pf.config}
+    diff = sorted(k for k in set(cur) | set(saved) if cur.get(k) != saved.get(k))
     if diff:
         why.append("config " + ", ".join(diff))
     if why:
