@@ -8,7 +8,7 @@ halfcheetah-sized data (17-D observations, 6-D actions): best and median of ``--
 timed windows of ``--seconds`` each after a warm-up. On a shared machine the best window is
 the closest to the uncontended speed. For AWR one update is one
 critic and one actor step. d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70,
-AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each. ``--precision`` sets the
+AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each (BEAR: no reference measured). ``--precision`` sets the
 ``precision`` option of the algorithms that have one (BC, IQL, CQL; "both": a row for each,
 timed in alternating windows). The "cpu" column is the best window's steps per second of this
 process's CPU time: with one thread, about the uncontended speed when other work shares the cores.
@@ -72,8 +72,10 @@ def make_stepper(algo: str, ds, precision: str | None = None):
     h = [256, 256]
     if algo == "awr":
         over = {"actor_hidden": h, "critic_hidden": h}
-    elif algo == "bcq":  # every network 256x256, its VAE included (d3rlpy's default encoders)
+    elif algo in ("bcq", "bear"):  # every network 256x256, the VAE too (d3rlpy's default)
         over = {"actor_hidden": h, "critic_hidden": h, "vae_hidden": h}
+        if algo == "bear":
+            over["warmup_steps"] = 0  # time the full step (actor on Q + MMD), not the warm-up
     else:
         over = {"hidden": h}
     over["batch_size"] = 256
@@ -166,10 +168,10 @@ def awr_full_run(path: str | None, iterations: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--threads", type=int, default=0, help="torch threads; 0 (default): what "
-                    "`oprl train-policy` uses for each algorithm (1; CQL min(cores, 4))")
+                    "`oprl train-policy` uses (1 thread)")
     ap.add_argument("--seconds", type=float, default=1.0, help="length of one timed window")
     ap.add_argument("--repeats", type=int, default=8, help="timed windows per algorithm")
-    ap.add_argument("--algos", default="bc,iql,awr,cql,bcq")
+    ap.add_argument("--algos", default="bc,iql,awr,cql,bcq,bear")
     ap.add_argument("--dataset", default=None, help="1M dataset for the AWR run (default: "
                     "/work/data/maze2d-umaze when present, else synthetic)")
     ap.add_argument("--iterations", type=int, default=3, help="AWR iterations to time")
@@ -202,7 +204,7 @@ def main() -> None:
         for prec, (best, med, cpu) in zip(precs, rows):
             ref = D3RLPY.get(algo)
             ratio = best / ref if ref else float("nan")
-            ok = "yes" if ratio >= 3 else "NO"
+            ok = "-" if not ref else ("yes" if ratio >= 3 else "NO")
             print(f"{algo:6} {prec or '-':>9} {nt:7d} {best:8.1f} {med:8.1f} {cpu:8.1f}   "
                   f"{D3RLPY_NAME.get(algo, '-'):>8} {ref or float('nan'):5.1f} {ratio:6.2f}  {ok}")
     print("(awr: one update = 1 critic + 1 actor step; compared with d3rlpy's AWAC)")

@@ -169,6 +169,7 @@ def test_ctrl_c_keeps_the_checkpoint_and_a_rerun_resumes(tmp_path, pend_h5):
         if p.poll() is None:
             p.kill()
     assert p.returncode == 130, err  # typer 0.29 turns Ctrl-C into exit code 130
+    assert err.strip().splitlines()[-1] == "oprl: interrupted"
     assert ck.exists() and not out.exists()
     done = read_policy(ck, with_train_state=True).checkpoint["units"]
     assert done >= 200 and done % 200 == 0

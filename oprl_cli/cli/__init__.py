@@ -64,6 +64,7 @@ def main(argv: list[str] | None = None) -> None:
             traceback.print_exc()
         _fail(str(e).replace("\n", " "), e.exit_code)
     except typer.Exit as e:
+        _interrupted(e.exit_code)
         raise SystemExit(e.exit_code)
     except (typer.Abort, KeyboardInterrupt):
         sys.stderr.write("oprl: interrupted\n")
@@ -86,4 +87,12 @@ def main(argv: list[str] | None = None) -> None:
             traceback.print_exc()
         _fail(f"internal error: {type(e).__name__}: {e} (run with --verbose for a traceback)", 1)
     if isinstance(rc, int) and rc:
+        _interrupted(rc)
         raise SystemExit(rc)
+
+
+def _interrupted(code: int) -> None:
+    """typer turns Ctrl-C (KeyboardInterrupt) into a silent exit code 130: say so."""
+    if code == 130:
+        sys.stderr.write("oprl: interrupted\n")
+        sys.stderr.flush()

@@ -70,7 +70,7 @@ def train_policy_cmd(
                                                   "checkpoint after a finished run.")] = False,
     threads: Annotated[Optional[int], typer.Option(
         "--threads", help="torch threads (default: 1, which is fastest for these small "
-        "networks; cql: min(cores, 4)).")] = None,
+        "networks).")] = None,
     output: OutputOpt = None,
     seed: SeedOpt = 0,
     force: ForceOpt = False,

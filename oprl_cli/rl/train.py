@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-import os
 import signal
 import threading
 import time
@@ -41,17 +40,16 @@ CHECKPOINT_MAX_AGE_S = 300.0
 
 
 def default_threads(name: str) -> int:
-    """torch threads for training ``name`` when none are asked for.
+    """torch threads for training ``name`` when none are asked for: 1.
 
     The networks here are small (batch 256, 64-400 units): a step is many short kernels, and
     every parallel region pays an OpenMP wake-up, which under oprl's ``OMP_WAIT_POLICY=PASSIVE``
     (set in ``oprl_cli/__init__.py`` so that shared machines do not spin) costs more than a
-    second thread gains. Measured with ``benchmarks/bench_rl.py`` on 2 cores, steps/s with 1 vs
-    2 threads: BC 554 vs 259, IQL 131 vs 70, AWR 283 vs 119, BCQ 29 vs 30, CQL 8.7 vs 14.6. So
-    one thread, except for CQL, whose 8,000-row critic batches do use more cores.
+    second thread gains. Measured with ``benchmarks/bench_rl.py`` on 2 idle cores (load 0.3),
+    steps/s with 1 vs 2 threads: CQL 11.9 vs 11.8 (float32) and 24.9 vs 13.4 (bfloat16); earlier
+    BC 554 vs 259, IQL 131 vs 70, AWR 283 vs 119, BCQ 29 vs 30. Under load two threads collapse
+    (CQL: 1.2-1.5 steps/s). ``--threads`` overrides.
     """
-    if name == "cql":
-        return max(1, min(os.cpu_count() or 1, 4))
     return 1
 
 _CLASSES = {"awr": ("AWR", "AWRConfig"), "iql": ("IQL", "IQLConfig"), "cql": ("CQL", "CQLConfig"),
@@ -124,12 +122,14 @@ def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0
           checkpoint_every: int | None = None, resume: bool = True,
           dataset_ref: str = "", dataset_sha256: str = "",
           progress: ProgressFn | None = None, report_every_s: float = 0.25,
-          on_unit: Callable[[int, dict], None] | None = None) -> TrainResult:
+          on_unit: Callable[[int, dict], None] | None = None,
+          on_build: Callable[[Algorithm], None] | None = None) -> TrainResult:
     """Train algorithm ``name`` on dataset ``ds``; see the module docstring.
 
     ``config``: a config dataclass or dict of overrides. ``progress(units_done, total, metrics)``
     is called about every ``report_every_s`` seconds. ``on_unit(units_done, metrics)`` after
-    every unit (tests use it to interrupt a run).
+    every unit (tests use it to interrupt a run). ``on_build(algorithm)`` once the algorithm is
+    built (``benchmarks/awr_curve.py`` uses it to evaluate the actor during training).
     """
     if config is None or isinstance(config, dict):
         config = make_config(name, config)
@@ -143,6 +143,8 @@ def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0
     torch.manual_seed(seed)
     np.random.seed(seed % (2 ** 32))
     algo, spaces, norm = build(name, ds, config)
+    if on_build is not None:
+        on_build(algo)
     buffer = ReplayBuffer(ds, norm, spaces, getattr(config, "recent_transitions", 0))
     done = 0
     resumed = None
