@@ -29,13 +29,8 @@ class Interrupt(Exception):
     pass
 
 
-@pytest.mark.parametrize("algo", sorted(TINY))
-def test_interrupted_run_resumes_to_the_same_policy(tmp_path, algo):
-    ds = bandit(T=400)
-    cfg, total = TINY[algo]
-    full = train(ds, algo, config=cfg, total=total, seed=7, threads=1)
-    ck = tmp_path / "p.ckpt.h5"
-
+def interrupt_then_resume(ds, algo, cfg, total, ck):
+    """Train to half-way plus one unit, interrupted (checkpoint at half-way), then resume."""
     def boom(done, m):
         if done == total // 2 + 1:
             raise Interrupt
@@ -47,10 +42,23 @@ def test_interrupted_run_resumes_to_the_same_policy(tmp_path, algo):
     res = train(ds, algo, config=cfg, total=total, seed=7, threads=1, checkpoint=ck,
                 checkpoint_every=total // 2)
     assert res.resumed_from == total // 2 and res.units == total
-    a, b = full.algo.state_dict()["modules"], res.algo.state_dict()["modules"]
+    return res
+
+
+def assert_same_modules(x, y):
+    a, b = x.algo.state_dict()["modules"], y.algo.state_dict()["modules"]
     for name in a:
         for k in a[name]:
-            np.testing.assert_array_equal(a[name][k].numpy(), b[name][k].numpy(), err_msg=f"{name}.{k}")
+            np.testing.assert_array_equal(a[name][k].numpy(), b[name][k].numpy(),
+                                          err_msg=f"{name}.{k}")
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_interrupted_run_resumes_to_the_same_policy(tmp_path, algo):
+    ds = bandit(T=400)
+    cfg, total = TINY[algo]
+    full = train(ds, algo, config=cfg, total=total, seed=7, threads=1)
+    assert_same_modules(full, interrupt_then_resume(ds, algo, cfg, total, tmp_path / "p.ckpt.h5"))
 
 
 def test_same_seed_same_policy_other_seed_differs():
@@ -189,22 +197,5 @@ def test_bfloat16_run_is_repeatable_and_resumes_to_the_same_policy(tmp_path, alg
     cfg = {**cfg, "precision": "bfloat16"}
     full = train(ds, algo, config=cfg, total=total, seed=7, threads=1)
     again = train(ds, algo, config=cfg, total=total, seed=7, threads=1)
-    ck = tmp_path / "p.ckpt.h5"
-
-    def boom(done, m):
-        if done == total // 2 + 1:
-            raise Interrupt
-
-    with pytest.raises(Interrupt):
-        train(ds, algo, config=cfg, total=total, seed=7, threads=1, checkpoint=ck,
-              checkpoint_every=total // 2, on_unit=boom)
-    res = train(ds, algo, config=cfg, total=total, seed=7, threads=1, checkpoint=ck,
-                checkpoint_every=total // 2)
-    assert res.resumed_from == total // 2
-    a = full.algo.state_dict()["modules"]
-    for other in (again, res):
-        b = other.algo.state_dict()["modules"]
-        for name in a:
-            for k in a[name]:
-                np.testing.assert_array_equal(a[name][k].numpy(), b[name][k].numpy(),
-                                              err_msg=f"{name}.{k}")
+    assert_same_modules(full, again)
+    assert_same_modules(full, interrupt_then_resume(ds, algo, cfg, total, tmp_path / "p.ckpt.h5"))
