@@ -26,7 +26,9 @@ normalisation with its offset and scale, the raw statistics and the seed.
 
 from __future__ import annotations
 
+import contextlib
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -34,7 +36,8 @@ import numpy as np
 
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance, sha256_file
-from oprl_cli.formats.dataset import Dataset, dataset_hash_path, read_dataset, write_dataset
+from oprl_cli.formats.dataset import (Dataset, DatasetReader, dataset_hash_path, open_dataset,
+                                      write_dataset, write_with_rewards)
 
 TRIVIAL = ("zero", "avg", "random", "gt")
 NORMALIZATIONS = ("none", "standard", "minmax")
@@ -60,10 +63,16 @@ def is_relabelled(meta: dict) -> bool:
     return True
 
 
-def ground_truth_rewards(ds: Dataset) -> tuple[np.ndarray, str]:
-    """(GT rewards, how they were obtained) -- see the module docstring."""
+def ground_truth_rewards(ds: Dataset | DatasetReader,
+                         chunk: int = CHUNK) -> tuple[np.ndarray, str]:
+    """(GT rewards, how they were obtained) -- see the module docstring.
+
+    ``ds`` is a dataset in memory or a :class:`DatasetReader`; a task reward is computed
+    ``chunk`` rows at a time (task rewards are per-transition functions).
+    """
+    T = len(ds)
     if not is_relabelled(ds.meta):
-        return ds.rewards.astype(np.float32), "stored"
+        return ds.read(0, T, ("rewards",))["rewards"].astype(np.float32), "stored"
     name = ds.meta.get("gt_reward")
     if name in ("env", "environment"):
         raise OprlError(f"{ds.source or 'dataset'}: its rewards were relabelled "
@@ -77,21 +86,29 @@ def ground_truth_rewards(ds: Dataset) -> tuple[np.ndarray, str]:
     from oprl_cli.envs.rewards import get_task_reward
 
     tr = get_task_reward(name)
-    r = np.asarray(tr.fn(ds.observations, ds.actions, ds.next_observations, ds.meta), np.float32)
-    if r.shape != (len(ds),):
-        raise OprlError(f"task reward {name} returned shape {r.shape}, expected ({len(ds)},)")
+    r = np.empty(T, np.float32)
+    for i in range(0, T, chunk):
+        j = min(i + chunk, T)
+        b = ds.read(i, j, ("observations", "actions", "next_observations"))
+        part = np.asarray(tr.fn(b["observations"], b["actions"], b["next_observations"],
+                                ds.meta), np.float32)
+        if part.shape != (j - i,):
+            raise OprlError(f"task reward {name} returned shape {part.shape} for {j - i} rows, "
+                            f"expected ({j - i},)")
+        r[i:j] = part
     return r, f"task:{name}"
 
 
-def model_rewards(model, ds: Dataset, chunk: int = CHUNK,
+def model_rewards(model, ds: Dataset | DatasetReader, chunk: int = CHUNK,
                   progress: Callable[[int, int], None] | None = None) -> np.ndarray:
-    """Posterior-mean rewards of every transition, ``chunk`` rows at a time."""
+    """Posterior-mean rewards of every transition, ``chunk`` rows at a time (read from ``ds``,
+    in memory or a :class:`DatasetReader`, one chunk at a time)."""
     T = len(ds)
     out = np.empty(T, np.float32)
-    acts = ds.actions
     for i in range(0, T, chunk):
         j = min(i + chunk, T)
-        r = np.asarray(model.mean_rewards(ds.observations[i:j], acts[i:j]), np.float32)
+        b = ds.read(i, j, ("observations", "actions"))
+        r = np.asarray(model.mean_rewards(b["observations"], b["actions"]), np.float32)
         out[i:j] = r.reshape(-1)
         if progress is not None:
             progress(j, T)
@@ -128,6 +145,16 @@ def _stats(r: np.ndarray) -> dict:
 def relabel(ds: Dataset, reward: str, *, normalize: str = "none", seed: int = 0,
             chunk: int = CHUNK, progress: Callable[[int, int], None] | None = None) -> Dataset:
     """A copy of ``ds`` with rewards from ``reward`` (a name in TRIVIAL or a model path)."""
+    r, rec = relabel_rewards(ds, reward, normalize=normalize, seed=seed, chunk=chunk,
+                             progress=progress)
+    return ds.with_rewards(r, rec)
+
+
+def relabel_rewards(ds: Dataset | DatasetReader, reward: str, *, normalize: str = "none",
+                    seed: int = 0, chunk: int = CHUNK,
+                    progress: Callable[[int, int], None] | None = None) -> tuple[np.ndarray, dict]:
+    """The new rewards of ``ds`` (in memory or a :class:`DatasetReader`) and their
+    ``meta.reward`` record; only the rewards (4 bytes a step) are held in memory."""
     if normalize not in NORMALIZATIONS:
         raise OprlError(f"unknown --normalize '{normalize}'; choose one of "
                         f"{', '.join(NORMALIZATIONS)}")
@@ -170,25 +197,52 @@ def relabel(ds: Dataset, reward: str, *, normalize: str = "none", seed: int = 0,
     r, nz = normalize_rewards(r, normalize)
     rec["normalize"] = normalize
     rec.update(nz)
-    return ds.with_rewards(r, rec)
+    return r, rec
 
 
-def output_format_for(ds: Dataset, out: str | os.PathLike | None) -> str:
+def output_format_for(ds: Dataset | DatasetReader, out: str | os.PathLike | None) -> str:
     """Keep the input's format; an explicit ``.h5`` / ``.hdf5`` output means oprl HDF5."""
     if out is not None and str(out).endswith((".h5", ".hdf5")):
         return "hdf5"
     return "minari" if ds.source_format == "minari" else "hdf5"
 
 
+@dataclass
+class Relabelled:
+    """What :func:`relabel_file` wrote: the output's metadata (``meta["reward"]`` says what was
+    done) and its number of steps."""
+
+    meta: dict
+    steps: int
+
+    def __len__(self) -> int:
+        return self.steps
+
+
 def relabel_file(src: str, reward: str, out: str | os.PathLike, *, normalize: str = "none",
                  seed: int = 0, progress: Callable[[int, int], None] | None = None,
-                 ds: Dataset | None = None) -> tuple[Path, Dataset]:
-    """Read ``src``, relabel, write ``out`` in the input's format with provenance."""
-    ds = read_dataset(src) if ds is None else ds
-    new = relabel(ds, reward, normalize=normalize, seed=seed, progress=progress)
+                 ds: Dataset | None = None, chunk: int = CHUNK,
+                 fmt: str | None = None) -> tuple[Path, Relabelled]:
+    """Relabel ``src`` into ``out`` (in the input's format, with provenance) in chunks.
+
+    The dataset is never loaded whole: observations are read ``chunk`` rows at a time to
+    compute the rewards, and the output -- a copy of the input with its rewards rewritten, or
+    an oprl HDF5 file written chunk by chunk -- goes to a temporary file renamed at the end.
+    ``ds`` (a dataset already in memory) skips reading. ``fmt`` (minari / hdf5) overrides the
+    output format.
+    """
     inputs = [dataset_hash_path(src)]
     if reward not in TRIVIAL:
         inputs.append(Path(reward))
-    prov = Provenance.make(inputs=inputs, seed=seed if reward == "random" else None)
-    path = write_dataset(new, out, prov, fmt=output_format_for(ds, out))
-    return Path(path), new
+    with (contextlib.nullcontext(ds) if ds is not None else open_dataset(src)) as rd:
+        r, rec = relabel_rewards(rd, reward, normalize=normalize, seed=seed, chunk=chunk,
+                                 progress=progress)
+        prov = Provenance.make(inputs=inputs, seed=seed if reward == "random" else None)
+        meta = dict(rd.meta)
+        meta["reward"] = rec
+        fmt = fmt or output_format_for(rd, out)
+        if isinstance(rd, Dataset):
+            path = write_dataset(rd.with_rewards(r, rec), out, prov, fmt=fmt)
+        else:
+            path = write_with_rewards(rd, r, meta, out, prov, fmt=fmt)
+    return Path(path), Relabelled(meta, int(r.shape[0]))

@@ -29,9 +29,11 @@ def collect_cmd(
         "controller's actions before clipping (Minari's pointmaze v2 data used 0.5).")]
     = DEFAULT_NOISE,
     output: Annotated[Optional[Path], typer.Option(
-        "-o", "--output", help="Output path. Default: ./NAME (a Minari dataset folder), or "
-        "./NAME.h5 with --format hdf5; an existing output is never overwritten without "
-        "--force.", show_default=False)] = None,
+        "-o", "--output", help="Output path, or a Minari id (NAMESPACE/NAME-vN: the dataset "
+        "lands in the local Minari root, $MINARI_DATASETS_PATH or ~/.minari/datasets, where "
+        "`minari list local` and minari.load_dataset find it). Default: ./NAME (a Minari "
+        "dataset folder), or ./NAME.h5 with --format hdf5; an existing output is never "
+        "overwritten without --force.", show_default=False)] = None,
     fmt: Annotated[Optional[str], typer.Option(
         "--format", help="minari (a Minari dataset folder) or hdf5 (oprl's HDF5 file). "
         "Default: hdf5 when the output ends in .h5 or .hdf5, otherwise minari.",
@@ -58,7 +60,7 @@ def collect_cmd(
     """
     from oprl_cli.collect import collect
     from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import output_format, write_dataset
+    from oprl_cli.formats.dataset import minari_id_output, output_format, write_dataset
 
     if name not in COLLECTORS:
         raise OprlError(f"unknown dataset name '{name}'; choose one of: {_NAMES}")
@@ -66,6 +68,11 @@ def collect_cmd(
         raise OprlError(f"--format must be minari or hdf5, got '{fmt}'")
     if output is None:
         output = Path(name + (".h5" if fmt == "hdf5" else ""))
+    elif minari_id_output(output) is not None:  # -o NAMESPACE/NAME-vN: into the Minari root
+        if fmt == "hdf5":
+            raise OprlError(f"-o {output} names a Minari dataset; drop --format hdf5 or give a "
+                            "path ending in .h5")
+        output = minari_id_output(output)
     out_fmt = output_format(output, fmt)
     if output.exists() and not force:
         raise OprlError(f"{output}: already exists; pass --force to overwrite it or choose "

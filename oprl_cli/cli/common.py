@@ -89,6 +89,11 @@ def derive_output(out: Path | None, input_path: str | Path | None, tag: str, ext
                             "another -o")
         return out
     base = Path(input_path) if input_path is not None else Path.cwd() / "oprl"
+    if input_path is not None and not base.exists():
+        from oprl_cli.formats.dataset import is_minari_id
+
+        if is_minari_id(input_path):  # a dataset in the Minari root: write here, by its name
+            base = Path.cwd() / base.name
     base = base.parent / _strip_suffixes(base) if base.name else base
     stem = base.name
     for old in (".pool", ".queries", ".labels", ".reward", ".relabeled", ".policy", ".eval"):

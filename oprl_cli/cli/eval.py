@@ -94,7 +94,7 @@ def _pm(d: dict, stat: str, digits=2) -> str:
 def _target_for_random(path: str):
     """The uniform-random policy in the env of a policy file or a dataset."""
     from oprl_cli.formats.common import peek_kind
-    from oprl_cli.formats.dataset import read_dataset, resolve_source
+    from oprl_cli.formats.dataset import evaluation_env_spec, read_dataset, resolve_source
     from oprl_cli.rl.evaluate import load_policy, uniform_policy
 
     fmt, p = resolve_source(path)
@@ -102,7 +102,7 @@ def _target_for_random(path: str):
         t = load_policy(path)
         return uniform_policy(t.env_spec, t.meta)
     ds = read_dataset(path)
-    u = uniform_policy(ds.meta.get("eval_env_spec"), ds.meta)
+    u = uniform_policy(evaluation_env_spec(ds.meta), ds.meta)
     u.info["dataset"] = path
     return u
 

@@ -42,7 +42,7 @@ def pool_cmd(
     Prints the pool's path.
     """
     from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+    from oprl_cli.formats.dataset import dataset_sha256, open_dataset
     from oprl_cli.formats.pool import write_pool
     from oprl_cli.reward.pool import PoolSpec, pool_for_dataset
 
@@ -50,8 +50,8 @@ def pool_cmd(
     out = derive_output(output, src, "pool", force=force)
     spec = PoolSpec(length=length, snippets=snippets, pairs=pairs, heldout=heldout,
                     heldout_snippets=heldout_snippets, seed=seed).validate()
-    ds = read_dataset(src)
-    pool = pool_for_dataset(ds, spec, src, dataset_sha256(src))
+    with open_dataset(src) as ds:  # the episode index only: no observation is read
+        pool = pool_for_dataset(ds, spec, src, dataset_sha256(src))
     for note in spec.notes:
         log(f"[yellow]note:[/] {note}")
     write_pool(pool, out, Provenance.make([src], seed=seed))

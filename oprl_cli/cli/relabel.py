@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from pathlib import Path
+from typing import Annotated, Optional
 
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, derive_output,
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output,
                                  emit, log, progress, read_input_path)
 
 
@@ -23,7 +24,12 @@ def relabel_cmd(
         "--normalize", help="none | standard ((r - mean) / std over the dataset) | minmax "
         "((r - min) / (max - min)); a constant reward becomes 0 under standard and minmax.")]
         = "none",
-    output: OutputOpt = None,
+    output: Annotated[Optional[Path], typer.Option(
+        "-o", "--output", help="Output path, or a Minari id (NAMESPACE/NAME-vN: a Minari "
+        "dataset in the local root, $MINARI_DATASETS_PATH or ~/.minari/datasets, where `minari "
+        "list local` and minari.load_dataset find it). Default: beside the input, named after "
+        "it (in the current folder for an input given by Minari id); an existing output is "
+        "never overwritten without --force.")] = None,
     seed: SeedOpt = 0,
     force: ForceOpt = False,
     as_json: JsonOpt = False,
@@ -31,21 +37,23 @@ def relabel_cmd(
     """Replace the rewards of DATASET; everything else (observations, actions, episode ends,
     infos, metadata) is kept. The output keeps the input's format (Minari folder or oprl HDF5;
     an -o ending in .h5 writes HDF5) and records in meta.reward what was done."""
-    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.formats.dataset import minari_id_output, open_dataset
     from oprl_cli.relabel import output_format_for, relabel_file
 
     src = read_input_path(dataset, "dataset")
-    ds = read_dataset(src)
-    fmt = output_format_for(ds, output)
-    out = derive_output(output, src, "relabeled", ".h5" if fmt == "hdf5" else "", force)
+    with open_dataset(src) as ds:  # the episode index: the data is read chunk by chunk
+        steps = len(ds)
+        fmt = "minari" if minari_id_output(output) else output_format_for(ds, output)
+    out = derive_output(minari_id_output(output) or output, src, "relabeled",
+                        ".h5" if fmt == "hdf5" else "", force)
     with progress() as p:
-        task = p.add_task(f"relabel ({reward})", total=len(ds), info="")
+        task = p.add_task(f"relabel ({reward})", total=steps, info="")
 
         def cb(done, total):
             p.update(task, completed=done)
 
         path, new = relabel_file(src, reward, out, normalize=normalize, seed=seed, progress=cb,
-                                 ds=ds)
+                                 fmt=fmt)
     rec = new.meta["reward"]
     raw = rec.get("raw", {})
     log(f"relabelled {len(new):,} transitions with {rec['source']} "

@@ -163,6 +163,9 @@ def make_env(spec, **overrides):
     quiet_import_robotics()
     quiet_mujoco()
     register_oprl_envs()
+    from oprl_cli.envs.compat import fix_robotics_joint_types
+
+    fix_robotics_joint_types()  # FrankaKitchen-v1 under mujoco >= 3.12 (see envs/compat.py)
     kwargs = dict(spec.get("kwargs") or {})
     kwargs.update(overrides)
     entry = spec.get("entry_point")

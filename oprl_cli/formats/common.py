@@ -25,8 +25,12 @@ _HASH_CACHE: dict[tuple[str, int, int], str] = {}
 
 
 def sha256_file(path: str | os.PathLike) -> str:
-    """SHA-256 of a file (for a Minari folder: of its ``data/main_data.hdf5``)."""
+    """SHA-256 of a file (for a Minari folder or id: of its ``data/main_data.hdf5``)."""
     p = Path(path)
+    if not p.exists():  # a dataset named by Minari id: the one place that resolves ids
+        from oprl_cli.formats.dataset import dataset_hash_path
+
+        p = dataset_hash_path(path)
     if p.is_dir():
         p = p / "data" / "main_data.hdf5" if (p / "data").is_dir() else p / "main_data.hdf5"
     st = p.stat()

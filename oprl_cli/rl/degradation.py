@@ -165,7 +165,7 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
                     eval_episodes: int = 10, max_steps: int | None = None,
                     work_dir: str | Path, progress: Callable | None = None) -> DegradationResult:
     """Run the experiment; ``progress(key, done, total, metrics)`` reports each job."""
-    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+    from oprl_cli.formats.dataset import dataset_sha256, evaluation_env_spec, read_dataset
     from oprl_cli.relabel import ground_truth_rewards
     from oprl_cli.rl.evaluate import evaluate, stats, uniform_policy
     from oprl_cli.rl.train import make_config, build
@@ -177,8 +177,8 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
         raise OprlError(f"--workers must be positive, got {workers}")
     t0 = time.perf_counter()
     ds = read_dataset(dataset)
-    if not ds.meta.get("eval_env_spec"):
-        raise OprlError(f"{dataset}: records no evaluation environment (eval_env_spec), so "
+    if not evaluation_env_spec(ds.meta):
+        raise OprlError(f"{dataset}: records no environment (eval_env_spec or env_spec), so "
                         "policies cannot be evaluated; collect it with `oprl collect`")
     ground_truth_rewards(ds)  # fails early when the GT cannot be recovered
     cfg = make_config(algo, config)
@@ -187,7 +187,7 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
     cfg_d = config_to_dict(cfg)
     jobs = [Job(c, s, str(dataset), sha, algo, cfg_d, total, eval_episodes, s, str(work_dir),
                 max_steps) for c in CONDITIONS for s in range(seeds)]
-    rand = evaluate([uniform_policy(ds.meta.get("eval_env_spec"), ds.meta)],
+    rand = evaluate([uniform_policy(evaluation_env_spec(ds.meta), ds.meta)],
                     episodes=eval_episodes, seeds=list(range(seeds)), max_steps=max_steps)
     del ds
     results: list[dict] = []

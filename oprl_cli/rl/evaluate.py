@@ -1,7 +1,8 @@
 """Evaluation: roll policies out in the dataset's evaluation environment.
 
 * The environment is rebuilt from the ``eval_env_spec`` the policy file recorded from its
-  dataset (through :func:`oprl_cli.envs.rewards.make_env`, which knows oprl's own envs), or a
+  dataset -- or, when the dataset has none, its ``env_spec`` (Minari's convention, with that
+  spec's ``max_episode_steps``) -- (through :func:`oprl_cli.envs.rewards.make_env`, which knows oprl's own envs), or a
   gymnasium id given with ``env_id``. Episodes last ``eval_episode_steps`` from the dataset's
   metadata (maze2d: 300 / 600 / 800), else the spec's ``max_episode_steps``.
 * Actions are deterministic: the Gaussian mean (clipped to the action bounds) or the most
@@ -304,6 +305,7 @@ class Evaluated:
 
 def load_policy(path: str | Path) -> Evaluated:
     from oprl_cli.formats.common import sha256_file
+    from oprl_cli.formats.dataset import evaluation_env_spec
     from oprl_cli.formats.policy import read_policy
     from oprl_cli.formats.weights import to_torch_state
     from oprl_cli.rl.common import policy_from_config
@@ -324,7 +326,8 @@ def load_policy(path: str | Path) -> Evaluated:
     return Evaluated(label=Path(path).name, act_fn=actor.act, obs_dim=int(pf.policy["obs_dim"]),
                      act_dim=int(pf.policy["act_dim"]),
                      discrete=bool(spaces.get("discrete", pf.policy["kind"] == "categorical")),
-                     env_spec=pf.eval_env_spec, meta=pf.dataset_meta,
+                     env_spec=pf.eval_env_spec or evaluation_env_spec(pf.dataset_meta),
+                     meta=pf.dataset_meta,
                      info={"path": str(path), "sha256": sha256_file(path), "algo": pf.algo,
                            "dataset": pf.dataset, "dataset_sha256": pf.dataset_sha256,
                            "reward": (pf.dataset_meta or {}).get("reward"),
@@ -371,8 +374,8 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
     meta = dict(first.meta or {})
     if env_id is None and not spec:
         where = first.info.get("path") or first.info.get("dataset") or "the policy"
-        raise OprlError(f"{where}: its dataset records no evaluation environment "
-                        "(eval_env_spec); pass --env ID (a gymnasium id)")
+        raise OprlError(f"{where}: its dataset records no environment (eval_env_spec or "
+                        "env_spec); pass --env ID (a gymnasium id)")
     if env_id is None:
         for t in targets[1:]:
             if t.env_spec and t.env_spec.get("id") != spec.get("id"):
