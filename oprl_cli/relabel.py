@@ -22,6 +22,10 @@ Normalisation (``normalize``), applied after computing the rewards, over the who
 A constant reward (zero, avg) has no spread: ``standard`` and ``minmax`` then give 0 everywhere.
 ``meta.reward`` of the output records the source, the model's path and SHA-256, the
 normalisation with its offset and scale, the raw statistics and the seed.
+
+:func:`relabel_file` never loads the dataset whole: it reads observations chunk by chunk
+through :class:`~oprl_cli.formats.dataset.DatasetReader`, holds only the new rewards, and writes
+the output to a temporary file renamed at the end (datasets larger than memory).
 """
 
 from __future__ import annotations

@@ -13,7 +13,12 @@ Sources read by :func:`read_dataset`:
   ``timeouts``, optional ``next_observations`` and ``infos/*``);
 * oprl's own episodic HDF5 (root attribute ``kind = dataset``).
 
-:func:`write_dataset` writes a Minari folder (default) or oprl HDF5, atomically.
+:func:`write_dataset` writes a Minari folder (default) or oprl HDF5, atomically; an output
+named by Minari id (``myns/name-v0``, :func:`minari_id_output`) lands in the local root.
+
+Datasets larger than memory: :func:`open_dataset` gives a :class:`DatasetReader` that reads
+row ranges from the open file after building only the episode index;
+:func:`write_with_rewards` and :func:`write_hdf5_chunks` write without holding the dataset.
 """
 
 from __future__ import annotations

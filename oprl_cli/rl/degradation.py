@@ -178,7 +178,8 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
     t0 = time.perf_counter()
     ds = read_dataset(dataset)
     if not evaluation_env_spec(ds.meta):
-        raise OprlError(f"{dataset}: records no environment (eval_env_spec or env_spec), so "
+        raise OprlError(f"{dataset}: records no evaluation environment (no eval_env_spec, nor "
+                        "an env_spec to fall back on), so "
                         "policies cannot be evaluated; collect it with `oprl collect`")
     ground_truth_rewards(ds)  # fails early when the GT cannot be recovered
     cfg = make_config(algo, config)

@@ -374,8 +374,9 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
     meta = dict(first.meta or {})
     if env_id is None and not spec:
         where = first.info.get("path") or first.info.get("dataset") or "the policy"
-        raise OprlError(f"{where}: its dataset records no environment (eval_env_spec or "
-                        "env_spec); pass --env ID (a gymnasium id)")
+        raise OprlError(f"{where}: its dataset records no evaluation environment (no "
+                        "eval_env_spec, nor an env_spec to fall back on); pass --env ID (a "
+                        "gymnasium id)")
     if env_id is None:
         for t in targets[1:]:
             if t.env_spec and t.env_spec.get("id") != spec.get("id"):
