@@ -26,8 +26,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from oprl_cli.rl.common import (Actor, ActorConfig, Algorithm, Batch, Normalization, ReplayBuffer,
-                                Spaces, gaussian_log_prob, mlp, td_lambda_returns)
+from oprl_cli.rl.base import Algorithm
+from oprl_cli.rl.data import Batch, Normalization, ReplayBuffer, Spaces, td_lambda_returns
+from oprl_cli.rl.nets import Actor, ActorConfig, gaussian_log_prob, mlp
 
 
 @dataclass

@@ -11,8 +11,10 @@ from dataclasses import dataclass
 
 from torch import nn
 
-from oprl_cli.rl.common import (Actor, ActorConfig, Algorithm, Batch, Normalization, Spaces,
-                                adam, check_precision, mixed_precision)
+from oprl_cli.rl.base import Algorithm
+from oprl_cli.rl.data import Batch, Normalization, Spaces
+from oprl_cli.rl.nets import Actor, ActorConfig, check_precision, mixed_precision
+from oprl_cli.rl.optim import adam
 
 
 @dataclass

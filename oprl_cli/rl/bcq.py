@@ -27,8 +27,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from oprl_cli.rl.common import (Algorithm, Batch, EnsembleMLP, Normalization, Spaces, adam,
-                                mlp, soft_update)
+from oprl_cli.rl.base import Algorithm
+from oprl_cli.rl.data import Batch, Normalization, Spaces
+from oprl_cli.rl.nets import EnsembleMLP, mlp
+from oprl_cli.rl.optim import adam, soft_update
 
 
 @dataclass

@@ -74,7 +74,7 @@ def _init_worker(q, threads: int) -> None:
     global _QUEUE
     _QUEUE = q
     os.environ["OMP_NUM_THREADS"] = str(threads)
-    from oprl_cli.rl.common import set_threads
+    from oprl_cli.rl.runtime import set_threads
 
     set_threads(threads)
 
@@ -169,7 +169,7 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
     from oprl_cli.relabel import ground_truth_rewards
     from oprl_cli.rl.evaluate import evaluate, stats, uniform_policy
     from oprl_cli.rl.train import make_config, build
-    from oprl_cli.rl.common import config_to_dict
+    from oprl_cli.rl.base import config_to_dict
 
     if seeds <= 0:
         raise OprlError(f"--seeds must be positive, got {seeds}")

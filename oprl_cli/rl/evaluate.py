@@ -308,7 +308,7 @@ def load_policy(path: str | Path) -> Evaluated:
     from oprl_cli.formats.dataset import evaluation_env_spec
     from oprl_cli.formats.policy import read_policy
     from oprl_cli.formats.weights import to_torch_state
-    from oprl_cli.rl.common import policy_from_config
+    from oprl_cli.rl.policy import policy_from_config
 
     pf = read_policy(path)
     try:

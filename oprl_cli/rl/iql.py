@@ -22,9 +22,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from oprl_cli.rl.common import (Actor, ActorConfig, Algorithm, Batch, EnsembleMLP, Normalization,
-                                Spaces, adam, check_precision, mixed_precision, mlp,
-                                soft_update)
+from oprl_cli.rl.base import Algorithm
+from oprl_cli.rl.data import Batch, Normalization, Spaces
+from oprl_cli.rl.nets import Actor, ActorConfig, EnsembleMLP, check_precision, mixed_precision, mlp
+from oprl_cli.rl.optim import adam, soft_update
 
 
 @dataclass

@@ -26,9 +26,10 @@ from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.policy import PolicyFile, read_policy, write_policy
 from oprl_cli.rl import ALGORITHMS
-from oprl_cli.rl.common import (Algorithm, Normalization, ReplayBuffer, Spaces, config_from_dict,
-                                config_to_dict, flatten_state, set_threads, tune_allocator,
-                                unflatten_state)
+from oprl_cli.rl.base import (Algorithm, config_from_dict, config_to_dict, flatten_state,
+                              unflatten_state)
+from oprl_cli.rl.data import Normalization, ReplayBuffer, Spaces
+from oprl_cli.rl.runtime import set_threads, tune_allocator
 
 #: default training length: AWR iterations (the paper's maze2d setting) or gradient steps
 DEFAULT_UNITS = {"awr": 400, "iql": 100_000, "cql": 100_000, "bc": 20_000, "bcq": 100_000,
