@@ -1,11 +1,8 @@
 """oprl: offline preference-based reward learning (OPRL, Shin, Dragan & Brown, TMLR 2023)."""
 
-import os as _os
-
-# On a shared or oversubscribed CPU, OpenMP threads that spin while waiting for a descheduled
-# peer make torch 5-10x slower (measured: one reward refit+rescore round 12.6 s spinning vs
-# 2.9 s passive at load 7 on 2 cores); sleeping waits cost microseconds. Must be set before
-# torch is imported; an explicit OMP_WAIT_POLICY in the environment wins.
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# Importing oprl changes nothing in the process: process settings (OMP_WAIT_POLICY, MUJOCO_GL,
+# threads, allocator) are chosen by oprl_cli.runtime.configure(), which `oprl` calls first thing
+# and Python-API users call themselves (before importing torch).
+from oprl_cli.runtime import configure  # noqa: E402,F401
 
 __version__ = "0.1.0"

@@ -50,6 +50,9 @@ def _fail(msg: str, code: int) -> None:
 def main(argv: list[str] | None = None) -> None:
     if hasattr(signal, "SIGPIPE"):
         signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    from oprl_cli import runtime
+
+    runtime.configure()  # the process settings, once, before torch or MuJoCo is imported
     args = list(sys.argv[1:] if argv is None else argv)
     STATE.verbose = "--verbose" in args or os.environ.get("OPRL_VERBOSE") == "1"
     if "--verbose" in args and args.index("--verbose") > 0:

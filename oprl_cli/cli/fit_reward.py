@@ -12,6 +12,7 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, derive_output,
                                  emit, log, progress, read_input_path)
 from oprl_cli.errors import OprlError
+from oprl_cli.reward.model import RewardConfig
 
 
 def parse_hidden(text: str) -> tuple[int, ...]:
@@ -57,7 +58,7 @@ def fit_reward_cmd(
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 5e-5,
     batch_size: Annotated[int, typer.Option(
         "--batch-size", help="Labelled pairs per Adam step (each member draws its own); 1 is "
-        "the paper's one step per pair.")] = 1,
+        "the paper's one step per pair.")] = RewardConfig.batch_size,
     bootstrap: Annotated[bool, typer.Option(
         "--bootstrap", help="Each ensemble member trains on its own bootstrap resample of the "
         "labelled pairs.")] = False,
@@ -84,7 +85,7 @@ def fit_reward_cmd(
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.labels import read_labels
     from oprl_cli.reward.fit import fit_reward
-    from oprl_cli.reward.model import RewardConfig, load_reward_model, save_reward_model
+    from oprl_cli.reward.model import load_reward_model, save_reward_model
     from oprl_cli.reward.pool import check_pool_dataset, load_dataset_checked
 
     labels_path = read_input_path(labels, "labels file")

@@ -15,6 +15,7 @@ from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_ou
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
                                 teacher_config)
 from oprl_cli.cli.query import AcqOpt
+from oprl_cli.reward.model import RewardConfig
 from oprl_cli.reward.pool import (DEFAULT_HELDOUT, DEFAULT_LENGTH, DEFAULT_PAIRS,
                                   DEFAULT_SNIPPETS)
 
@@ -46,10 +47,10 @@ def learn_reward_cmd(
     mc_samples: Annotated[int, typer.Option("--mc-samples", help="MC-dropout samples.")] = 30,
     lr: Annotated[float, typer.Option("--lr", help="Adam learning rate (paper: 5e-5).")] = 5e-5,
     batch_size: Annotated[int, typer.Option(
-        "--batch-size", help="Labelled pairs per Adam step. 1 (one step per pair, as T-REX's "
-        "code, on which the paper's is based, trains) makes the paper's 5 + 1-per-round epoch "
-        "schedule learn; fit-reward's default 32 would take a single step per epoch here.")]
-    = 1,
+        "--batch-size", help=f"Labelled pairs per Adam step; fit-reward's default too. "
+        f"{RewardConfig.batch_size} is one step per pair, as T-REX's code (on which the paper's "
+        "is based) trains: it makes the paper's 5 + 1-per-round epoch schedule learn, where "
+        "large batches would take a single step per epoch.")] = RewardConfig.batch_size,
     epochs_initial: Annotated[int, typer.Option(
         "--epochs-initial", help="Epochs of the first fit, on the initial pairs.")] = 5,
     epochs_round: Annotated[int, typer.Option(
@@ -94,7 +95,6 @@ def learn_reward_cmd(
     from oprl_cli.formats.dataset import dataset_sha256, read_dataset
     from oprl_cli.formats.pool import read_pool, write_pool
     from oprl_cli.reward.loop import LoopConfig, model_kind_for, run_loop
-    from oprl_cli.reward.model import RewardConfig
     from oprl_cli.reward.pool import (PoolSpec, check_pool_dataset, input_kind,
                                       load_dataset_checked, pool_for_dataset)
 

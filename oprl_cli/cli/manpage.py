@@ -1,7 +1,7 @@
 """Man pages generated from the CLI itself (the same help records ``--help`` prints).
 
 ``python -m oprl_cli.cli.manpage man/`` rewrites ``man/oprl.1`` and ``man/oprl-<cmd>.1``;
-``--check`` exits 1 when any page is stale (``tests/test_manpages.py`` runs the check).
+``--check`` exits 1 when any page is stale (``tests/test_docs_drift.py`` runs the check).
 """
 
 from __future__ import annotations

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated, Optional
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports MuJoCo
+import typer
 
-import typer  # noqa: E402
-
-from oprl_cli.cli.app import app  # noqa: E402
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, emit, log, progress,  # noqa: E402
+from oprl_cli.cli.app import app
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, emit, log, progress,
                                  read_input_path)
 
 DEFAULT_SIZE = 240

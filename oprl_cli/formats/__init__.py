@@ -2,7 +2,7 @@
 
 Each kind lives in its own module with a ``SCHEMA`` (see :mod:`oprl_cli.formats.schema`), a
 reader and a writer. ``formats/<kind>.md`` at the top of the repository documents each kind;
-``tests/test_formats_docs.py`` keeps the documents equal to the schemas.
+``tests/test_docs_drift.py`` keeps the documents equal to the schemas.
 """
 
 from __future__ import annotations

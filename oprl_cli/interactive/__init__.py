@@ -19,8 +19,6 @@ from pathlib import Path
 
 from oprl_cli.errors import OprlError
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
 
 class RenderCache:
     """Renders pairs on one background thread, ahead of time; keeps the last few.

@@ -21,10 +21,6 @@ from PIL import Image, ImageDraw
 
 from oprl_cli.render.compose import (COLOR_A, COLOR_B, Series, gif_bytes, legend_ab, line_plot,
                                      png_bytes, side_by_side, vstack, with_title)
-from oprl_cli.render.mujoco import default_gl
-
-default_gl()  # MUJOCO_GL must be set before MuJoCo is first imported anywhere
-
 RENDERERS = ("maze", "cartpole", "mujoco", "plot")
 
 

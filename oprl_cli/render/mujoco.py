@@ -7,16 +7,14 @@ Each frame sets ``data.qpos``/``data.qvel`` from ``infos["qpos"]``/``infos["qvel
 files) are replayed from the observation, which for these robots is ``qpos[1:]`` then ``qvel``;
 the missing root x is then integrated from the x velocity, relative to the snippet's start.
 
-Offscreen OpenGL: ``MUJOCO_GL=egl`` by default (``osmesa`` when no EGL library is found), set
-before MuJoCo is first imported. Shadows and multisampling are switched off, which makes frames
+Offscreen OpenGL: ``MUJOCO_GL=egl`` by default (``osmesa`` when no EGL library loads), chosen by
+:func:`oprl_cli.runtime.configure` before the first GL context is made. Shadows and multisampling are switched off, which makes frames
 3-10x faster. A tracking camera follows the torso from the side; the root x position is printed
 in the corner so forward progress reads despite the moving camera.
 """
 
 from __future__ import annotations
 
-import ctypes.util
-import os
 import threading
 import warnings
 
@@ -38,18 +36,11 @@ CAMERA = {  # per robot: distance, elevation, body to track
 
 
 def default_gl() -> str | None:
-    """Pick an offscreen GL backend unless the user chose one: EGL, else OSMesa."""
-    if os.environ.get("MUJOCO_GL"):
-        return os.environ["MUJOCO_GL"]
-    if ctypes.util.find_library("EGL"):
-        os.environ["MUJOCO_GL"] = "egl"
-    elif ctypes.util.find_library("OSMesa"):
-        os.environ["MUJOCO_GL"] = "osmesa"
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    return os.environ.get("MUJOCO_GL")
+    """The offscreen GL platform (``MUJOCO_GL``) chosen by :func:`oprl_cli.runtime.configure`:
+    the user's, else EGL, else OSMesa, else None."""
+    from oprl_cli import runtime
 
-
-default_gl()
+    return runtime.ensure().mujoco_gl
 
 
 def env_spec_for(meta: dict) -> dict:
@@ -90,6 +81,7 @@ class MujocoRenderer:
     name = "mujoco"
 
     def __init__(self, ds, size: int = 200):
+        default_gl()  # MUJOCO_GL must be chosen before MuJoCo makes its first GL context
         import mujoco
 
         self.mujoco = mujoco
@@ -150,9 +142,14 @@ class MujocoRenderer:
             try:
                 r = mj.Renderer(self.model, self.size[1], self.size[0])
             except Exception as e:  # noqa: BLE001 - GL failures come in many types
-                raise OprlError(f"cannot render MuJoCo offscreen ({type(e).__name__}: {e}); set "
-                                "MUJOCO_GL=egl (or MUJOCO_GL=osmesa with libosmesa6 installed) "
-                                "before starting oprl") from e
+                from oprl_cli import runtime
+
+                gl = runtime.ensure()
+                raise OprlError(f"cannot render MuJoCo offscreen with MUJOCO_GL="
+                                f"{gl.mujoco_gl or '(unset)'} ({gl.mujoco_gl_reason}; "
+                                f"{type(e).__name__}: {e}); set MUJOCO_GL=egl (or "
+                                "MUJOCO_GL=osmesa with libosmesa6 installed) before starting "
+                                "oprl") from e
             cam = mj.MjvCamera()
             mj.mjv_defaultFreeCamera(self.model, cam)
             cam.type = mj.mjtCamera.mjCAMERA_TRACKING

@@ -24,13 +24,13 @@ Files are weights + JSON config in HDF5 (:mod:`oprl_cli.formats.reward_model`); 
 from __future__ import annotations
 
 import copy as _copy
-import os
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from oprl_cli.errors import FormatError, OprlError
+from oprl_cli import runtime
 
 KINDS = ("ensemble", "dropout")
 #: rows per batched forward chunk; ~2k rows keeps each member's activations cache-friendly
@@ -144,33 +144,18 @@ class RewardConfig:
 
 # ---- threads -------------------------------------------------------------------------------------
 
-_THREADS_SET = False
-
-
 def available_cpus() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
+    """The CPUs this process may run on (see :func:`oprl_cli.runtime.available_cpus`)."""
+    return runtime.available_cpus()
 
 
 def configure_threads() -> int:
     """Cap torch's intra-op threads at the CPUs this process may run on (once per process).
 
-    torch sizes its pool from the host's cores; in a container or under ``taskset`` that can be
-    far more than the CPUs we get, and oversubscribed BLAS threads are much slower than fewer.
-    ``OPRL_THREADS`` overrides the choice. Returns the thread count in use.
+    The count is chosen by :func:`oprl_cli.runtime.configure` (``OPRL_THREADS`` overrides it)
+    and applied here, when torch is first needed. Returns the thread count in use.
     """
-    global _THREADS_SET
-    import torch
-
-    if not _THREADS_SET:
-        _THREADS_SET = True
-        want = os.environ.get("OPRL_THREADS")
-        n = int(want) if want and want.isdigit() and int(want) > 0 else available_cpus()
-        if want or torch.get_num_threads() > n:
-            torch.set_num_threads(n)
-    return torch.get_num_threads()
+    return runtime.apply_torch_threads()
 
 
 # ---- the stacked MLP -----------------------------------------------------------------------------

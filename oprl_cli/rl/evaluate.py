@@ -115,9 +115,10 @@ def _register_envs() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            from oprl_cli.envs import quiet_import_robotics, register_oprl_envs
+            from oprl_cli.envs import quiet_import_robotics, quiet_mujoco, register_oprl_envs
 
             quiet_import_robotics()
+            quiet_mujoco()  # `eval --env ID` builds the env here, not through envs.make_env
             register_oprl_envs()
             return
         except ImportError:

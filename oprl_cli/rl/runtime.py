@@ -11,11 +11,11 @@ Process-wide defaults chosen once at start-up (MUJOCO_GL, OMP_WAIT_POLICY, ...) 
 
 from __future__ import annotations
 
-import ctypes
 import os
-import platform
 
 import torch
+
+from oprl_cli.runtime import tune_allocator  # noqa: F401 - re-exported (no torch needed)
 
 
 def set_threads(n: int | None = None) -> int:
@@ -28,32 +28,3 @@ def set_threads(n: int | None = None) -> int:
         n = max(1, min(os.cpu_count() or 1, 4))
     torch.set_num_threads(int(n))
     return int(n)
-
-
-_ALLOCATOR_TUNED = False
-
-
-def tune_allocator() -> bool:
-    """Let glibc's malloc keep freed memory for reuse instead of handing it back to the kernel.
-
-    By default blocks above a (dynamic) threshold are mmap-ed and unmapped again on free, and
-    free memory at the top of the heap is trimmed; a training step that allocates and frees
-    tens of MB of activations then pays for page faults on fresh zeroed pages every step
-    (measured: CQL at batch 256, about 12,000 minor faults per step). Raising the mmap threshold
-    to 32 MB and the trim threshold to 512 MB removes them; the process keeps its peak heap.
-    Process-wide, idempotent; a no-op (False) off glibc.
-    """
-    global _ALLOCATOR_TUNED
-    if _ALLOCATOR_TUNED:
-        return True
-    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
-        return False
-    try:
-        libc = ctypes.CDLL(None)
-        m_trim_threshold, m_mmap_threshold = -1, -3
-        ok = libc.mallopt(m_mmap_threshold, 32 << 20) == 1
-        ok = libc.mallopt(m_trim_threshold, 512 << 20) == 1 and ok
-    except (OSError, AttributeError):
-        return False
-    _ALLOCATOR_TUNED = ok
-    return ok
