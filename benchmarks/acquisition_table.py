@@ -28,6 +28,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from oprl_cli import runtime  # noqa: E402
+
+runtime.configure()  # the process settings `oprl` chooses, before torch is imported
+
 from oprl_cli.formats.common import Provenance  # noqa: E402
 from oprl_cli.formats.dataset import dataset_sha256, read_dataset  # noqa: E402
 from oprl_cli.formats.pool import write_pool  # noqa: E402

@@ -21,6 +21,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from oprl_cli import runtime  # noqa: E402
+
+runtime.configure()  # the process settings `oprl` chooses, before torch is imported
+
 import numpy as np  # noqa: E402
 
 

@@ -25,6 +25,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from oprl_cli import runtime  # noqa: E402
+
+runtime.configure()  # the process settings `oprl` chooses, before torch is imported
+
 from oprl_cli.reward.acquisition import score_pairs, snippet_returns  # noqa: E402
 
 

@@ -31,6 +31,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from oprl_cli import runtime  # noqa: E402
+
+runtime.configure()  # the process settings `oprl` chooses, before torch is imported
+
 from oprl_cli.envs.maze import ShortestPaths, controller_episode  # noqa: E402
 from oprl_cli.envs.rewards import make_env  # noqa: E402
 from oprl_cli.envs.tasks import MAZES, maze_eval_env_spec  # noqa: E402

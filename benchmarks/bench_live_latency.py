@@ -31,7 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from oprl_cli import runtime  # noqa: E402
+
+runtime.configure()  # the process settings `oprl` chooses, before torch is imported
 
 
 def drain(fd: int, stop: threading.Event, counter: list) -> None:

@@ -33,6 +33,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from oprl_cli import runtime  # noqa: E402
+
+runtime.configure()  # the process settings `oprl` chooses, before torch is imported
+
 import numpy as np  # noqa: E402
 
 D3RLPY = {"bc": 198.0, "iql": 70.0, "awr": 67.0, "cql": 12.6, "bcq": 4.9}  # awr vs AWAC
