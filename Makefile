@@ -4,12 +4,13 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-full bench man docs clean
+.PHONY: demo test test-full bench man man-install docs clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(MAKE) --no-print-directory man-install
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -23,6 +24,13 @@ test-full: $(STAMP)
 
 man: $(STAMP)
 	$(BIN)/python -m oprl_cli.cli.manpage man/
+	$(MAKE) --no-print-directory man-install
+
+# An editable install puts no man pages into the venv (only a wheel does): link them into
+# $(VENV)/share/man/man1, where man finds them when $(VENV)/bin is on PATH.
+man-install:
+	mkdir -p $(VENV)/share/man/man1
+	for f in man/*.1; do ln -sf "$(abspath .)/$$f" $(VENV)/share/man/man1/; done
 
 docs: $(STAMP)
 	$(BIN)/python -m oprl_cli.formats.docs --write

@@ -28,7 +28,8 @@ def describe(path: str) -> dict:
         else:
             mod = kind_module(kind)
             bound = validate(h5, mod.SCHEMA, str(p))
-            out = {"path": str(path), "kind": kind, "schema_version": int(h5.attrs["schema_version"]),
+            out = {"path": str(path), "kind": kind,
+                   "schema_version": int(h5.attrs["schema_version"]),
                    "provenance": read_provenance(h5),
                    "sizes": {k: int(v) for k, v in bound.items()}}
             fields = {}
@@ -40,7 +41,11 @@ def describe(path: str) -> dict:
             extra = getattr(mod, "describe", None)
             if extra is not None:
                 out.update(extra(h5, str(p)))
-            return out
+    if kind in CONTENT:
+        out.update(CONTENT[kind](p))
+        return out
+    if kind is not None and kind != "dataset":
+        return out
     return _describe_dataset(path)
 
 
@@ -63,6 +68,154 @@ def _describe_dataset(path: str) -> dict:
     }
     out.update(ds.summary())
     return out
+
+
+# ---- content summaries, one per file kind -------------------------------------------------------
+
+def _stats(x) -> dict | None:
+    v = np.asarray(x, np.float64).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    return {"min": float(v.min()), "mean": float(v.mean()), "max": float(v.max())}
+
+
+def _labels(p) -> dict:
+    from collections import Counter
+
+    from oprl_cli.formats.labels import read_labels
+    from oprl_cli.lineage import labels_pool
+    from oprl_cli.reward.fit import label_counts
+
+    lab = read_labels(p)
+    found, how = labels_pool(lab, p)
+    t = lab.time[np.isfinite(lab.time)] if len(lab) else np.zeros(0)
+    out = {"answers": label_counts(lab),
+           "teachers": dict(Counter(lab.teacher).most_common()),
+           "dataset": lab.dataset, "dataset_sha256": lab.dataset_sha256,
+           "pool": {"path": found, "sha256": lab.pool_sha256, "found": how if found else None,
+                    "note": None if found else how},
+           "writes": len(lab.history)}
+    if t.size:
+        out["answered"] = {"first": _iso(t.min()), "last": _iso(t.max())}
+    return out
+
+
+def _iso(t: float) -> str:
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(float(t), dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _queries(p) -> dict:
+    from oprl_cli.formats.queries import read_queries
+
+    q = read_queries(p)
+    out = {"queries": len(q), "acquisition": q.acquisition,
+           "requested_acquisition": (q.requested_acquisition
+                                     if q.requested_acquisition != q.acquisition else None),
+           "model": q.model or None, "score": _stats(q.score),
+           "snippet_length": sorted({int(x) for x in np.unique(q.length)}) if len(q) else [],
+           "pool": str(q.pool), "dataset": str(q.dataset), "search": q.search or None}
+    return out
+
+
+def _pool(p) -> dict:
+    from oprl_cli.formats.pool import read_pool
+
+    pl = read_pool(p)
+    held = np.asarray(pl.heldout_snippet, bool)
+    return {"snippets": {"total": int(held.size), "candidate": int((~held).sum()),
+                         "heldout": int(held.sum()),
+                         "episodes": int(np.unique(pl.episodes).size)},
+            "snippet_length": int(pl.snippet_length),
+            "pairs": {"candidate": int(pl.pairs.shape[0]), "heldout": int(pl.heldout.shape[0])},
+            "dataset": str(pl.dataset), "dataset_steps": int(pl.dataset_steps),
+            "dataset_sha256": pl.dataset_sha256}
+
+
+def _reward_model(p) -> dict:
+    from oprl_cli.formats.reward_model import read_reward_model
+
+    f = read_reward_model(p)
+    c, m = f["config"], f["metrics"] or {}
+    kind = c.get("kind")
+    members = int(c.get("members", 1)) if kind == "ensemble" else None
+    in_dim = f["obs_dim"] + (f["act_dim"] if c.get("use_actions") else 0)
+    arch = [in_dim, *[int(h) for h in c.get("hidden", [])], 1]
+    what = (f"{members}-member ensemble" if kind == "ensemble" else
+            f"MC dropout (p={c.get('dropout')}, {c.get('mc_samples')} samples)")
+    out = {"model": f"{what}, {'state-action' if c.get('use_actions') else 'state'} MLP "
+                    f"{'-'.join(map(str, arch))}",
+           "reward_kind": kind, "members": members, "architecture": arch,
+           "inputs": "state-action" if c.get("use_actions") else "state",
+           "dataset": f.get("dataset"), "labels": f.get("labels")}
+    trained = {k: m.get(k) for k in ("pairs", "equal_pairs") if m.get(k) is not None}
+    if isinstance(m.get("answers"), dict):
+        trained["answers"] = m["answers"]
+    out["trained_on"] = trained or None
+    out["epochs"] = m.get("epochs")
+    out["epochs_total"] = m.get("epochs_total")
+    for k in ("train_loss", "train_accuracy", "heldout_accuracy", "heldout_pairs",
+              "heldout_pool", "heldout_pool_via", "warm_start", "fit_s"):
+        out[k] = m.get(k)
+    if out["heldout_accuracy"] is None:
+        out["heldout"] = "not measured"
+    return out
+
+
+def _reward_text(rew) -> str | None:
+    if not isinstance(rew, dict):
+        return rew
+    src = rew.get("source")
+    if src == "model":
+        s = f"learnt reward model {rew.get('model')}"
+    elif src in ("ground-truth", "gt", "env"):
+        s = f"ground truth ({rew.get('name') or src})"
+    else:
+        s = str(src)
+    if rew.get("normalize") not in (None, "none"):
+        s += f", normalised {rew['normalize']}"
+    return s
+
+
+def _policy(p) -> dict:
+    from oprl_cli.formats.policy import read_policy
+
+    pf = read_policy(p)
+    tr = pf.training or {}
+    rew = (pf.dataset_meta or {}).get("reward")
+    return {"training_length": {"units": tr.get("units"), "total": tr.get("total"),
+                                "unit": tr.get("unit")},
+            "training_reward": _reward_text(rew),
+            "training_reward_record": rew if isinstance(rew, dict) else None}
+
+
+def _eval_report(p) -> dict:
+    from oprl_cli.formats.eval_report import read_eval_report
+    from oprl_cli.rl.evaluate import iqm, standard_error
+
+    rep = read_eval_report(p)
+    rows = []
+    metrics = [k for k in ("return", "d4rl_score", "score", "success_rate") if k in rep.summary]
+    for i, pol in enumerate(rep.policies):
+        sel = np.asarray(rep.unit_policy) == i
+        row = {"policy": pol.get("path") or pol.get("algo"), "algo": pol.get("algo"),
+               "reward": _reward_text(pol.get("reward")), "units": int(sel.sum()),
+               "episodes": int(sel.sum()) * int(rep.returns.shape[1])}
+        for k in metrics:
+            units = np.asarray(rep.summary[k].get("units") or [], np.float64)
+            if units.shape[0] != sel.shape[0]:
+                continue
+            v = units[sel]
+            row[k] = {"mean": float(v.mean()) if v.size else None,
+                      "se": standard_error(v), "iqm": iqm(v) if v.size else None}
+        rows.append(row)
+    return {"scores": rows}
+
+
+CONTENT = {"labels": _labels, "queries": _queries, "pool": _pool,
+           "reward-model": _reward_model, "policy": _policy, "eval-report": _eval_report}
 
 
 def render_table(d: dict):
@@ -102,9 +255,20 @@ def render_table(d: dict):
         if k in ("path", "kind", "format", "schema_version", "name", "task", "env", "eval_env",
                  "ref_min_score", "ref_max_score", "episodes", "steps", "episode_length",
                  "observation_space", "action_space", "reward", "reward_source", "terminals",
-                 "timeouts", "infos", "sizes", "fields", "provenance"):
+                 "timeouts", "infos", "sizes", "fields", "provenance", "scores",
+                 "training_reward_record"):
             continue
-        add(k, v)
+        add(k.replace("_", " "), v)
+    for row in d.get("scores") or []:
+        cells = []
+        for m in ("return", "d4rl_score", "score", "success_rate"):
+            s = row.get(m)
+            if s and s.get("mean") is not None:
+                se = f" ± {s['se']:.3g}" if s.get("se") is not None else ""
+                cells.append(f"{m.replace('_', ' ')} {s['mean']:.4g}{se} (iqm {s['iqm']:.4g})")
+        add(f"score {row.get('policy')}", f"{row.get('algo')}, {row.get('units')} seed(s) x "
+            f"{row.get('episodes') // max(1, row.get('units') or 1)} episodes: " +
+            "; ".join(cells))
     prov = d.get("provenance") or {}
     if prov:
         add("made by", prov.get("command"))
@@ -135,7 +299,8 @@ def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.6g}"
     if isinstance(v, dict):
-        return ", ".join(f"{k}={_fmt(x)}" for k, x in v.items() if x is not None)
+        return ", ".join(f"{k}={'(' + _fmt(x) + ')' if isinstance(x, dict) else _fmt(x)}"
+                         for k, x in v.items() if x is not None)
     if isinstance(v, (list, tuple)):
         if len(v) > 8:
             return f"[{', '.join(_fmt(x) for x in v[:8])}, …] ({len(v)})"

@@ -71,3 +71,63 @@ def test_cited_test_files_exist():
     assert "tests/test_docs_drift.py" in cited
     missing = {c: str(f) for c, f in cited.items() if not (ROOT / c).exists()}
     assert not missing, missing
+
+
+def test_second_label_session_on_one_labels_file_refuses(tmp_path):
+    """Two `oprl label` sessions on one labels file: the second stops at once with one line
+    (an OS lock on labels.h5.lock); a lock left by a killed session does not block."""
+    import signal
+    import time
+
+    from conftest import run_cli
+    from oprl_cli.formats.labels import read_labels
+    from oprl_cli.locking import lock_path
+    from reward_helpers import write_synthetic
+
+    data = write_synthetic(tmp_path / "data.h5", n_episodes=12, mean_len=120)
+    pool, q, lab = tmp_path / "pool.h5", tmp_path / "q.h5", tmp_path / "labels.h5"
+    assert run_cli("pool", data, "-o", pool, "--snippets", "30", "--pairs", "60").code == 0
+    assert run_cli("query", pool, "--acq", "random", "-n", "4", "-o", q).code == 0
+    env = dict(os.environ, OPRL_TTY="none", PYTHONPATH=str(ROOT))
+    holder = subprocess.Popen([sys.executable, "-m", "oprl_cli", "label", "--interactive",
+                               "--oracle", "--think-s", "120", q, "-o", lab], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not lock_path(lab).exists() and time.monotonic() - t0 < 120:
+            assert holder.poll() is None, holder.stderr.read()
+            time.sleep(0.2)
+        time.sleep(0.5)  # the holder writes its note right after taking the lock
+        for args in (("label", "--oracle", q, "-o", lab),
+                     ("label", "--interactive", "--oracle", q, "-o", lab)):
+            r = run_cli(*args, env={"OPRL_TTY": "none"})
+            assert r.code == 2, r.err
+            assert len(r.err.strip().splitlines()) == 1
+            assert "another oprl session is writing this labels file" in r.err
+            assert f"pid {holder.pid}" in r.err
+        assert holder.poll() is None  # the first session was not disturbed
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(30)
+    assert lock_path(lab).exists()  # left behind by the killed session: stale, not binding
+    r = run_cli("label", "--oracle", q, "-o", lab)
+    assert r.code == 0, r.err
+    assert len(read_labels(lab)) == 4
+    assert not lock_path(lab).exists()  # removed when a session ends normally
+
+
+def test_file_lock_in_one_process(tmp_path):
+    from oprl_cli.errors import OprlError
+    from oprl_cli.locking import file_lock, lock_path
+
+    p = tmp_path / "x.h5"
+    with file_lock(p):
+        assert lock_path(p).exists()
+        try:
+            with file_lock(p):
+                raise AssertionError("a second lock was granted")
+        except OprlError as e:
+            assert f"pid {os.getpid()}" in str(e)
+    assert not lock_path(p).exists()
+    with file_lock(p):  # free again
+        pass

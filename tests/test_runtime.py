@@ -127,7 +127,9 @@ def test_renders_mujoco_with_osmesa_when_egl_is_missing():
         un = env.unwrapped
         qp, qv, obs = [], [], []
         for _ in range(5):
-            obs.append(un._get_obs()); qp.append(un.data.qpos.copy()); qv.append(un.data.qvel.copy())
+            obs.append(un._get_obs())
+            qp.append(un.data.qpos.copy())
+            qv.append(un.data.qvel.copy())
             env.step(np.zeros(6, np.float32))
         T = len(obs)
         obs = np.array(obs, np.float32)

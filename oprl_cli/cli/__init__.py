@@ -34,11 +34,16 @@ COMMAND_MODULES = [
     "oprl_cli.cli.eval",
     "oprl_cli.cli.degradation",
     "oprl_cli.cli.render",
+    "oprl_cli.cli.man",
 ]
 
 for _m in COMMAND_MODULES:
     if importlib.util.find_spec(_m) is not None:
         importlib.import_module(_m)
+
+from oprl_cli.cli.examples import attach as _attach_examples  # noqa: E402
+
+_attach_examples(app)  # each command's EXAMPLES: its --help epilog and its man page's section
 
 
 def _fail(msg: str, code: int) -> None:

@@ -144,6 +144,13 @@ def fit_reward_cmd(
 
     heldout = None
     pool_obj = None
+    pool_via = "--pool"
+    if pool is None:  # the labels' own pool, found through their provenance
+        from oprl_cli.lineage import has_ground_truth_rewards, labels_pool
+
+        found, pool_via = labels_pool(lab, labels_path)
+        if found and has_ground_truth_rewards(ds) and _has_heldout(found):
+            pool = Path(found)
     if pool is not None:
         from oprl_cli.formats.pool import read_pool
 
@@ -171,7 +178,9 @@ def fit_reward_cmd(
     if pool is not None:
         inputs.append(str(pool))
     prov = Provenance.make(inputs=inputs, seed=seed)
-    save_reward_model(model, out, prov, extra={"dataset": str(ds_path),
+    if pool is not None:
+        metrics.update(heldout_pool=str(pool), heldout_pool_via=pool_via)
+    save_reward_model(model, out, prov, metrics=metrics, extra={"dataset": str(ds_path),
                                                "dataset_sha256": lab.dataset_sha256,
                                                "labels": str(labels_path)})
     msg = (f"fit-reward: {model.describe()}; {metrics['pairs']} pairs "
@@ -179,10 +188,20 @@ def fit_reward_cmd(
            f"{metrics['final_loss']:.4f}, train accuracy {metrics['train_accuracy']:.3f}")
     if "heldout_accuracy" in metrics:
         acc = metrics["heldout_accuracy"]
-        msg += (f"; held-out pairwise accuracy {acc:.3f} on {metrics['heldout_pairs']} pairs"
-                if math.isfinite(acc) else "; no held-out pair has distinct ground-truth "
+        where = "" if pool_via == "--pool" else f" of {pool} ({pool_via})"
+        msg += (f"; held-out pairwise accuracy {acc:.3f} on {metrics['heldout_pairs']} "
+                f"pairs{where}" if math.isfinite(acc) else "; no held-out pair has distinct ground-truth "
                 "returns, so no held-out accuracy")
     log(msg + f" ({metrics['fit_s']:.2f} s)")
     clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
              for k, v in metrics.items()}
     emit(out, json_, **clean, dataset=str(ds_path), labels=str(labels_path))
+
+
+def _has_heldout(pool_path: str) -> bool:
+    from oprl_cli.formats.pool import read_pool
+
+    try:
+        return read_pool(pool_path).heldout.shape[0] > 0
+    except OprlError:
+        return False

@@ -118,23 +118,26 @@ def label_cmd(
         out = derive_output(output, src, "labels", force=force)
         if force and out.exists():
             out.unlink()
-    old = read_labels(out) if out.exists() else None
-    if old is not None and old.dataset_sha256 != q.dataset_sha256:
-        raise FormatError(out, f"holds labels for another dataset ({old.dataset}) than the "
-                          f"queries' ({q.dataset})", "write to a new labels file with -o")
-    todo = q
-    if old is not None and len(old):
-        seen = np.isin(pair_keys(q.start_a, q.start_b), pair_keys(old.start_a, old.start_b))
-        if seen.any():
-            log(f"{int(seen.sum())} of {len(q)} queries are already in {out}; not asked again")
-            todo = _subset(q, ~seen)
+    from oprl_cli.locking import labels_lock
 
-    ds, _ = load_dataset_checked(q.dataset, q.dataset_sha256, near=src)
-    teacher = teacher_config(task, beta, gamma, mistake, skip_below, equal_within)
-    from oprl_cli.reward.loop import oracle_labels
+    with labels_lock(out):  # one session at a time per labels file
+        old = read_labels(out) if out.exists() else None
+        if old is not None and old.dataset_sha256 != q.dataset_sha256:
+            raise FormatError(out, f"holds labels for another dataset ({old.dataset}) than the "
+                              f"queries' ({q.dataset})", "write to a new labels file with -o")
+        todo = q
+        if old is not None and len(old):
+            seen = np.isin(pair_keys(q.start_a, q.start_b), pair_keys(old.start_a, old.start_b))
+            if seen.any():
+                log(f"{int(seen.sum())} of {len(q)} queries are already in {out}; not asked again")
+                todo = _subset(q, ~seen)
 
-    new = oracle_labels(ds, todo, teacher, seed)
-    append_labels(out, new, Provenance.make([src], seed=seed))
+        ds, _ = load_dataset_checked(q.dataset, q.dataset_sha256, near=src)
+        teacher = teacher_config(task, beta, gamma, mistake, skip_below, equal_within)
+        from oprl_cli.reward.loop import oracle_labels
+
+        new = oracle_labels(ds, todo, teacher, seed)
+        append_labels(out, new, Provenance.make([src], seed=seed))
     counts = {LABEL_NAMES[v]: int((new.label == v).sum()) for v in LABEL_NAMES}
     total = (len(old) if old is not None else 0) + len(new)
     log(f"{teacher.describe()}: {len(new)} answers ("

@@ -78,6 +78,19 @@ def _params_section(cmd, ctx) -> list[str]:
     return out
 
 
+def _examples_section(name: str) -> list[str]:
+    """EXAMPLES from :mod:`oprl_cli.cli.examples` (the same ones ``--help`` shows)."""
+    from oprl_cli.cli.examples import EXAMPLES
+
+    ex = EXAMPLES.get(name)
+    if not ex:
+        return []
+    out = [".SH EXAMPLES"]
+    for what, line in ex:
+        out += [".PP", _esc(what.rstrip(".") + ":"), ".RS 4", ".nf", _esc(line), ".fi", ".RE"]
+    return out
+
+
 def render_command(name: str, cmd, parent_ctx) -> str:
     ctx = Context(cmd, info_name=name, parent=parent_ctx)
     usage = " ".join(cmd.collect_usage_pieces(ctx))
@@ -97,6 +110,7 @@ def render_command(name: str, cmd, parent_ctx) -> str:
     if page[-1] == ".PP":
         page.pop()
     page += _params_section(cmd, ctx)
+    page += _examples_section(name)
     page += [".SH EXIT STATUS", "0 on success; 2 on bad input or usage (one line on stderr); "
              "1 on an internal error; 130 when interrupted.",
              ".SH SEE ALSO", ".BR oprl (1)"]

@@ -45,8 +45,13 @@ SCHEMA = Schema(
         Attr("act_dim", "int", "action size (number of choices for a discrete space)"),
         Attr("discrete_actions", "int", "1 when actions are indices (one-hot encoded as input)"),
         Attr("metrics", "json", "training metrics of the fit that produced the file: "
-             "`train_loss`, `train_accuracy`, `pairs`, `epochs`, `steps`, `fit_s`, and "
-             "`heldout_accuracy`/`heldout_pairs` when held-out pairs were given", required=False),
+             "`train_loss`, `train_accuracy`, `pairs` (labelled pairs trained on), "
+             "`equal_pairs`, `answers` (the labels file's answers by kind: `total`, `A`, `B`, "
+             "`equal`, `skipped`), `epochs` (this fit), `epochs_total` (with the warm-start "
+             "model's), `steps`, `fit_s`, and `heldout_accuracy`/`heldout_pairs`/"
+             "`heldout_pool`/`heldout_pool_via` when held-out pairs were measured (the pool "
+             "given with --pool, or found through the labels' provenance); keys a file does not "
+             "have were not recorded by the oprl that wrote it", required=False),
         Attr("dataset", "str", "the dataset it was fitted on, as given", required=False),
         Attr("dataset_sha256", "str", "SHA-256 of that dataset's data file", required=False),
         Attr("labels", "str", "the labels file it was fitted on", required=False),

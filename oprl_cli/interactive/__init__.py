@@ -116,7 +116,21 @@ def _title(ds, mode: str) -> str:
 
 
 def run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
-    """Run a labelling session; returns where the labels are and how it ended."""
+    """Run a labelling session; returns where the labels are and how it ended. The labels file
+    is locked for the session (:func:`oprl_cli.locking.labels_lock`): a second session on it
+    fails at once."""
+    from oprl_cli.locking import labels_lock
+
+    src = opt.active or opt.queries
+    if not opt.output and not src:
+        return _run_interactive(opt, log)
+    out = Path(opt.output) if opt.output else \
+        _default_out(src, "live-labels" if opt.active else "labels")
+    with labels_lock(out):
+        return _run_interactive(opt, log)
+
+
+def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
     from oprl_cli.formats.common import Provenance
     from oprl_cli.interactive.session import (HeadlessUI, LabelStore, OracleAnswerer, Pair,
                                               Session, StaticSource, human_teacher, run_session)

@@ -199,6 +199,24 @@ def _effective_config(config: RewardConfig | None, init: RewardModel | None) -> 
     return dataclasses.replace(config, **keep).validate()
 
 
+def _epochs_so_far(init: RewardModel | None) -> int:
+    """Epochs behind a warm-start model (its fits' total; older files: its last fit's)."""
+    if init is None:
+        return 0
+    m = init.metrics or {}
+    return int(m.get("epochs_total", m.get("epochs", 0)) or 0)
+
+
+def label_counts(labels) -> dict:
+    """Answers of a labels file by kind: ``total``, ``A``, ``B``, ``equal``, ``skipped``."""
+    from oprl_cli.formats.labels import LABEL_NAMES
+
+    lab = np.asarray(labels.label)
+    out = {"total": int(lab.size)}
+    out.update({name: int((lab == code).sum()) for code, name in LABEL_NAMES.items()})
+    return out
+
+
 def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 0,
                init: RewardModel | None = None,
                heldout: tuple | None = None, *, labels_path: str | None = None,
@@ -341,6 +359,8 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
         "members": M, "kind": cfg.kind, "seed": int(seed), "warm_start": init is not None,
         "train_loss": curve[-1] if curve else final_loss, "final_loss": final_loss,
         "train_accuracy": acc, "loss_curve": curve,
+        "answers": label_counts(labels),
+        "epochs_total": cfg.epochs + _epochs_so_far(init),
     }
     if heldout is not None:
         sa, sb, ln = heldout

@@ -1,0 +1,101 @@
+"""Worked examples of every command, stored once: ``--help`` shows them as the command's
+epilog and the man pages' EXAMPLES sections are generated from them
+(:mod:`oprl_cli.cli.manpage`). Each example is ``(what it does, command line)``; the files
+named are the ones the lines before make, as in ``examples/demo.sh``."""
+
+from __future__ import annotations
+
+EXAMPLES: dict[str, list[tuple[str, str]]] = {
+    "collect": [
+        ("A D4RL-equivalent maze2d-umaze dataset (1M steps), made locally",
+         "oprl collect maze2d-umaze -o umaze"),
+        ("A small one for trying things out", "oprl collect maze2d-umaze --steps 60000 "
+         "--seed 0 -o umaze-small"),
+        ("Random-policy HalfCheetah data", "oprl collect halfcheetah-random -o cheetah"),
+    ],
+    "info": [
+        ("What a file holds (the table goes to stderr)", "oprl info umaze.labels.h5"),
+        ("The same as JSON on stdout", "oprl info umaze.reward.h5 --json"),
+    ],
+    "pool": [
+        ("Candidate snippets and pairs, plus held-out pairs", "oprl pool umaze -o pool.h5"),
+        ("Fewer, longer snippets", "oprl pool umaze --snippets 400 --length 100 -o pool.h5"),
+    ],
+    "query": [
+        ("The first round: random pairs (no model to score with yet)",
+         "oprl query pool.h5 --acq random -n 5 -o q0.h5"),
+        ("Later rounds: the pair the ensemble disagrees on most, skipping labelled ones",
+         "oprl query pool.h5 --model reward.h5 --labels labels.h5 --acq ensem-dis -n 1 "
+         "-o q1.h5"),
+    ],
+    "label": [
+        ("A simulated teacher answers from the dataset's rewards",
+         "oprl label q0.h5 --oracle -o labels.h5"),
+        ("A noisy teacher (B-Pref): Boltzmann rationality 1, 10% mistakes",
+         "oprl label q0.h5 --oracle --beta 1 --mistake 0.1 -o labels.h5"),
+        ("A person answers at the terminal, watching GIFs of each pair",
+         "oprl label q0.h5 --interactive -o labels.h5"),
+    ],
+    "fit-reward": [
+        ("Fit the paper's 7-member ensemble (held-out accuracy from the labels' pool)",
+         "oprl fit-reward labels.h5 -o reward.h5"),
+        ("One more epoch after new labels, warm-started from the last model",
+         "oprl fit-reward labels.h5 --init reward.h5 --epochs 1 -o reward-1.h5"),
+        ("The whole round as a pipeline",
+         "oprl pool umaze | oprl query --acq random -n 5 | oprl label --oracle | "
+         "oprl fit-reward"),
+    ],
+    "learn-reward": [
+        ("The paper's active loop in one process: 10 rounds of ensemble disagreement",
+         "oprl learn-reward umaze --acq ensem-dis --rounds 10 -o umaze.reward.h5"),
+    ],
+    "render": [
+        ("A side-by-side GIF (and a PNG summary) of each queried pair",
+         "oprl render q1.h5 -o gifs --png"),
+    ],
+    "relabel": [
+        ("Replace the rewards by the learnt model's",
+         "oprl relabel umaze --reward reward.h5 -o umaze-learned"),
+        ("The paper's degenerate rewards", "oprl relabel umaze --reward zero -o umaze-zero"),
+    ],
+    "train-policy": [
+        ("AWR offline on the relabelled dataset",
+         "oprl train-policy umaze-learned --algo awr -o policy.h5"),
+        ("IQL for 50,000 steps with other hidden layers",
+         "oprl train-policy umaze-learned --algo iql --steps 50000 --hidden 128,128 "
+         "-o iql.h5"),
+    ],
+    "eval": [
+        ("Roll a policy out in the dataset's evaluation env, 3 seeds",
+         "oprl eval policy.h5 --episodes 10 --seeds 0,1,2 -o eval.h5"),
+        ("A uniform random policy in the same env (the paper's score 0)",
+         "oprl eval policy.h5 --uniform-random -o random.h5"),
+    ],
+    "degradation": [
+        ("Is a zero or average reward already enough on this dataset?",
+         "oprl degradation umaze --algo awr --seeds 3"),
+    ],
+    "man": [
+        ("A command's manual page", "oprl man query"),
+        ("Its roff source", "oprl man query --roff > oprl-query.1"),
+    ],
+}
+
+
+def epilog(name: str) -> str | None:
+    """The ``--help`` epilog of command ``name`` (None when it has no examples)."""
+    ex = EXAMPLES.get(name)
+    if not ex:
+        return None
+    lines = ["Examples:", "", "\b"]  # \b: click keeps the block's line breaks
+    for what, cmd in ex:
+        lines += [f"  # {what}", f"  {cmd}"]
+    return "\n".join(lines)
+
+
+def attach(app) -> None:
+    """Give every registered command without an epilog its examples."""
+    for ci in app.registered_commands:
+        name = ci.name or (ci.callback.__name__.replace("_", "-") if ci.callback else None)
+        if name and not ci.epilog:
+            ci.epilog = epilog(name)
