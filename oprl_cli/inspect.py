@@ -258,6 +258,8 @@ def render_table(d: dict):
                  "timeouts", "infos", "sizes", "fields", "provenance", "scores",
                  "training_reward_record"):
             continue
+        if k == "teachers" and isinstance(v, dict):
+            v = "; ".join(f"{n} x {t}" for t, n in v.items())
         add(k.replace("_", " "), v)
     for row in d.get("scores") or []:
         cells = []

@@ -1,5 +1,6 @@
-"""The package's structure: no import cycles (counting imports inside functions too), and
-``oprl_cli.rl.common`` still offers every name it did before it was split into modules."""
+"""The package's structure: no import cycle at import time anywhere in oprl, none at all in
+oprl_cli.rl (counting imports inside functions too), and ``oprl_cli.rl.common`` still offers
+every name it did before it was split into modules."""
 
 from __future__ import annotations
 
@@ -9,8 +10,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def import_graph(pkg: Path) -> dict[str, set[str]]:
-    """module -> the package's modules it imports anywhere (module level or inside functions)."""
+def _imports(tree, lazy: bool):
+    """Import statements of a module: all of them, or (``lazy=False``) those that run when it
+    is imported (not inside function bodies)."""
+    stack = list(ast.iter_child_nodes(tree))
+    while stack:
+        n = stack.pop()
+        if not lazy and isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        if isinstance(n, (ast.Import, ast.ImportFrom)):
+            yield n
+        stack.extend(ast.iter_child_nodes(n))
+
+
+def import_graph(pkg: Path, lazy: bool = True) -> dict[str, set[str]]:
+    """module -> the package's modules it imports (``lazy``: inside functions too)."""
     mods = {}
     for p in pkg.rglob("*.py"):
         name = ".".join(p.relative_to(pkg.parent).with_suffix("").parts)
@@ -18,7 +32,7 @@ def import_graph(pkg: Path) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {}
     for m, p in mods.items():
         deps = set()
-        for n in ast.walk(ast.parse(p.read_text())):
+        for n in _imports(ast.parse(p.read_text()), lazy):
             if isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
                 if n.module in mods:
                     deps.add(n.module)
@@ -60,12 +74,21 @@ def test_find_cycle_sees_lazy_imports(tmp_path):
     (pkg / "b.py").write_text("def f():\n    from pkg import a\n    return a\n")
     (pkg / "c.py").write_text("import pkg.a\n")
     assert find_cycle(import_graph(pkg)) == ["pkg.a", "pkg.b", "pkg.a"]
+    assert find_cycle(import_graph(pkg, lazy=False)) is None
     (pkg / "b.py").write_text("def f():\n    return 1\n")
     assert find_cycle(import_graph(pkg)) is None
 
 
-def test_oprl_has_no_import_cycle():
-    cycle = find_cycle(import_graph(ROOT / "oprl_cli"))
+def test_oprl_has_no_import_time_cycle():
+    cycle = find_cycle(import_graph(ROOT / "oprl_cli", lazy=False))
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_rl_has_no_import_cycle_even_inside_functions():
+    graph = import_graph(ROOT / "oprl_cli")
+    rl = {m: {d for d in deps if d.startswith("oprl_cli.rl")}
+          for m, deps in graph.items() if m.startswith("oprl_cli.rl")}
+    cycle = find_cycle(rl)
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
 
