@@ -73,9 +73,11 @@ def test_reader_chunks_equal_the_whole_read(sources, name):
                 got = np.concatenate([p[f] for p in parts])
                 assert got.dtype == want.dtype and got.shape == want.shape, (f, chunk)
                 np.testing.assert_array_equal(got, want, err_msg=f"{f} chunk {chunk}")
-        # an arbitrary window, and the same call on the in-memory dataset
+        # an arbitrary window, and the same call on the in-memory dataset; an empty one
         for f, v in rd.read(11, 30).items():
             np.testing.assert_array_equal(v, ds.read(11, 30)[f], err_msg=f)
+        for f, v in rd.read(len(ds), len(ds)).items():
+            assert v.shape[0] == 0 and v.shape[1:] == getattr(ds, f).shape[1:], f
 
 
 def test_reader_rejects_nan_and_other_kinds(tmp_path, sources):

@@ -477,8 +477,8 @@ def minari_obs_rows(o, a: int, b: int | None) -> np.ndarray:
             raise FormatError(o.file.filename, f"observation group '{o.name}' is empty",
                               "the Minari dataset is damaged; re-create it")
         return np.concatenate([minari_obs_rows(o[k], a, b) for k in keys], axis=1)
-    x = o[a:b] if b is not None else o[a:]
-    return np.asarray(x).reshape(x.shape[0], -1).astype(np.float32)
+    x = np.asarray(o[a:b] if b is not None else o[a:])
+    return x.reshape(x.shape[0], int(np.prod(x.shape[1:]))).astype(np.float32)
 
 
 def _meta_from_minari(md: dict, file_meta: dict) -> dict:
@@ -804,7 +804,7 @@ class DatasetReader:
     def _actions(self, a: np.ndarray) -> np.ndarray:
         if self._discrete:
             return a.astype(np.int64)
-        return a.astype(np.float32).reshape(a.shape[0], -1)
+        return a.astype(np.float32).reshape(a.shape[0], self._act_dim)
 
     def _read_flat_rows(self, s: int, e: int, fields) -> dict[str, np.ndarray]:
         h5, out = self._h5, {}
@@ -812,10 +812,10 @@ class DatasetReader:
         want_n = "next_observations" in fields
         if want_n and self._nxt is None:  # D4RL without next_observations: the next row
             o = h5[self._obs][s:min(e + 1, self._T)]
-            o = np.asarray(o, np.float32).reshape(o.shape[0], -1)
+            o = np.asarray(o, np.float32).reshape(o.shape[0], self.obs_dim)
             nxt = np.empty((e - s, o.shape[1]), np.float32)
             nxt[: o.shape[0] - 1] = o[1:]
-            if o.shape[0] == e - s:  # the dataset's last row
+            if e > s and o.shape[0] == e - s:  # the dataset's last row
                 nxt[-1] = o[-1]
             term, tout = self._flags(s, e)
             last = np.flatnonzero(term | tout)
@@ -828,7 +828,7 @@ class DatasetReader:
                 continue
             if f in ("observations", "next_observations"):
                 v = h5[self._obs if f == "observations" else self._nxt][s:e]
-                out[f] = np.asarray(v, np.float32).reshape(e - s, -1)
+                out[f] = np.asarray(v, np.float32).reshape(e - s, self.obs_dim)
             elif f == "actions":
                 out[f] = self._actions(h5["actions"][s:e])
             elif f == "rewards":
