@@ -120,8 +120,18 @@ def test_eval_falls_back_to_env_spec_without_eval_env_spec(root, cli, tmp_path):
     rep = read_eval_report(tmp_path / "hc.eval.h5")
     assert rep.env["id"] == "HalfCheetah-v5"
     assert rep.episode_steps == 40 and int(rep.lengths.max()) == 40  # the env_spec's limit
-    # a dataset recording no environment at all still refuses, with one line
-    assert evaluation_env_spec({"env_spec": None, "eval_env_spec": None}) is None
+    # a Minari dataset recording no environment at all still refuses, with one line
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.dataset import write_dataset
+    from rl_fixtures import pendulum
+
+    bare = write_dataset(pendulum(episodes=2, steps=10, with_env=False), tmp_path / "bare",
+                         Provenance.make(seed=0))
+    assert read_dataset(bare).meta["env_spec"] is None
+    pol = _train(cli, str(bare), tmp_path, "bare")
+    r = cli("eval", str(pol), "--episodes", "1", "-o", str(tmp_path / "bare.eval.h5"))
+    assert r.code == 2 and "evaluation environment" in r.err
+    assert len(r.err.strip().splitlines()) == 1
 
 
 @pytest.mark.parametrize("dsid", [mh.POINTMAZE, mh.KITCHEN])
