@@ -38,6 +38,12 @@ SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of every random choic
 OutputOpt = Annotated[Optional[Path], typer.Option(
     "-o", "--output", help="Output path. Default: beside the input, named after the input and "
     "the command; an existing file is never overwritten without --force.")]
+DatasetOutputOpt = Annotated[Optional[Path], typer.Option(
+    "-o", "--output", help="Output path, or a Minari id (NAMESPACE/NAME-vN: a Minari dataset in "
+    "the local root, $MINARI_DATASETS_PATH or ~/.minari/datasets, where `minari list local` and "
+    "minari.load_dataset find it). Default: beside the input, named after the input and the "
+    "command (in the current folder for an input given by Minari id); an existing output is "
+    "never overwritten without --force.")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Overwrite an existing output.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON object on stdout instead of "
                                        "the output path.")]

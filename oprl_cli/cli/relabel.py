@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output,
-                                 emit, log, progress, read_input_path)
+from oprl_cli.cli.common import (DatasetOutputOpt, ForceOpt, InputArg, JsonOpt, SeedOpt,
+                                 derive_output, emit, log, progress, read_input_path)
 
 
 @app.command("relabel")
@@ -24,12 +23,7 @@ def relabel_cmd(
         "--normalize", help="none | standard ((r - mean) / std over the dataset) | minmax "
         "((r - min) / (max - min)); a constant reward becomes 0 under standard and minmax.")]
         = "none",
-    output: Annotated[Optional[Path], typer.Option(
-        "-o", "--output", help="Output path, or a Minari id (NAMESPACE/NAME-vN: a Minari "
-        "dataset in the local root, $MINARI_DATASETS_PATH or ~/.minari/datasets, where `minari "
-        "list local` and minari.load_dataset find it). Default: beside the input, named after "
-        "it (in the current folder for an input given by Minari id); an existing output is "
-        "never overwritten without --force.")] = None,
+    output: DatasetOutputOpt = None,
     seed: SeedOpt = 0,
     force: ForceOpt = False,
     as_json: JsonOpt = False,
