@@ -97,14 +97,21 @@ def test_reader_rejects_nan_and_other_kinds(tmp_path, sources):
         open_dataset(lab)
 
 
+def _refuse(*a, **k):
+    raise AssertionError("a whole dataset was loaded (read_dataset or a Dataset was built)")
+
+
+def _forbid_whole_datasets(m):
+    """Make loading a dataset whole fail, however it is reached: ``read_dataset`` and building
+    any in-memory :class:`Dataset` raise. What runs must stream."""
+    m.setattr(fd, "read_dataset", _refuse)
+    m.setattr(fd.Dataset, "__post_init__", _refuse)
+    m.setattr(fd, "CHUNK_ROWS", 8)  # many chunks even on a tiny dataset
+
+
 @pytest.fixture
 def no_whole_reads(monkeypatch):
-    """Make loading a dataset whole fail: what runs must stream."""
-    def refuse(*a, **k):
-        raise AssertionError("read_dataset called: the dataset was loaded whole")
-
-    monkeypatch.setattr(fd, "read_dataset", refuse)
-    monkeypatch.setattr(fd, "CHUNK_ROWS", 8)  # many chunks even on a tiny dataset
+    _forbid_whole_datasets(monkeypatch)
 
 
 @pytest.mark.parametrize("name,reward", [("hdf5", "random"), ("minari", "random"),
@@ -117,9 +124,7 @@ def test_relabel_streams_and_equals_the_in_memory_relabel(cli, tmp_path, sources
     monkeypatch.setattr("oprl_cli.relabel.CHUNK", 6)
     out = tmp_path / ("out.h5" if "d4rl" in name else "out")
     with pytest.MonkeyPatch.context() as m:
-        m.setattr(fd, "read_dataset", lambda *a, **k: (_ for _ in ()).throw(
-            AssertionError("read_dataset called: the dataset was loaded whole")))
-        m.setattr(fd, "CHUNK_ROWS", 8)
+        _forbid_whole_datasets(m)
         r = cli("relabel", str(src), "--reward", reward, "--normalize", "standard", "--seed",
                 "3", "-o", str(out), "--json")
     assert r.code == 0, r.err
