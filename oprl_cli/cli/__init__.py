@@ -35,6 +35,8 @@ COMMAND_MODULES = [
     "oprl_cli.cli.degradation",
     "oprl_cli.cli.render",
     "oprl_cli.cli.man",
+    "oprl_cli.cli.labels",
+    "oprl_cli.cli.export",
 ]
 
 for _m in COMMAND_MODULES:

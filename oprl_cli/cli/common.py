@@ -169,3 +169,12 @@ def training_length(algo: str, iterations: int | None, steps: int | None) -> int
         raise OprlError(f"--{'iterations' if algo == 'awr' else 'steps'} must be positive, "
                         f"got {total}")
     return total
+
+
+# ---- where independent trainings of a sweep run (oprl_cli.executors) ---------------------------
+ExecutorOpt = Annotated[str, typer.Option(
+    "--executor", help="Where the independent trainings run: local (worker processes; "
+    "--workers) or ray (Ray tasks, retried when a worker dies; pip install 'oprl[ray]').")]
+RayAddressOpt = Annotated[Optional[str], typer.Option(
+    "--ray-address", help="With --executor ray: an existing cluster ('auto', "
+    "'ray://head:10001'); default: start Ray here with --workers CPUs.")]

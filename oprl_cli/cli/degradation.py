@@ -11,8 +11,9 @@ import typer
 from rich.table import Table
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, console, derive_output,
-                                 emit, log, progress, read_input_path)
+from oprl_cli.cli.common import (training_length, ExecutorOpt, ForceOpt, InputArg, JsonOpt, OutputOpt,
+                                 RayAddressOpt, console, derive_output, emit, log, progress,
+                                 read_input_path)
 from oprl_cli.errors import OprlError
 
 
@@ -67,6 +68,8 @@ def degradation_cmd(
     work_dir: Annotated[Optional[Path], typer.Option(
         "--work-dir", help="Folder for the policies, checkpoints and per-job results (default: "
         "OUTPUT without .json + .runs). Finished jobs found there are reused.")] = None,
+    executor: ExecutorOpt = "local",
+    ray_address: RayAddressOpt = None,
     output: OutputOpt = None,
     force: ForceOpt = False,
     as_json: JsonOpt = False,
@@ -77,6 +80,7 @@ def degradation_cmd(
     results file."""
     from oprl_cli.cli.train_policy import format_metrics, parse_sets
     from oprl_cli.formats.common import atomic_path, current_command
+    from oprl_cli.executors import make_executor
     from oprl_cli.rl.degradation import run_degradation
 
     total = training_length(algo, iterations, steps)
@@ -84,6 +88,7 @@ def degradation_cmd(
         import os
 
         workers = max(1, os.cpu_count() or 1)
+    ex = make_executor(executor, workers=workers, ray_address=ray_address)
     src = read_input_path(dataset, "dataset")
     out = derive_output(output, src, "degradation", ".json", force)
     wd = work_dir or out.with_name(out.name[:-5] + ".runs" if out.name.endswith(".json")
@@ -106,14 +111,15 @@ def degradation_cmd(
 
         res = run_degradation(src, algo=algo, seeds=seeds, workers=workers,
                               config=parse_sets(sets), total=total, eval_episodes=eval_episodes,
-                              max_steps=max_steps, work_dir=wd, progress=cb)
+                              max_steps=max_steps, work_dir=wd, progress=cb, executor=ex)
     data = res.to_json()
     data["command"] = current_command()
     data["work_dir"] = str(wd)
     data["workers"] = workers
+    data["executor"] = ex.describe()
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(data, indent=1))
     console.print(degradation_table(res))
-    log(f"{len(res.jobs)} trainings in {time.perf_counter() - t0:.0f}s with {workers} workers "
+    log(f"{len(res.jobs)} trainings in {time.perf_counter() - t0:.0f}s with {ex.describe()} "
         f"-> {out}")
     emit(out, as_json, degradation_pct=res.degradation_pct, table=res.table, random=res.random)

@@ -92,14 +92,15 @@ def _examples_section(name: str) -> list[str]:
 
 
 def render_command(name: str, cmd, parent_ctx) -> str:
-    ctx = Context(cmd, info_name=name, parent=parent_ctx)
+    ctx = Context(cmd, info_name=name.split()[-1], parent=parent_ctx)
     usage = " ".join(cmd.collect_usage_pieces(ctx))
     paras = _paragraphs(cmd.help or "")
     summary = _summary(paras[0] if paras else name)
+    slug = name.replace(" ", "-")  # a subcommand: `labels import` -> oprl-labels-import(1)
     page = [
-        f'.TH "OPRL-{name.upper()}" "1" "{DATE}" "oprl {__version__}" "oprl manual"',
+        f'.TH "OPRL-{slug.upper()}" "1" "{DATE}" "oprl {__version__}" "oprl manual"',
         ".SH NAME",
-        f"oprl\\-{_esc(name)} \\- {_esc(summary.rstrip('.'))}",
+        f"oprl\\-{_esc(slug)} \\- {_esc(summary.rstrip('.'))}",
         ".SH SYNOPSIS",
         f".B oprl {_esc(name)}",
         _esc(usage),
@@ -159,6 +160,9 @@ def render_all() -> dict[str, str]:
     pages = {"oprl.1": render_root(group)}
     for name, cmd in sorted(group.commands.items()):
         pages[f"oprl-{name}.1"] = render_command(name, cmd, root_ctx)
+        sub_ctx = Context(cmd, info_name=name, parent=root_ctx)
+        for sub, sub_cmd in sorted((getattr(cmd, "commands", None) or {}).items()):
+            pages[f"oprl-{name}-{sub}.1"] = render_command(f"{name} {sub}", sub_cmd, sub_ctx)
     return pages
 
 

@@ -342,6 +342,9 @@ def _read_d4rl(h5, path: str) -> Dataset:
     meta["observation_space"] = {"type": "box", "shape": [int(obs.shape[1])]}
     meta["action_space"] = ({"type": "discrete", "n": int(acts.max()) + 1} if acts.ndim == 1 else
                             {"type": "box", "shape": [int(acts.shape[1])]})
+    from oprl_cli.formats.d4rl import read_oprl_meta
+
+    meta = {**meta, **(read_oprl_meta(h5) or {})}  # written by `oprl export --format d4rl`
     ds = Dataset(obs, acts, rew, term, tout, nxt, infos, meta, source_format="d4rl")
     ds.check(path)
     return ds

@@ -9,8 +9,9 @@ with the ground-truth return, evaluate a uniform random policy, and compute
 from the mean returns. A high value means that the trivial rewards do much worse than the true
 one, so the task can tell good reward learning from bad.
 
-The 3 x seeds trainings are independent: they run in worker processes (``spawn`` start method,
-one torch thread each). Each job keeps its policy file, checkpoint and result in the work
+The 3 x seeds trainings are independent: they run through an executor
+(:mod:`oprl_cli.executors`: local worker processes, ``spawn`` start method, one torch thread
+each; or Ray tasks). Each job keeps its policy file, checkpoint and result in the work
 folder, so an interrupted experiment started again skips finished jobs and resumes unfinished
 ones from their checkpoints.
 """
@@ -18,11 +19,8 @@ ones from their checkpoints.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
-import queue as queue_mod
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -67,24 +65,10 @@ class Job:
                 "max_steps": self.max_steps}
 
 
-_QUEUE = None
-
-
-def _init_worker(q, threads: int) -> None:
-    global _QUEUE
-    _QUEUE = q
-    os.environ["OMP_NUM_THREADS"] = str(threads)
-    from oprl_cli.rl.runtime import set_threads
-
-    set_threads(threads)
-
-
 def _report(key: str, done: int, total: int, metrics: dict) -> None:
-    if _QUEUE is not None:
-        try:
-            _QUEUE.put_nowait((key, done, total, metrics))
-        except Exception:  # noqa: BLE001 - progress is best effort
-            pass
+    from oprl_cli.executors import report
+
+    report(key, done, total, metrics)
 
 
 def run_job(job: Job, threads: int | None = 1) -> dict:
@@ -163,8 +147,13 @@ class DegradationResult:
 def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers: int = 1,
                     config: dict | None = None, total: int | None = None,
                     eval_episodes: int = 10, max_steps: int | None = None,
-                    work_dir: str | Path, progress: Callable | None = None) -> DegradationResult:
-    """Run the experiment; ``progress(key, done, total, metrics)`` reports each job."""
+                    work_dir: str | Path, progress: Callable | None = None,
+                    executor=None) -> DegradationResult:
+    """Run the experiment; ``progress(key, done, total, metrics)`` reports each job.
+
+    ``executor`` (an :class:`oprl_cli.executors.Executor`; default: the local one with
+    ``workers``) runs the independent trainings; each result is in the work folder as soon as
+    its job finishes."""
     from oprl_cli.formats.dataset import dataset_sha256, evaluation_env_spec, read_dataset
     from oprl_cli.relabel import ground_truth_rewards
     from oprl_cli.rl.evaluate import evaluate, stats, uniform_policy
@@ -191,27 +180,14 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
     rand = evaluate([uniform_policy(evaluation_env_spec(ds.meta), ds.meta)],
                     episodes=eval_episodes, seeds=list(range(seeds)), max_steps=max_steps)
     del ds
+    from oprl_cli.executors import LocalExecutor
+
+    ex = executor if executor is not None else LocalExecutor(workers)
     results: list[dict] = []
-    if workers == 1:
-        for j in jobs:  # in this process, with its default thread count
-            results.append(_run_inline(j, progress))
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Manager() as mgr:
-            q = mgr.Queue()
-            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx,
-                                     initializer=_init_worker, initargs=(q, 1)) as ex:
-                futs = {ex.submit(_job_entry, j): j for j in jobs}
-                pending = set(futs)
-                while pending:
-                    done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                    _drain(q, progress)
-                    for f in done:
-                        r = f.result()  # re-raises a worker's OprlError
-                        results.append(r)
-                        if progress is not None:
-                            progress(r["key"], 1, 1, {"return": r["return"]})
-                _drain(q, progress)
+    for r in ex.map(_job_entry, jobs, progress=progress, inline_fn=_job_inline):
+        results.append(r)
+        if progress is not None:
+            progress(r["key"], 1, 1, {"return": r["return"]})
     by = {c: [r for r in results if r["condition"] == c] for c in CONDITIONS}
     table = {}
     for c in CONDITIONS:
@@ -234,28 +210,5 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
                              round(time.perf_counter() - t0, 1))
 
 
-def _run_inline(job: Job, progress) -> dict:
-    global _QUEUE
-
-    class _Direct:
-        def put_nowait(self, item):
-            if progress is not None:
-                progress(*item)
-
-    old = _QUEUE
-    _QUEUE = _Direct()
-    try:
-        return run_job(job, threads=None)  # the training default
-    finally:
-        _QUEUE = old
-
-
-def _drain(q, progress) -> None:
-    while True:
-        try:
-            item = q.get_nowait()
-        except (queue_mod.Empty, EOFError, OSError):
-            return
-        if progress is not None:
-            progress(*item)
-
+def _job_inline(job: Job) -> dict:
+    return run_job(job, threads=None)  # in this process, with the training default
