@@ -10,6 +10,9 @@ accuracy after 5 and 10 active rounds, and writes every run's folder under --out
     nice -n 10 python benchmarks/acquisition_table.py /work/data/maze2d-umaze \\
         --out /work/data/runs/acq-table
 
+``--executor ray`` (or ``--workers N``) runs the (acquisition, seed) runs in parallel as Ray
+tasks (or local processes) with the same numbers; each run's row is written when it finishes.
+
 The same runs with the CLI, one at a time:
 ``oprl learn-reward DATASET --acq ACQ --seed S -o DIR`` (defaults: --initial 5 --per-round 1
 --rounds 10 --batch-size 1).
@@ -32,6 +35,7 @@ from oprl_cli import runtime  # noqa: E402
 
 runtime.configure()  # the process settings `oprl` chooses, before torch is imported
 
+from oprl_cli.executors import EXECUTORS, make_executor  # noqa: E402
 from oprl_cli.formats.common import Provenance  # noqa: E402
 from oprl_cli.formats.dataset import dataset_sha256, read_dataset  # noqa: E402
 from oprl_cli.formats.pool import write_pool  # noqa: E402
@@ -41,6 +45,27 @@ from oprl_cli.reward.pool import PoolSpec, pool_for_dataset  # noqa: E402
 from oprl_cli.reward.teachers import TeacherConfig  # noqa: E402
 
 ACQS = ("random", "ensem-dis", "ensem-info", "drop-dis", "drop-info")
+_DATASETS: dict = {}  # dataset path -> Dataset, read once per process
+
+
+def run_one(job: dict) -> dict:
+    """One (acquisition, seed) run of the loop; an executor job (oprl_cli.executors)."""
+    from oprl_cli.formats.pool import read_pool
+
+    t = time.perf_counter()
+    ds = _DATASETS.get(job["dataset"])
+    if ds is None:
+        ds = _DATASETS[job["dataset"]] = read_dataset(job["dataset"])
+    rcfg = RewardConfig(kind=model_kind_for(job["acq"]), batch_size=job["batch_size"])
+    cfg = LoopConfig(acq=job["acq"], initial=job["initial"], rounds=job["rounds"],
+                     epochs_initial=job["epochs_initial"], reward=rcfg,
+                     teacher=TeacherConfig(reward=job["task"]), acq_beta=job["acq_beta"],
+                     seed=job["seed"])
+    s = run_loop(ds, job["dataset"], read_pool(job["pool"]), Path(job["pool"]), cfg,
+                 Path(job["run_dir"]))
+    return {"acq": job["acq"], "seed": job["seed"],
+            "accuracy": [h["heldout_accuracy"] for h in s["history"]],
+            "wall_s": time.perf_counter() - t}
 
 
 def main() -> None:
@@ -56,6 +81,12 @@ def main() -> None:
     ap.add_argument("--acq-beta", type=float, default=None,
                     help="information-gain temperature (default: the model's beta, 1)")
     ap.add_argument("--task", default="gt")
+    ap.add_argument("--executor", default="local", choices=EXECUTORS,
+                    help="where the runs go: local (--workers processes; 1 = this process) "
+                    "or ray (Ray tasks; pip install 'oprl[ray]')")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--ray-address", default=None,
+                    help="with --executor ray: an existing cluster (default: start one here)")
     args = ap.parse_args()
 
     cmd = "python " + " ".join(sys.argv)
@@ -65,29 +96,33 @@ def main() -> None:
     sha = dataset_sha256(args.dataset)
     print(f"read {args.dataset}: {len(ds)} steps in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
+    _DATASETS[args.dataset] = ds  # jobs run in this process reuse it
     acqs = args.acqs.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     res: dict[str, dict[int, list[float]]] = {a: {} for a in acqs}
+    jobs = []
     for seed in seeds:
         pool = pool_for_dataset(ds, PoolSpec(seed=seed), args.dataset, sha)
         pool_path = out / f"pool-seed{seed}.h5"
         write_pool(pool, pool_path, Provenance.make([args.dataset], seed=seed, command=cmd))
         for acq in acqs:
-            t = time.perf_counter()
-            rcfg = RewardConfig(kind=model_kind_for(acq), batch_size=args.batch_size)
-            cfg = LoopConfig(acq=acq, initial=args.initial, rounds=args.rounds,
-                             epochs_initial=args.epochs_initial, reward=rcfg,
-                             teacher=TeacherConfig(reward=args.task), acq_beta=args.acq_beta,
-                             seed=seed)
-            s = run_loop(ds, args.dataset, pool, pool_path, cfg, out / f"{acq}-seed{seed}")
-            acc = [h["heldout_accuracy"] for h in s["history"]]
-            res[acq][seed] = acc
-            print(f"{acq:10s} seed {seed}: " + " ".join(f"{a:.3f}" for a in acc) +
-                  f"  ({time.perf_counter() - t:.0f} s)", file=sys.stderr, flush=True)
-            (out / "table.json").write_text(json.dumps({"command": cmd, "accuracy": res},
-                                                       indent=1))
+            jobs.append({"acq": acq, "seed": seed, "dataset": str(Path(args.dataset).resolve()
+                                                                 if Path(args.dataset).exists()
+                                                                 else args.dataset),
+                         "pool": str(pool_path.resolve()), "run_dir": str(
+                             (out / f"{acq}-seed{seed}").resolve()),
+                         "initial": args.initial, "rounds": args.rounds,
+                         "epochs_initial": args.epochs_initial, "batch_size": args.batch_size,
+                         "task": args.task, "acq_beta": args.acq_beta})
+    ex = make_executor(args.executor, workers=args.workers, ray_address=args.ray_address)
+    print(f"{len(jobs)} runs on {ex.describe()}", file=sys.stderr)
+    for r in ex.map(run_one, jobs):  # each result is written as its run finishes
+        res[r["acq"]][r["seed"]] = r["accuracy"]
+        print(f"{r['acq']:10s} seed {r['seed']}: " + " ".join(f"{a:.3f}" for a in r["accuracy"])
+              + f"  ({r['wall_s']:.0f} s)", file=sys.stderr, flush=True)
+        (out / "table.json").write_text(json.dumps({"command": cmd, "accuracy": res}, indent=1))
     mid = min(5, args.rounds)
     lines = [f"Held-out pairwise accuracy on {args.dataset} ({len(ds)} steps), "
              f"{args.initial} initial + {args.rounds} active queries; cells: after {mid} / "

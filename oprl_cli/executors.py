@@ -132,6 +132,21 @@ def _import_ray():
     return ray
 
 
+def _probe(address: str, timeout: float = 5.0) -> None:
+    """Fail fast when nothing listens at ``host:port`` (Ray itself would retry for minutes)."""
+    import socket
+
+    hostport = address.split("://", 1)[-1].rsplit("/", 1)[0]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        return  # let Ray interpret it
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise OprlError(f"--ray-address {address}: nothing answers there ({e.strerror or e}); "
+                        "start a cluster with `ray start --head` or check the address") from None
+
+
 def _ray_task(fn, job, threads):
     """Body of every Ray task: one torch thread, then the job."""
     os.environ["OMP_NUM_THREADS"] = str(threads)
@@ -166,6 +181,8 @@ class RayExecutor(Executor):
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         kw["runtime_env"] = {"env_vars": {"PYTHONPATH": os.pathsep.join(
             p for p in (root, os.environ.get("PYTHONPATH")) if p), "OMP_NUM_THREADS": "1"}}
+        if self.address and self.address != "auto":
+            _probe(self.address)
         try:
             if self.address:
                 ray.init(address=self.address, **{k: v for k, v in kw.items()

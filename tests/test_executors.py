@@ -29,11 +29,14 @@ def fail_on_three(x):
     return x
 
 
-def test_local_executor_in_process_and_in_workers():
+def test_local_executor_in_process():
+    """(Worker processes: tests/test_degradation.py runs a sweep with --workers 2.)"""
     assert list(LocalExecutor(1).map(square, [1, 2, 3])) == [1, 4, 9]
-    assert sorted(LocalExecutor(2).map(square, range(5))) == [0, 1, 4, 9, 16]
+    done = []
     with pytest.raises(OprlError, match="three"):
-        list(LocalExecutor(2).map(fail_on_three, range(5)))
+        for r in LocalExecutor(1).map(fail_on_three, range(5)):
+            done.append(r)
+    assert done == [0, 1, 2]  # each result came out as its job finished
     with pytest.raises(OprlError, match="--executor"):
         make_executor("dask")
     with pytest.raises(OprlError, match="--ray-address needs"):

@@ -74,6 +74,30 @@ EXAMPLES: dict[str, list[tuple[str, str]]] = {
     "degradation": [
         ("Is a zero or average reward already enough on this dataset?",
          "oprl degradation umaze --algo awr --seeds 3"),
+        ("The same trainings as Ray tasks on an existing cluster",
+         "oprl degradation umaze --seeds 3 --executor ray --ray-address auto"),
+    ],
+    "export": [
+        ("A dataset as a flat D4RL-style HDF5 file for code written for D4RL",
+         "oprl export umaze --format d4rl -o umaze.hdf5"),
+    ],
+    "labels": [
+        ("Uni-RLHF's crowdsourced labels onto the dataset they were made on",
+         "oprl labels import hopper_human_labels/ -d hopper.hdf5 -o labels.h5"),
+        ("oprl labels in Preference Transformer's layout",
+         "oprl labels export labels.h5 --format pt -o human_label/hopper"),
+    ],
+    "labels import": [
+        ("Uni-RLHF's crowdsourced labels (the folder of the three pickles)",
+         "oprl labels import hopper_human_labels/ -d hopper.hdf5 -o labels.h5"),
+        ("Preference Transformer's labels, 100-step segments (its --query_len)",
+         "oprl labels import human_label/hopper -d hopper.hdf5 -L 100 -o labels.h5"),
+        ("Then fit a reward to them", "oprl fit-reward labels.h5 -o reward.h5"),
+    ],
+    "labels export": [
+        ("As Uni-RLHF's scripted-label layout", "oprl labels export labels.h5 --format "
+         "uni-rlhf-fake -o hopper_fake_labels"),
+        ("As an .npz of index arrays", "oprl labels export labels.h5 --format npz -o labels.npz"),
     ],
     "man": [
         ("A command's manual page", "oprl man query"),

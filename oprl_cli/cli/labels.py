@@ -13,6 +13,7 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
+from oprl_cli.cli.examples import epilog
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, derive_output, emit, log,
                                  read_input_path)
 from oprl_cli.errors import OprlError
@@ -20,7 +21,7 @@ from oprl_cli.errors import OprlError
 labels_app = typer.Typer(
     name="labels", no_args_is_help=True, add_completion=False, rich_markup_mode=None,
     help="Import and export preference label sets in other tools' layouts (Uni-RLHF, "
-    "Preference Transformer, LiRE, npz).")
+    "Preference Transformer, LiRE, npz).", epilog=epilog("labels"))
 app.add_typer(labels_app, name="labels")
 
 FORMAT_HELP = ("uni-rlhf (crowdsourced human_label), uni-rlhf-fake (scripted fake_label), pt "
@@ -31,7 +32,7 @@ IndexOpt = Annotated[str, typer.Option(
     "or rows (the dataset's own rows).")]
 
 
-@labels_app.command("import")
+@labels_app.command("import", epilog=epilog("labels import"))
 def import_cmd(
     source: Annotated[str, typer.Argument(
         help="The label set: a Uni-RLHF or PT folder (or one file of the set), a LiRE .txt, "
@@ -91,7 +92,7 @@ def import_cmd(
          files=fl.files)
 
 
-@labels_app.command("export")
+@labels_app.command("export", epilog=epilog("labels export"))
 def export_cmd(
     labels: InputArg = None,
     fmt: Annotated[str, typer.Option(

@@ -111,6 +111,13 @@ def render_command(name: str, cmd, parent_ctx) -> str:
     if page[-1] == ".PP":
         page.pop()
     page += _params_section(cmd, ctx)
+    subs = getattr(cmd, "commands", None) or {}
+    if subs:  # a command group (`oprl labels`): its subcommands have their own pages
+        page.append(".SH COMMANDS")
+        for sub in sorted(subs):
+            sp = _paragraphs(subs[sub].help or "")
+            page += [".TP", f".BR oprl\\-{_esc(slug)}\\-{_esc(sub)} (1)",
+                     _esc(_summary(sp[0] if sp else ""))]
     page += _examples_section(name)
     page += [".SH EXIT STATUS", "0 on success; 2 on bad input or usage (one line on stderr); "
              "1 on an internal error; 130 when interrupted.",
