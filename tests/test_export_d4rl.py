@@ -121,8 +121,8 @@ def test_export_streams_in_chunks_with_the_same_result(tmp_path, monkeypatch):
         _same(whole, read_dataset(out))
     mdir = tmp_path / "m"
     write_dataset(ds, mdir, prov, fmt="minari")
-    sizes = [len(c["rewards"]) for c in d4rl.iter_chunks(mdir, rows=1)]
-    assert sizes == (ds.episode_ends - ds.episode_starts).tolist()  # one episode at a time
+    d4rl.write_d4rl(d4rl.iter_chunks(mdir, rows=13), tmp_path / "m.hdf5", {}, prov)
+    _same(read_dataset(mdir), read_dataset(tmp_path / "m.hdf5"))
 
 
 def test_export_bad_input(cli, tmp_path):

@@ -30,8 +30,8 @@ def export_cmd(
     Writes observations, actions, rewards, terminals, timeouts (an episode's last row has one
     of the two set), next_observations, infos/* and metadata/* (ref_min_score, ref_max_score
     and oprl's metadata as JSON in metadata/oprl_meta); the root carries oprl's provenance
-    attributes. The data is streamed episode by episode (or in chunks of rows), so datasets
-    larger than memory export in bounded memory. Prints the output path.
+    attributes. The data is streamed in chunks of rows, so datasets larger than memory export
+    in bounded memory. Prints the output path.
     """
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.d4rl import dataset_meta, iter_chunks, write_d4rl

@@ -792,7 +792,9 @@ class DatasetReader:
         meta["observation_space"] = {"type": "box", "shape": [self.obs_dim]}
         meta["action_space"] = ({"type": "discrete", "n": self._n_actions} if self._discrete
                                 else {"type": "box", "shape": [self._act_dim]})
-        self.meta = meta
+        from oprl_cli.formats.d4rl import read_oprl_meta
+
+        self.meta = {**meta, **(read_oprl_meta(h5) or {})}  # from `oprl export --format d4rl`
 
     def _flat_actions(self, a) -> None:
         self._discrete = a.dtype.kind in "iu" and a.ndim == 1
