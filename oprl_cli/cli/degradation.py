@@ -93,6 +93,9 @@ def degradation_cmd(
     out = derive_output(output, src, "degradation", ".json", force)
     wd = work_dir or out.with_name(out.name[:-5] + ".runs" if out.name.endswith(".json")
                                    else out.name + ".runs")
+    if executor == "ray":  # Ray workers need paths that do not depend on this process's cwd
+        wd = Path(wd).resolve()
+        src = str(Path(src).resolve()) if Path(src).exists() else src
     t0 = time.perf_counter()
     with progress(transient=False) as p:
         tasks: dict[str, int] = {}
