@@ -92,14 +92,15 @@ def _examples_section(name: str) -> list[str]:
 
 
 def render_command(name: str, cmd, parent_ctx) -> str:
-    ctx = Context(cmd, info_name=name, parent=parent_ctx)
+    ctx = Context(cmd, info_name=name.split()[-1], parent=parent_ctx)
     usage = " ".join(cmd.collect_usage_pieces(ctx))
     paras = _paragraphs(cmd.help or "")
     summary = _summary(paras[0] if paras else name)
+    slug = name.replace(" ", "-")  # a subcommand: `labels import` -> oprl-labels-import(1)
     page = [
-        f'.TH "OPRL-{name.upper()}" "1" "{DATE}" "oprl {__version__}" "oprl manual"',
+        f'.TH "OPRL-{slug.upper()}" "1" "{DATE}" "oprl {__version__}" "oprl manual"',
         ".SH NAME",
-        f"oprl\\-{_esc(name)} \\- {_esc(summary.rstrip('.'))}",
+        f"oprl\\-{_esc(slug)} \\- {_esc(summary.rstrip('.'))}",
         ".SH SYNOPSIS",
         f".B oprl {_esc(name)}",
         _esc(usage),
@@ -110,6 +111,13 @@ def render_command(name: str, cmd, parent_ctx) -> str:
     if page[-1] == ".PP":
         page.pop()
     page += _params_section(cmd, ctx)
+    subs = getattr(cmd, "commands", None) or {}
+    if subs:  # a command group (`oprl labels`): its subcommands have their own pages
+        page.append(".SH COMMANDS")
+        for sub in sorted(subs):
+            sp = _paragraphs(subs[sub].help or "")
+            page += [".TP", f".BR oprl\\-{_esc(slug)}\\-{_esc(sub)} (1)",
+                     _esc(_summary(sp[0] if sp else ""))]
     page += _examples_section(name)
     page += [".SH EXIT STATUS", "0 on success; 2 on bad input or usage (one line on stderr); "
              "1 on an internal error; 130 when interrupted.",
@@ -159,6 +167,9 @@ def render_all() -> dict[str, str]:
     pages = {"oprl.1": render_root(group)}
     for name, cmd in sorted(group.commands.items()):
         pages[f"oprl-{name}.1"] = render_command(name, cmd, root_ctx)
+        sub_ctx = Context(cmd, info_name=name, parent=root_ctx)
+        for sub, sub_cmd in sorted((getattr(cmd, "commands", None) or {}).items()):
+            pages[f"oprl-{name}-{sub}.1"] = render_command(f"{name} {sub}", sub_cmd, sub_ctx)
     return pages
 
 
