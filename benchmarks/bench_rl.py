@@ -66,13 +66,8 @@ def has_precision(algo: str) -> bool:
     return any(f.name == "precision" for f in fields(algorithm_classes(algo)[1]))
 
 
-def make_stepper(algo: str, ds, precision: str | None = None):
-    """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks)."""
-    import torch
-
-    from oprl_cli.rl.common import ReplayBuffer
-    from oprl_cli.rl.train import build, make_config
-
+def overrides(algo: str, precision: str | None = None) -> dict:
+    """Config overrides of the timed setting: batch 256, every network 256x256."""
     h = [256, 256]
     if algo == "awr":
         over = {"actor_hidden": h, "critic_hidden": h}
@@ -83,10 +78,20 @@ def make_stepper(algo: str, ds, precision: str | None = None):
     else:
         over = {"hidden": h}
     over["batch_size"] = 256
-    if precision is not None:
+    if precision is not None and has_precision(algo):
         over["precision"] = precision
+    return over
+
+
+def make_stepper(algo: str, ds, precision: str | None = None):
+    """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks)."""
+    import torch
+
+    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+
     torch.manual_seed(0)
-    a, sp, nm = build(algo, ds, make_config(algo, over))
+    a, sp, nm = build(algo, ds, make_config(algo, overrides(algo, precision)))
     buf = ReplayBuffer(ds, nm, sp)
     if algo == "awr":
         targets = torch.randn(len(buf))
