@@ -102,8 +102,8 @@ def make_stepper(algo: str, ds, precision: str | None = None):
             a.update(buf.batch(idx, target=targets.index_select(0, idx),
                                weight=weights.index_select(0, idx)))
     else:
-        def step():
-            a.update(buf.sample(256))
+        def step():  # one step of the training loop: a.update(buf.sample(256)) or leaner
+            a.train_unit(buf)
     return step
 
 

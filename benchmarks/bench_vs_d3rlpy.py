@@ -28,7 +28,11 @@ of ``--seconds`` for oprl and then one for d3rlpy, so that load drift on a share
 both alike. Reported per algorithm: the median and best steps/s of each side, the ratio of each
 adjacent pair of windows (median over the rounds: the headline "ratio"), the best/best ratio,
 and the same from CPU time ("cpu ratio": steps per CPU-second of each process, with one thread
-close to the uncontended speed), with the load average during that algorithm's rounds.
+close to the uncontended speed), with the load average during that algorithm's rounds. Each
+round also times a window of float32 (2048 x 256) @ (256 x 256) products; with the matmul
+FLOPs of one oprl step (counted by ``torch.utils.flop_counter``), "ceiling" is the ratio that a
+step spending its time in nothing but its matmuls, at that rate, would reach against d3rlpy:
+the most any float32 implementation of the same work can show on this CPU.
 ``--json`` prints the whole result as one JSON object instead of the table.
 """
 
@@ -150,6 +154,31 @@ def oprl_window(step, seconds: float) -> dict:
             return {"steps": n, "wall_s": dt, "cpu_s": time.process_time() - c0}
 
 
+def step_flops(step) -> int:
+    """Matrix-multiplication FLOPs of one oprl step (forward and backward), counted by torch."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as fc:
+        step()
+    return int(fc.get_total_flops())
+
+
+def matmul_window(seconds: float, rows: int = 2048) -> dict:
+    """A window of float32 (rows x 256) @ (256 x 256) products: this core's matmul rate now."""
+    import torch
+
+    a, b = torch.randn(rows, 256), torch.randn(256, 256)
+    out = torch.empty(rows, 256)
+    n = 0
+    t0 = time.perf_counter()
+    while True:
+        torch.mm(a, b, out=out)
+        n += 1
+        dt = time.perf_counter() - t0
+        if dt >= seconds:
+            return {"flop_s": 2.0 * rows * 256 * 256 * n / dt}
+
+
 def rates(w: dict) -> tuple[float, float]:
     return w["steps"] / w["wall_s"], w["steps"] / max(w["cpu_s"], 1e-9)
 
@@ -200,11 +229,14 @@ def main() -> None:
         step = make_stepper(algo, ds, prec)
         oprl_window(step, min(args.seconds, 1.0))  # warm-up, both sides
         peer.ask(cmd="window", algo=PEER[algo], seconds=min(args.seconds, 1.0))
+        flops = step_flops(step)
+        peer_flops = peer.ask(cmd="flops", algo=PEER[algo])["flops"]
         la = os.getloadavg()[0]
-        ours, theirs = [], []
+        ours, theirs, mm = [], [], []
         for _ in range(args.repeats):
             ours.append(oprl_window(step, args.seconds))
             theirs.append(peer.ask(cmd="window", algo=PEER[algo], seconds=args.seconds))
+            mm.append(matmul_window(min(args.seconds, 0.5)))
         lb = os.getloadavg()[0]
         o = [rates(w) for w in ours]
         t = [rates(w) for w in theirs]
@@ -220,6 +252,13 @@ def main() -> None:
             "ratio_best": max(x[0] for x in o) / max(x[0] for x in t),
             "cpu_ratio": statistics.median(a[1] / b[1] for a, b in zip(o, t)),
             "load": [la, lb],
+            "gflop_per_step": flops / 1e9,
+            "d3rlpy_gflop_per_step": peer_flops / 1e9,
+            "matmul_gflop_s": statistics.median(w["flop_s"] for w in mm) / 1e9,
+            # a step doing only its matmuls, at the rate of a float32 GEMM measured in the
+            # same round: the most any float32 implementation of this work reaches
+            "ceiling_ratio": statistics.median(w["flop_s"] / flops / b[0]
+                                               for w, b in zip(mm, t)),
         }
         del step
     peer.close()
@@ -239,15 +278,21 @@ def main() -> None:
     print(f"cores {os.cpu_count()}; load average at start {load0[0]:.2f} {load0[1]:.2f} "
           f"{load0[2]:.2f}, at end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     print(f"\n{'oprl':5} {'d3rlpy':6} {'oprl/s':>8} {'(best)':>8} {'d3rlpy/s':>9} {'(best)':>8} "
-          f"{'ratio':>6} {'best':>6} {'cpu':>6}  {'load':>9}  goal 3x")
+          f"{'ratio':>6} {'best':>6} {'cpu':>6}  {'load':>9}  goal 3x  {'GFLOP':>6} "
+          f"{'(d3rlpy)':>8} {'ceiling':>7}")
     for algo, r in results.items():
         ok = "yes" if r["ratio"] >= 3 else "NO"
         print(f"{algo:5} {r['peer']:6} {r['oprl']['median']:8.1f} {r['oprl']['best']:8.1f} "
               f"{r['d3rlpy']['median']:9.1f} {r['d3rlpy']['best']:8.1f} {r['ratio']:6.2f} "
               f"{r['ratio_best']:6.2f} {r['cpu_ratio']:6.2f}  {r['load'][0]:4.1f}-{r['load'][1]:<4.1f}"
-              f"  {ok}")
+              f"  {ok:7} {r['gflop_per_step']:6.3f} {r['d3rlpy_gflop_per_step']:8.3f} "
+              f"{r['ceiling_ratio']:7.2f}")
     print("(steps/s: median of the windows; ratio: median over rounds of oprl/d3rlpy in adjacent "
-          "windows; best: best/best; cpu: the same ratio in steps per CPU-second)")
+          "windows; best: best/best; cpu: the same ratio in steps per CPU-second; GFLOP: matmul "
+          "FLOPs of one oprl (d3rlpy) step, forward and backward; ceiling: the ratio a step doing nothing "
+          "but those FLOPs at this core's float32 GEMM rate, measured in each round "
+          f"(median {statistics.median(r['matmul_gflop_s'] for r in results.values()):.0f} "
+          "GFLOP/s), would reach)")
     print("\nsettings:")
     for algo, r in results.items():
         print(f"  oprl {algo}: {json.dumps(r['oprl']['settings'])}")

@@ -10,6 +10,8 @@ JSON object per line:
     <- {"ok": true, "settings": {algo: {...}}, "versions": {...}}
     -> {"cmd": "window", "algo": "bc", "seconds": 1.0}
     <- {"ok": true, "steps": n, "wall_s": t, "cpu_s": c}
+    -> {"cmd": "flops", "algo": "bc"}   (matmul FLOPs of one step, by torch's FlopCounterMode)
+    <- {"ok": true, "flops": f}
     -> {"cmd": "quit"}
 
 A timed step is what ``fit()`` does per gradient step: draw a transition batch from the
@@ -125,6 +127,14 @@ def main() -> None:
                 _out({"ok": True, "settings": settings,
                       "versions": {"d3rlpy": d3rlpy.__version__, "torch": torch.__version__,
                                    "threads": torch.get_num_threads()}})
+            elif cmd == "flops":
+                from torch.utils.flop_counter import FlopCounterMode
+
+                algo = algos[req["algo"]]
+                batch = ds.sample_transition_batch(algo.config.batch_size)
+                with FlopCounterMode(display=False) as fc:
+                    algo.update(batch)
+                _out({"ok": True, "flops": int(fc.get_total_flops())})
             elif cmd == "window":
                 algo = algos[req["algo"]]
                 B = algo.config.batch_size

@@ -7,13 +7,16 @@ action for the state. Discrete actions: a categorical policy trained with cross-
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import torch
 from torch import nn
+from torch.nn import functional as F
 
 from oprl_cli.rl.base import Algorithm
-from oprl_cli.rl.data import Batch, Normalization, Spaces
-from oprl_cli.rl.nets import Actor, ActorConfig, check_precision, mixed_precision
+from oprl_cli.rl.data import Batch, Normalization, ReplayBuffer, Spaces
+from oprl_cli.rl.nets import LOG_2PI, Actor, ActorConfig, check_precision, mixed_precision
 from oprl_cli.rl.optim import adam
 
 
@@ -31,6 +34,14 @@ class BCConfig:
 def bc_loss(logp):
     """Negative log-likelihood of the data's actions."""
     return -logp.mean()
+
+
+def fixed_std_nll(mu: torch.Tensor, act: torch.Tensor, std: float) -> torch.Tensor:
+    """Mean negative log-likelihood of ``act`` (B, A) under N(mu, std^2 I): the same value as
+    ``bc_loss(gaussian_log_prob(mu, log(std), act))``, as one fused mean-squared-error kernel
+    (forward and backward) instead of a chain of small element-wise ops."""
+    A = mu.shape[-1]
+    return F.mse_loss(mu, act) * (0.5 * A / std ** 2) + A * (math.log(std) + 0.5 * LOG_2PI)
 
 
 class BC(Algorithm):
@@ -51,9 +62,19 @@ class BC(Algorithm):
     def optimizers(self):
         return {"actor": self.opt}
 
+    def train_unit(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """One step on a batch of the only fields BC reads (observations and actions)."""
+        idx = buffer.sample_indices(self.config.batch_size)
+        return self.update(Batch(buffer.obs.index_select(0, idx), buffer.act.index_select(0, idx),
+                                 None, None, None))  # type: ignore[arg-type]
+
     def update(self, batch: Batch) -> dict[str, float]:
         with mixed_precision(self.config.precision):
-            loss = bc_loss(self.actor.log_prob(batch.obs, batch.act))
+            if self.spaces.discrete:
+                loss = bc_loss(self.actor.log_prob(batch.obs, batch.act))
+            else:
+                loss = fixed_std_nll(self.actor.gaussian_params(batch.obs)[0], batch.act,
+                                     self.actor.cfg.std)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
