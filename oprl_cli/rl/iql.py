@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, Spaces
@@ -52,8 +53,9 @@ def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
 
 
 def critic_loss(qs: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean over members of the MSE of each ``qs[i]`` (E, B) against ``target`` (B,)."""
-    return (qs - target.unsqueeze(0)).pow(2).mean(-1).mean()
+    """Mean over members of the MSE of each ``qs[i]`` (E, B) against ``target`` (B,): one
+    fused kernel (every member has B terms, so the mean of all is the mean of the means)."""
+    return F.mse_loss(qs, target.unsqueeze(0).expand_as(qs))
 
 
 def actor_loss(logp: torch.Tensor, adv: torch.Tensor, beta: float, max_w: float) -> torch.Tensor:
@@ -92,12 +94,15 @@ class IQL(Algorithm):
     def optimizers(self):
         return {"all": self.opt}
 
-    def _q(self, net: EnsembleMLP, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """(E, B) Q-values of the batch's actions."""
+    def _q(self, net: EnsembleMLP, obs: torch.Tensor, act: torch.Tensor,
+           obs_act: torch.Tensor | None = None) -> torch.Tensor:
+        """(E, B) Q-values of the batch's actions (``obs_act``: their concatenation, if made)."""
         if self.discrete:
             out = net(obs)  # (E, B, n)
             return out.gather(2, act.view(1, -1, 1).expand(out.shape[0], -1, 1)).squeeze(-1)
-        return net(torch.cat([obs, act], dim=-1)).squeeze(-1)
+        if obs_act is None:
+            obs_act = torch.cat([obs, act], dim=-1)
+        return net(obs_act).squeeze(-1)
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One IQL step. All three losses are computed from the current parameters (as in CORL,
@@ -105,15 +110,16 @@ class IQL(Algorithm):
         networks' parameters are disjoint, so one backward pass and one fused Adam step over
         all of them equal three separate updates."""
         c = self.config
+        sa = None if self.discrete else torch.cat([batch.obs, batch.act], dim=-1)
         with mixed_precision(c.precision):
             with torch.no_grad():
-                q_t = self._q(self.q_target, batch.obs, batch.act).min(0).values
+                q_t = self._q(self.q_target, batch.obs, batch.act, sa).min(0).values
                 next_v = self.v(batch.next_obs).squeeze(-1)
                 target = c.reward_scale * batch.rew + c.discount * (1.0 - batch.done) * next_v
             v = self.v(batch.obs).squeeze(-1)
             adv = q_t - v
             v_loss = expectile_loss(adv, c.expectile)
-            q_loss = critic_loss(self._q(self.q, batch.obs, batch.act), target)
+            q_loss = critic_loss(self._q(self.q, batch.obs, batch.act, sa), target)
             a_loss = actor_loss(self.actor.log_prob(batch.obs, batch.act), adv.detach(), c.beta,
                                 c.exp_adv_max)
         self.opt.zero_grad(set_to_none=True)
