@@ -3,18 +3,19 @@
     python benchmarks/bench_rl.py [--threads N] [--seconds 1] [--repeats 8] [--dataset PATH]
                                   [--precision float32|bfloat16|both]
 
-Part 1: each algorithm's training step (``train_unit``: draw a batch, one ``update``) at batch 256 with 256x256 networks on synthetic
-halfcheetah-sized data (17-D observations, 6-D actions): best and median of ``--repeats``
-timed windows of ``--seconds`` each after a warm-up. On a shared machine the best window is
-the closest to the uncontended speed. For AWR (whose ``train_unit`` is a whole iteration) a
-step is one ``update``: one critic and one actor step. d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70,
-AWAC 67, CQL 12.6 and BCQ 4.9 steps/s (BCQ with 100 action samples, d3rlpy's default); the
-goal is >= 3x each (BEAR: no reference measured). Those constants are old single
-measurements: ``benchmarks/bench_vs_d3rlpy.py`` runs d3rlpy itself, in its own venv, in windows
-alternating with oprl's at equal work, and is the one to quote. ``--precision`` sets the
-``precision`` option of the algorithms that have one (BC, IQL, CQL; "both": a row for each,
-timed in alternating windows). The "cpu" column is the best window's steps per second of this
-process's CPU time: with one thread, about the uncontended speed when other work shares the cores.
+Part 1: each algorithm's training step (``train_unit``: draw a batch, one ``update``) at batch
+256 with 256x256 networks on synthetic halfcheetah-sized data (17-D observations, 6-D actions):
+best and median of ``--repeats`` timed windows of ``--seconds`` each after a warm-up. On a
+shared machine the best window is the closest to the uncontended speed. For AWR (whose
+``train_unit`` is a whole iteration) a step is one ``update``: one critic and one actor step.
+d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70, AWAC 67, CQL 12.6 and BCQ
+4.9 steps/s (BCQ with 100 action samples, d3rlpy's default); the goal is >= 3x each (BEAR: no
+reference measured). Those constants are old single measurements:
+``benchmarks/bench_vs_d3rlpy.py`` runs d3rlpy itself, in its own venv, in windows alternating
+with oprl's at equal work, and is the one to quote. ``--precision`` sets the ``precision``
+option of the algorithms that have one (BC, IQL, CQL; "both": a row for each, timed in
+alternating windows). The "cpu" column is the best window's steps per second of this process's
+CPU time: with one thread, about the uncontended speed when other work shares the cores.
 
 Part 2: the wall time of one full AWR run with the paper's defaults (128-64 networks, 400
 iterations of 500 critic + 1,000 actor steps, TD(lambda) targets recomputed over the dataset

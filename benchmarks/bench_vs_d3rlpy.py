@@ -284,13 +284,14 @@ def main() -> None:
         ok = "yes" if r["ratio"] >= 3 else "NO"
         print(f"{algo:5} {r['peer']:6} {r['oprl']['median']:8.1f} {r['oprl']['best']:8.1f} "
               f"{r['d3rlpy']['median']:9.1f} {r['d3rlpy']['best']:8.1f} {r['ratio']:6.2f} "
-              f"{r['ratio_best']:6.2f} {r['cpu_ratio']:6.2f}  {r['load'][0]:4.1f}-{r['load'][1]:<4.1f}"
+              f"{r['ratio_best']:6.2f} {r['cpu_ratio']:6.2f}  "
+              f"{r['load'][0]:4.1f}-{r['load'][1]:<4.1f}"
               f"  {ok:7} {r['gflop_per_step']:6.3f} {r['d3rlpy_gflop_per_step']:8.3f} "
               f"{r['ceiling_ratio']:7.2f}")
     print("(steps/s: median of the windows; ratio: median over rounds of oprl/d3rlpy in adjacent "
           "windows; best: best/best; cpu: the same ratio in steps per CPU-second; GFLOP: matmul "
-          "FLOPs of one oprl (d3rlpy) step, forward and backward; ceiling: the ratio a step doing nothing "
-          "but those FLOPs at this core's float32 GEMM rate, measured in each round "
+          "FLOPs of one oprl (d3rlpy) step, forward and backward; ceiling: the ratio a step doing "
+          "nothing but those FLOPs at this core's float32 GEMM rate, measured in each round "
           f"(median {statistics.median(r['matmul_gflop_s'] for r in results.values()):.0f} "
           "GFLOP/s), would reach)")
     print("\nsettings:")
