@@ -51,6 +51,10 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[0]))
 sys.path.insert(0, str(HERE))
 
+from oprl_cli import runtime  # noqa: E402
+
+runtime.configure()  # the process settings `oprl` chooses, before torch is imported
+
 D3RLPY_VERSION = "2.8.1"
 TORCH_PIN = "torch==2.13.0"
 DEFAULT_VENV = Path.home() / ".cache" / "oprl-bench" / "d3rlpy-venv"
