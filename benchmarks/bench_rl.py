@@ -3,15 +3,19 @@
     python benchmarks/bench_rl.py [--threads N] [--seconds 1] [--repeats 8] [--dataset PATH]
                                   [--precision float32|bfloat16|both]
 
-Part 1: each algorithm's ``update(batch)`` at batch 256 with 256x256 networks on synthetic
-halfcheetah-sized data (17-D observations, 6-D actions): best and median of ``--repeats``
-timed windows of ``--seconds`` each after a warm-up. On a shared machine the best window is
-the closest to the uncontended speed. For AWR one update is one
-critic and one actor step. d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70,
-AWAC 67, CQL 12.6 and BCQ 4.9 steps/s; the goal is >= 3x each (BEAR: no reference measured). ``--precision`` sets the
-``precision`` option of the algorithms that have one (BC, IQL, CQL; "both": a row for each,
-timed in alternating windows). The "cpu" column is the best window's steps per second of this
-process's CPU time: with one thread, about the uncontended speed when other work shares the cores.
+Part 1: each algorithm's training step (``train_unit``: draw a batch, one ``update``) at batch
+256 with 256x256 networks on synthetic halfcheetah-sized data (17-D observations, 6-D actions):
+best and median of ``--repeats`` timed windows of ``--seconds`` each after a warm-up. On a
+shared machine the best window is the closest to the uncontended speed. For AWR (whose
+``train_unit`` is a whole iteration) a step is one ``update``: one critic and one actor step.
+d3rlpy 2.8.1 was measured on this kind of machine at BC 198, IQL 70, AWAC 67, CQL 12.6 and BCQ
+4.9 steps/s (BCQ with 100 action samples, d3rlpy's default); the goal is >= 3x each (BEAR: no
+reference measured). Those constants are old single measurements:
+``benchmarks/bench_vs_d3rlpy.py`` runs d3rlpy itself, in its own venv, in windows alternating
+with oprl's at equal work, and is the one to quote. ``--precision`` sets the ``precision``
+option of the algorithms that have one (BC, IQL, CQL; "both": a row for each, timed in
+alternating windows). The "cpu" column is the best window's steps per second of this process's
+CPU time: with one thread, about the uncontended speed when other work shares the cores.
 
 Part 2: the wall time of one full AWR run with the paper's defaults (128-64 networks, 400
 iterations of 500 critic + 1,000 actor steps, TD(lambda) targets recomputed over the dataset
@@ -66,13 +70,8 @@ def has_precision(algo: str) -> bool:
     return any(f.name == "precision" for f in fields(algorithm_classes(algo)[1]))
 
 
-def make_stepper(algo: str, ds, precision: str | None = None):
-    """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks)."""
-    import torch
-
-    from oprl_cli.rl.common import ReplayBuffer
-    from oprl_cli.rl.train import build, make_config
-
+def overrides(algo: str, precision: str | None = None) -> dict:
+    """Config overrides of the timed setting: batch 256, every network 256x256."""
     h = [256, 256]
     if algo == "awr":
         over = {"actor_hidden": h, "critic_hidden": h}
@@ -83,10 +82,20 @@ def make_stepper(algo: str, ds, precision: str | None = None):
     else:
         over = {"hidden": h}
     over["batch_size"] = 256
-    if precision is not None:
+    if precision is not None and has_precision(algo):
         over["precision"] = precision
+    return over
+
+
+def make_stepper(algo: str, ds, precision: str | None = None):
+    """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks)."""
+    import torch
+
+    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+
     torch.manual_seed(0)
-    a, sp, nm = build(algo, ds, make_config(algo, over))
+    a, sp, nm = build(algo, ds, make_config(algo, overrides(algo, precision)))
     buf = ReplayBuffer(ds, nm, sp)
     if algo == "awr":
         targets = torch.randn(len(buf))
@@ -97,8 +106,8 @@ def make_stepper(algo: str, ds, precision: str | None = None):
             a.update(buf.batch(idx, target=targets.index_select(0, idx),
                                weight=weights.index_select(0, idx)))
     else:
-        def step():
-            a.update(buf.sample(256))
+        def step():  # one step of the training loop: a.update(buf.sample(256)) or leaner
+            a.train_unit(buf)
     return step
 
 
