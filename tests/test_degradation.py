@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from oprl_cli.formats.common import Provenance
@@ -63,3 +64,98 @@ def test_degradation_bad_input_exits_2(cli, tmp_path, pend):
     assert r.code == 2
     r = cli("degradation", str(pend), "--seeds", "0", "-o", str(tmp_path / "z.json"))
     assert r.code == 2 and "--seeds" in r.err
+
+
+KILL_BUDGET = ["--iterations", "30", "--set", "actor_steps=5", "--set", "critic_steps=3",
+               "--set", "actor_hidden=[8]", "--set", "critic_hidden=[8]", "--eval-episodes", "1",
+               "--seeds", "1", "--workers", "1", "--algo", "awr"]
+
+
+def _kill_at_first_checkpoint(pend, work, out):
+    """Start `oprl degradation` as a process and SIGKILL it as soon as a job has written a
+    checkpoint (mid-training: its policy is not written yet)."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    cmd = [sys.executable, "-m", "oprl_cli", "degradation", str(pend), *KILL_BUDGET,
+           "--work-dir", str(work), "-o", str(out)]
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         env=dict(os.environ, OMP_NUM_THREADS="1"))
+    try:
+        t0 = time.time()
+        while p.poll() is None and time.time() - t0 < 180:
+            if _checkpoints(work):
+                p.kill()
+                break
+            time.sleep(0.005)
+        p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == -9, f"finished before a checkpoint was seen: {p.stderr.read()}"
+    assert not out.exists()
+    return _checkpoints(work)
+
+
+def _checkpoints(work):
+    """Finished checkpoint files (not the temporary files they are written through)."""
+    return sorted(p for p in work.rglob("*.ckpt.h5") if not p.name.startswith(".")) \
+        if work.exists() else []
+
+
+def _jobs(path):
+    return {j["key"]: j for j in json.loads(path.read_text())["jobs"]}
+
+
+def test_killed_job_resumes_from_its_checkpoint_and_a_changed_config_retrains(cli, tmp_path,
+                                                                              pend):
+    import shutil
+
+    from oprl_cli.rl.train import checkpoint_path_for
+
+    work = tmp_path / "work"
+    ckpts = _kill_at_first_checkpoint(pend, work, tmp_path / "killed.json")
+    assert len(ckpts) == 1
+    done = read_policy(ckpts[0], with_train_state=True).checkpoint["units"]
+    assert 0 < done < 30
+    stale = tmp_path / "stale"
+    shutil.copytree(work, stale)
+    # the same command again: the killed job resumes from its checkpoint
+    out = tmp_path / "resumed.json"
+    r = cli("degradation", str(pend), *KILL_BUDGET, "--work-dir", str(work), "-o", str(out))
+    assert r.code == 0, r.err
+    jobs = _jobs(out)
+    resumed = [k for k, j in jobs.items() if j.get("resumed_from")]
+    assert len(resumed) == 1 and jobs[resumed[0]]["resumed_from"] == done, jobs
+    assert all(j["units"] == 30 for j in jobs.values())
+    # ... to the same policies and numbers as an uninterrupted experiment
+    ref = tmp_path / "ref.json"
+    r = cli("degradation", str(pend), *KILL_BUDGET, "--work-dir", str(tmp_path / "fresh"),
+            "-o", str(ref))
+    assert r.code == 0, r.err
+    assert json.loads(out.read_text())["table"] == json.loads(ref.read_text())["table"]
+    refs = _jobs(ref)
+    for k, j in jobs.items():
+        a, b = read_policy(j["policy"]), read_policy(refs[k]["policy"])
+        for name in a.actor_state:
+            np.testing.assert_array_equal(a.actor_state[name], b.actor_state[name])
+    # a changed config on the killed work folder: every job trains afresh (the stale
+    # checkpoint of the other config is not resumed, and is no error)
+    out2 = tmp_path / "changed.json"
+    r = cli("degradation", str(pend), *KILL_BUDGET, "--set", "actor_steps=6",
+            "--work-dir", str(stale), "-o", str(out2))
+    assert r.code == 0, r.err
+    for j in _jobs(out2).values():
+        assert not j.get("reused") and not j.get("resumed_from"), j
+        assert read_policy(j["policy"]).config["actor_steps"] == 6
+        assert not checkpoint_path_for(j["policy"]).exists()
+    # and a changed config on a finished folder retrains instead of reusing
+    out3 = tmp_path / "changed-again.json"
+    r = cli("degradation", str(pend), *KILL_BUDGET, "--set", "critic_steps=4",
+            "--work-dir", str(work), "-o", str(out3))
+    assert r.code == 0, r.err
+    assert not any(j.get("reused") for j in _jobs(out3).values())
+    assert all(read_policy(j["policy"]).config["critic_steps"] == 4
+               for j in _jobs(out3).values())

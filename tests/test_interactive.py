@@ -289,7 +289,61 @@ def _state_dict_equal(a, b) -> bool:
     return sa.keys() == sb.keys() and all(np.array_equal(sa[k], sb[k]) for k in sa)
 
 
-def test_live_speculation_equals_sequential_reference(setup, tmp_path):
+def assert_refits_are_fit_reward_chains(cli, tmp_path, model_path, base, rows, seed, final,
+                                        pool=None):
+    """The live session's models against the separate commands: after each answer that is not a
+    skip, the model changed and equals `oprl fit-reward <labels so far> --init <previous model>
+    --epochs 1 --seed <step seed>`; after a skip it is the previous model. With ``pool``, the
+    pair asked before each answer is also the one `oprl query --model <model> --labels <labels
+    so far> -n 1 --seed <step seed>` picks (``pool``: the pool file)."""
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.labels import concat_labels, write_labels
+    from oprl_cli.formats.queries import read_queries
+    from oprl_cli.interactive.live import labels_slice, step_seed
+    from oprl_cli.reward.model import load_reward_model
+
+    states = []
+    s = final
+    while s.parent is not None:
+        states.append(s)
+        s = s.parent
+    states.reverse()
+    assert len(states) == len(rows)
+    prev_path, prev = model_path, load_reward_model(model_path)
+    cfg = prev.config
+    for j in range(len(rows)):
+        so_far = tmp_path / f"chain-labels-{j}.h5"
+        write_labels(concat_labels(base, labels_slice(rows, slice(0, j))), so_far,
+                     Provenance.make())
+        if pool is not None:
+            q = tmp_path / f"chain-q-{j}.h5"
+            r = cli("query", pool, "--model", prev_path, "--labels", so_far,
+                    "--acq", "ensem-dis", "-n", "1", "--seed", str(step_seed(seed, j, 2)),
+                    "-o", q)
+            assert r.code == 0, r.err
+            assert int(read_queries(q).pair_index[0]) == int(rows.pair_index[j]), j
+        model = states[j].model
+        if int(rows.label[j]) == LABEL_SKIP:
+            assert model is states[j - 1].model if j else True
+            continue
+        labs = tmp_path / f"chain-labels-{j}-answered.h5"
+        write_labels(concat_labels(base, labels_slice(rows, slice(0, j + 1))), labs,
+                     Provenance.make())
+        out = tmp_path / f"chain-model-{j}.h5"
+        r = cli("fit-reward", labs, "--init", prev_path, "--epochs", "1", "--lr", str(cfg.lr),
+                "--batch-size", str(cfg.batch_size), "--seed", str(step_seed(seed, j + 1, 1)),
+                "-o", out)
+        assert r.code == 0, r.err
+        cli_model = load_reward_model(out)
+        assert not _state_dict_equal(cli_model, prev), f"answer {j}: the refit changed nothing"
+        sa, sb = model.state_dict(), cli_model.state_dict()
+        assert sa.keys() == sb.keys()
+        for k in sa:
+            np.testing.assert_allclose(sa[k], sb[k], rtol=0, atol=1e-6, err_msg=f"answer {j}: {k}")
+        prev_path, prev = out, cli_model
+
+
+def test_live_speculation_equals_sequential_reference(setup, tmp_path, cli):
     """Answers (with skip, equal and undo) through the speculative session: every pair shown is
     the one a plain sequential refit-and-pick from the same labels and seeds would ask."""
     from oprl_cli.formats.common import Provenance
@@ -347,6 +401,7 @@ def test_live_speculation_equals_sequential_reference(setup, tmp_path):
     shown = [p.pair_index for p in ui.shown]
     assert shown[:4] == rows.pair_index[:4].tolist() and shown[5] == shown[3]
     assert shown[6:] == rows.pair_index[4:].tolist()
+    assert_refits_are_fit_reward_chains(cli, tmp_path, setup["model"], base, rows, 5, final)
 
 
 def test_cancellable_model_is_bit_identical(setup):
@@ -368,7 +423,7 @@ def test_cancellable_model_is_bit_identical(setup):
         CancellableModel(model, stop).state_rewards(obs)
 
 
-def test_live_cli_oracle_resume_and_settings_check(setup, tmp_path):
+def test_live_cli_oracle_resume_and_settings_check(setup, tmp_path, cli):
     from oprl_cli.formats.pool import read_pool
     from oprl_cli.interactive.live import LiveLearner, labels_slice, sidecar_path
     from oprl_cli.reward.model import load_reward_model
@@ -400,6 +455,9 @@ def test_live_cli_oracle_resume_and_settings_check(setup, tmp_path):
     base, rows = labels_slice(lab, slice(0, n0)), labels_slice(lab, slice(n0, None))
     for j in range(4):
         assert ref.replay(base, labels_slice(rows, slice(0, j))).pair == rows.pair_index[j]
+    # ... and the same as the chain of separate `oprl query` / `oprl fit-reward --init` commands
+    assert_refits_are_fit_reward_chains(cli, tmp_path, setup["model"], base, rows, 2,
+                                        ref.replay(base, rows, pick=False), setup["pool"])
     # other settings on the same session: refused with one line
     r = run_cli(*[a if a != "2" else "9" for a in base_args], "-n", "5", env=env)
     assert r.code == 2 and "other settings" in r.err and len(r.err.strip().splitlines()) == 1

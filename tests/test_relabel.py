@@ -77,7 +77,8 @@ def test_normalizations():
 
 
 def test_gt_is_recomputed_after_a_relabel_when_the_task_is_known():
-    rw = pytest.importorskip("oprl_cli.envs.rewards")
+    from oprl_cli.envs import rewards as rw
+
     ds = pendulum(episodes=2, steps=10)
     ds.meta["gt_reward"] = "maze-dense"  # exp(-|xy - goal|) works on any 2+-dim observation
     ds.meta["goal"] = [0.0, 0.0]
@@ -106,7 +107,8 @@ def test_gt_cannot_be_recomputed_when_it_is_the_env_reward(cli, tmp_path):
 
 
 def test_random_and_model_rewards(cli, tmp_path, sources):
-    model_mod = pytest.importorskip("oprl_cli.reward.model")
+    from oprl_cli.reward import model as model_mod
+
     src = sources["hdf5"]
     a = cli("relabel", str(src), "--reward", "random", "--seed", "3", "-o", str(tmp_path / "a.h5"))
     b = cli("relabel", str(src), "--reward", "random", "--seed", "3", "-o", str(tmp_path / "b.h5"))

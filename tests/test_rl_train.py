@@ -199,3 +199,30 @@ def test_bfloat16_run_is_repeatable_and_resumes_to_the_same_policy(tmp_path, alg
     again = train(ds, algo, config=cfg, total=total, seed=7, threads=1)
     assert_same_modules(full, again)
     assert_same_modules(full, interrupt_then_resume(ds, algo, cfg, total, tmp_path / "p.ckpt.h5"))
+
+
+DISCRETE = sorted(a for a in TINY if a in ("awr", "bc", "iql"))
+
+
+@pytest.mark.parametrize("algo, space", [(a, "box") for a in sorted(TINY)]
+                         + [(a, "discrete") for a in DISCRETE])
+def test_saved_policy_reloads_to_the_same_actions(tmp_path, algo, space):
+    """Every algorithm, continuous and discrete: the policy file rebuilt by `oprl eval`'s loader
+    acts exactly as the trained actor, on states inside and outside the data's range."""
+    from oprl_cli.rl.evaluate import load_policy
+    from oprl_cli.rl.train import save_policy
+
+    cfg, total = TINY[algo]
+    ds = bandit(T=200) if space == "box" else chain(episodes=20)
+    res = train(ds, algo, config=cfg, total=total, seed=3, threads=1)
+    p = save_policy(res, tmp_path / f"{algo}.h5", Provenance.make(seed=3))
+    rng = np.random.default_rng(0)
+    obs = np.concatenate([ds.observations[:16],
+                          5.0 * rng.normal(size=(8, ds.observations.shape[1]))]).astype(np.float32)
+    want = res.algo.actor.act(obs)
+    got = load_policy(p).act_fn(obs)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    if space == "box":  # a trained policy is not constant: the comparison has teeth
+        assert np.ptp(np.asarray(want)) > 0
+    pf = read_policy(p)
+    assert pf.algo == algo

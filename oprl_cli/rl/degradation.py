@@ -109,16 +109,17 @@ def run_job(job: Job, threads: int | None = 1) -> dict:
         except ValueError:
             pass
     t0 = time.perf_counter()
+    ck = checkpoint_path_for(pol_path)
+    _drop_stale_checkpoint(ck, wd / f"{job.key}.started.json", ident)
     ds = read_dataset(job.dataset)
     ds = relabel(ds, job.condition)
     res = train(ds, job.algo, config=job.config, total=job.total, seed=job.seed, threads=threads,
-                checkpoint=checkpoint_path_for(pol_path), dataset_ref=job.dataset,
+                checkpoint=ck, dataset_ref=job.dataset,
                 dataset_sha256=job.dataset_sha256,
                 progress=lambda d, t, m: _report(job.key, d, t, m), report_every_s=1.0)
     prov = Provenance(inputs={job.dataset: job.dataset_sha256}, seed=job.seed,
                       command=f"oprl degradation ({job.key})")
     save_policy(res, pol_path, prov)
-    ck = checkpoint_path_for(pol_path)
     if ck.exists():
         ck.unlink()
     train_s = time.perf_counter() - t0
@@ -130,11 +131,27 @@ def run_job(job: Job, threads: int | None = 1) -> dict:
            "success_rate": None if rep.success is None else float(rep.success.mean()),
            "reward": rep.reward, "train_wall_s": round(res.wall_s, 2),
            "wall_s": round(time.perf_counter() - t0, 2), "train_s": round(train_s, 2),
-           "units": res.units, "metrics": res.metrics}
+           "units": res.units, "resumed_from": res.resumed_from, "metrics": res.metrics}
     tmp = res_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(out, indent=1))
     os.replace(tmp, res_path)
     return out
+
+
+def _drop_stale_checkpoint(ck: Path, started: Path, ident: dict) -> None:
+    """A job's checkpoint resumes only the run that wrote it: when the job's identity (config,
+    length, seed, dataset...) changed since it started, the old checkpoint is removed so that
+    the job trains afresh. ``started`` records the identity of the run under way."""
+    try:
+        old = json.loads(started.read_text()) if started.exists() else None
+    except ValueError:
+        old = None
+    if ck.exists() and old != ident:
+        ck.unlink()
+    if old != ident:
+        tmp = started.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(ident, indent=1))
+        os.replace(tmp, started)
 
 
 def _job_entry(job: Job) -> dict:
