@@ -34,8 +34,12 @@ ROOT = Path(__file__).resolve().parents[1]
 class Mutant:
     id: str
     file: str  # relative to the repository root
-    original: str  # exact snippet, must occur exactly once in the file
-    mutated: str
+    original: str | tuple[str, ...]  # exact snippet(s), each must occur exactly once
+    mutated: str | tuple[str, ...]  # what each snippet becomes
+
+    def edits(self) -> list[tuple[str, str]]:
+        o, m = self.original, self.mutated
+        return list(zip(o, m)) if isinstance(o, tuple) else [(o, m)]
     tests: tuple[str, ...]  # pytest node ids or files, relative to the repository root
     what: str
 
@@ -43,13 +47,19 @@ class Mutant:
 M = Mutant
 T_ACQ = "tests/test_acquisition.py"
 T_TEACH = "tests/test_teachers.py"
-T_FIT = "tests/test_fit_reward.py"
+T_FIT = ("tests/test_fit_reward.py::test_bt_loss_matches_hand_computation",
+         "tests/test_fit_reward.py::test_labels_to_pairs_targets_skip_and_padding",
+         "tests/test_fit_reward.py::test_labels_outside_the_dataset_are_rejected",
+         "tests/test_fit_reward.py::test_heldout_accuracy_rises_with_labels")
 T_POOL = "tests/test_pool.py"
 T_TARGETS = "tests/test_rl_targets.py"
-T_RLC = "tests/test_rl_common.py"
+T_TDL = ("tests/test_rl_common.py::test_td_lambda_scan_matches_the_backward_loop",
+         "tests/test_rl_common.py::test_td_lambda_known_values",
+         "tests/test_rl_targets.py::test_awr_returns_mask_terminals_and_bootstrap_timeouts")
 T_LEARN = "tests/test_rl_learn.py"
-T_EVAL = "tests/test_eval.py"
-T_DEG = "tests/test_degradation.py"
+T_SCORES = ("tests/test_rl_common.py::test_summary_scores",)
+T_SUCCESS = ("tests/test_eval.py::test_rollout_success_and_task_rewards",)
+T_DEG = ("tests/test_rl_common.py::test_degradation_formula_matches_the_papers_table",)
 T_QUERY = "tests/test_query_cli.py"
 
 MUTANTS: list[Mutant] = [
@@ -57,7 +67,7 @@ MUTANTS: list[Mutant] = [
     M("acq-dis-fraction", "oprl_cli/reward/acquisition.py",
       "            p = _votes(a, rt[pr[:, 1]], 1)\n            out[s:s + chunk] = p * (1.0 - p)",
       "            p = _votes(a, rt[pr[:, 1]], 1)\n            out[s:s + chunk] = p",
-      (T_ACQ, T_QUERY), "pair disagreement scores the vote fraction p, not p (1 - p)"),
+      (T_ACQ,), "pair disagreement scores the vote fraction p, not p (1 - p)"),
     M("acq-dis-ties", "oprl_cli/reward/acquisition.py",
       "+ 0.5 * np.count_nonzero(a == b, axis=axis)) / n",
       "+ 0.0 * np.count_nonzero(a == b, axis=axis)) / n",
@@ -65,11 +75,11 @@ MUTANTS: list[Mutant] = [
     M("acq-info-entropy-only", "oprl_cli/reward/acquisition.py",
       "return np.maximum(binary_entropy(p.mean(axis=axis)) - h.mean(axis=axis), 0.0)",
       "return np.maximum(binary_entropy(p.mean(axis=axis)), 0.0)",
-      (T_ACQ, T_QUERY), "information gain without the expected-entropy term (max entropy)"),
+      (T_ACQ,), "information gain without the expected-entropy term (max entropy)"),
     M("acq-info-beta-ignored", "oprl_cli/reward/acquisition.py",
       "            if b != 1:\n                a *= b",
       "            if b != 1:\n                a *= 1",
-      (T_ACQ, T_QUERY), "score_pairs ignores the Bradley-Terry temperature beta"),
+      (T_ACQ,), "score_pairs ignores the Bradley-Terry temperature beta"),
     M("acq-bt-sign", "oprl_cli/reward/acquisition.py",
       "    return 0.5 * (1.0 + np.tanh(0.5 * x))",
       "    return 0.5 * (1.0 - np.tanh(0.5 * x))",
@@ -81,7 +91,7 @@ MUTANTS: list[Mutant] = [
     M("select-worst-first", "oprl_cli/reward/select.py",
       "    order = np.lexsort((-tie, -scores))\n    order = order[valid[order]]",
       "    order = np.lexsort((-tie, scores))\n    order = order[valid[order]]",
-      (T_ACQ, T_QUERY), "query selection takes the lowest-scoring pairs"),
+      (T_ACQ,), "query selection takes the lowest-scoring pairs"),
     # ---- teacher knobs ---------------------------------------------------------------------
     M("teach-myopic-reversed", "oprl_cli/reward/teachers.py",
       "w = np.float64(gamma) ** np.arange(int(length) - 1, -1, -1, dtype=np.float64)",
@@ -107,11 +117,11 @@ MUTANTS: list[Mutant] = [
     M("bt-loss-sign", "oprl_cli/reward/fit.py",
       "    logits = ret_a - ret_b\n",
       "    logits = ret_b - ret_a\n",
-      (T_FIT,), "Bradley-Terry logit R_B - R_A (learns the reverse preference)"),
+      T_FIT, "Bradley-Terry logit R_B - R_A (learns the reverse preference)"),
     M("bt-equal-target", "oprl_cli/reward/fit.py",
       "target = np.where(lab == LABEL_A, 1.0, np.where(lab == LABEL_B, 0.0, 0.5))",
       "target = np.where(lab == LABEL_A, 1.0, np.where(lab == LABEL_B, 0.0, 1.0))",
-      (T_FIT,), "an 'equal' answer trains as 'A better'"),
+      T_FIT, "an 'equal' answer trains as 'A better'"),
     # ---- snippet bounds --------------------------------------------------------------------
     M("pool-offset-past-end", "oprl_cli/reward/pool.py",
       "    offs = rng.integers(0, slack + 1)",
@@ -124,7 +134,7 @@ MUTANTS: list[Mutant] = [
     M("fit-labels-past-end", "oprl_cli/reward/fit.py",
       "        out = (s < 0) | (s + ln > T)",
       "        out = (s < 0) | (s + ln > T + 1)",
-      (T_FIT,), "a labelled snippet may run one row past the dataset's end"),
+      T_FIT, "a labelled snippet may run one row past the dataset's end"),
     M("teach-bounds-past-end", "oprl_cli/reward/teachers.py",
       "if (np.maximum(start_a, start_b) + length).max() > len(ds) or \\",
       "if (np.maximum(start_a, start_b) + length).max() > len(ds) + 1 or \\",
@@ -222,11 +232,11 @@ MUTANTS: list[Mutant] = [
     M("tdl-no-terminal-mask", "oprl_cli/rl/common.py",
       "    boot = np.where(term, 0.0, v)\n",
       "    boot = v\n",
-      (T_RLC, T_TARGETS), "TD(lambda) bootstraps through terminal transitions"),
+      T_TDL, "TD(lambda) bootstraps through terminal transitions"),
     M("tdl-lambda-swapped", "oprl_cli/rl/common.py",
       "b = np.where(ends, r + discount * boot, r + discount * (1.0 - lam) * v)",
       "b = np.where(ends, r + discount * boot, r + discount * lam * v)",
-      (T_RLC,), "TD(lambda) weighs the one-step value by lambda, not 1 - lambda"),
+      T_TDL, "TD(lambda) weighs the one-step value by lambda, not 1 - lambda"),
     M("awr-critic-scale", "oprl_cli/rl/awr.py",
       "return 0.5 * (target * (1.0 - discount) - v_norm).pow(2).mean()",
       "return 0.5 * (target - v_norm).pow(2).mean()",
@@ -236,33 +246,41 @@ MUTANTS: list[Mutant] = [
     M("eval-d4rl-no-min", "oprl_cli/rl/evaluate.py",
       "return 100.0 * (np.asarray(ret, np.float64) - ref_min) / (ref_max - ref_min)",
       "return 100.0 * np.asarray(ret, np.float64) / (ref_max - ref_min)",
-      (T_RLC, T_EVAL), "D4RL score does not subtract the reference minimum"),
+      T_SCORES, "D4RL score does not subtract the reference minimum"),
     M("eval-paper-score-gt", "oprl_cli/rl/evaluate.py",
       "return 100.0 * (np.asarray(ret, np.float64) - random_return) / (gt_return - random_return)",
       "return 100.0 * (np.asarray(ret, np.float64) - random_return) / gt_return",
-      (T_RLC, T_EVAL), "paper score divides by the GT return, not GT - random"),
+      T_SCORES, "paper score divides by the GT return, not GT - random"),
     M("eval-success-at-reset-only", "oprl_cli/rl/evaluate.py",
       "                    if goal_a is not None and np.linalg.norm(o2[:2] - goal_a) <= "
       "success_radius:\n                        success[i] = True\n",
       "",
-      (T_EVAL,), "success only counted when the episode starts at the goal"),
+      T_SUCCESS, "success only counted when the episode starts at the goal"),
     M("eval-success-radius", "oprl_cli/rl/evaluate.py",
       "np.linalg.norm(o2[:2] - goal_a) <= success_radius",
       "np.linalg.norm(o2[:2] - goal_a) <= 2 * success_radius",
-      (T_EVAL,), "maze success radius doubled"),
+      T_SUCCESS, "maze success radius doubled"),
+    # ---- the command line ------------------------------------------------------------------
+    M("cli-sigpipe-traceback", "oprl_cli/cli/__init__.py",
+      ("        signal.signal(signal.SIGPIPE, signal.SIG_DFL)\n",
+       "    except BrokenPipeError:\n        try:\n            sys.stdout = None"),
+      ("        pass\n",
+       "    except ZeroDivisionError:\n        try:\n            sys.stdout = None"),
+      ("tests/test_cli_basics.py::test_sigpipe_is_quiet",),
+      "a closed output pipe is not handled (BrokenPipeError or an error line)"),
     # ---- degradation % -------------------------------------------------------------------
     M("deg-random-ignored", "oprl_cli/rl/degradation.py",
       "    lo = min(avg, zero, rand)\n",
       "    lo = min(avg, zero)\n",
-      (T_RLC, T_DEG), "degradation % leaves the random policy out of the denominator"),
+      T_DEG, "degradation % leaves the random policy out of the denominator"),
     M("deg-abs-gt", "oprl_cli/rl/degradation.py",
       "return max(gt - max(avg, zero, rand), 0.0) / (gt - lo) * 100.0",
       "return max(gt - max(avg, zero, rand), 0.0) / abs(gt) * 100.0",
-      (T_RLC, T_DEG), "degradation % divides by |GT| (the BCQ/BEAR/CQL tables' variant)"),
+      T_DEG, "degradation % divides by |GT| (the BCQ/BEAR/CQL tables' variant)"),
     M("deg-mean-of-others", "oprl_cli/rl/degradation.py",
       "return max(gt - max(avg, zero, rand), 0.0) / (gt - lo) * 100.0",
       "return max(gt - (avg + zero + rand) / 3, 0.0) / (gt - lo) * 100.0",
-      (T_RLC, T_DEG), "degradation % against the mean, not the best, of the trivial rewards"),
+      T_DEG, "degradation % against the mean, not the best, of the trivial rewards"),
 ]
 
 
@@ -301,11 +319,18 @@ def locate(tree: Path, m: Mutant) -> tuple[Path, str]:
     if not path.exists():
         raise LookupError(f"{m.id}: {m.file} does not exist")
     text = path.read_text()
-    n = text.count(m.original)
-    if n != 1:
-        raise LookupError(f"{m.id}: original snippet found {n} times in {m.file} "
-                          "(code moved? update tests/mutants.py)")
+    for orig, _ in m.edits():
+        n = text.count(orig)
+        if n != 1:
+            raise LookupError(f"{m.id}: original snippet found {n} times in {m.file} "
+                              "(code moved? update tests/mutants.py)")
     return path, text
+
+
+def mutate(text: str, m: Mutant) -> str:
+    for orig, new in m.edits():
+        text = text.replace(orig, new)
+    return text
 
 
 def main(argv=None) -> int:
@@ -354,7 +379,7 @@ def main(argv=None) -> int:
         rows = []
         for i, m in enumerate(chosen, 1):
             path, text = locate(tree, m)
-            path.write_text(text.replace(m.original, m.mutated))
+            path.write_text(mutate(text, m))
             try:
                 st, dt, tail = run_tests(tree, m.tests, a.timeout)
             finally:

@@ -22,22 +22,40 @@ def data(tmp_path_factory):
                            mean_len=250, seed=2)
 
 
-def test_accuracy_rises_with_labels(cli, data, tmp_path):
+SEEDS = (1, 2, 3, 4)
+
+
+def _learn(cli, data, out, acq, seed):
     # small networks and a larger learning rate keep this quick; the loop is the real one
-    r = cli("learn-reward", data, "--acq", "ensem-dis", "--initial", "2", "--per-round", "4",
+    r = cli("learn-reward", data, "--acq", acq, "--initial", "2", "--per-round", "4",
             "--rounds", "6", "--members", "5", "--hidden", "64,64", "--lr", "1e-3",
-            "--epochs-round", "3", *POOL,
-            "--seed", "1", "-o", tmp_path / "run", "--json")
+            "--epochs-round", "3", *POOL, "--seed", str(seed), "-o", out, "--json")
     assert r.code == 0, r.err
-    s = json.loads(r.out)
-    hist = s["history"]
-    assert [h["labels"] for h in hist] == [2, 6, 10, 14, 18, 22, 26]
-    acc = [h["heldout_accuracy"] for h in hist]
-    # more labels, better ranking of unseen pairs (seed 1: 0.72 with 2 labels, 0.93 with 26)
-    assert acc[-1] >= 0.88, acc
-    assert acc[-1] >= acc[0] + 0.05 and np.mean(acc[-2:]) > np.mean(acc[:2]), acc
-    assert "round  6:  26 labels" in r.err and "held-out accuracy" in r.err
-    assert s["output"] == str(tmp_path / "run" / "reward.h5")
+    return r, json.loads(r.out)
+
+
+def test_ensemble_disagreement_beats_random_queries_over_seeds(cli, data, tmp_path):
+    """The active method against its baseline, over several seeds (one seed can go either way:
+    random acquisition alone passes a one-seed "accuracy rises" check at 2 of 3 seeds)."""
+    auc, gain = {}, []
+    for acq in ("ensem-dis", "random"):
+        auc[acq] = []
+        for seed in SEEDS:
+            r, s = _learn(cli, data, tmp_path / f"{acq}-{seed}", acq, seed)
+            hist = s["history"]
+            assert [h["labels"] for h in hist] == [2, 6, 10, 14, 18, 22, 26]
+            acc = [h["heldout_accuracy"] for h in hist]
+            auc[acq].append(np.mean(acc[1:]))  # mean held-out accuracy over the 6 rounds
+            if acq == "ensem-dis":
+                gain.append(acc[-1] - acc[0])
+                assert "round  6:  26 labels" in r.err and "held-out accuracy" in r.err
+                assert s["output"] == str(tmp_path / f"{acq}-{seed}" / "reward.h5")
+    # both start from the same 2 random pairs, so round 0 is the same model
+    # measured (seeds 1-4): ensem-dis 0.870 0.951 0.856 0.917, random 0.740 0.907 0.849 0.873
+    diff = np.mean(auc["ensem-dis"]) - np.mean(auc["random"])
+    assert diff >= 0.03, auc
+    # and more labels rank unseen pairs better (measured gains 0.21 0.13 0.15 0.01)
+    assert np.mean(gain) >= 0.08, gain
 
 
 def test_loop_files_equal_the_separate_commands(cli, data, tmp_path):

@@ -187,3 +187,60 @@ def test_queries_rejections(tmp_path):
         h5["start_b"] = np.zeros(3, np.int64)
     with pytest.raises(FormatError, match="rows along 'K'"):
         read_queries(bad2)
+
+
+def _brute_force_scores(model, ds, pool, measure, seed, beta):
+    """Every pool pair's score from scratch: the model's posterior samples over every dataset
+    row (MC-dropout masks fixed by the query's seed), snippet returns by plain sums, and the
+    paper's formulas written out in float64."""
+    rew = model.state_rewards(ds.observations, seed=seed).astype(np.float64)  # (S, T)
+    L = pool.snippet_length
+    ret = np.stack([rew[:, s:s + L].sum(1) for s in pool.starts], axis=1)  # (S, snippets)
+    ra, rb = ret[:, pool.pairs[:, 0]], ret[:, pool.pairs[:, 1]]
+    if measure == "dis":
+        p = ((ra > rb) + 0.5 * (ra == rb)).mean(0)
+        return p * (1 - p)
+
+    def h(p):
+        p = np.clip(p, 1e-300, 1 - 1e-16)
+        return -(p * np.log(p) + (1 - p) * np.log1p(-p))
+
+    ps = 1.0 / (1.0 + np.exp(-beta * (ra - rb)))
+    return h(ps.mean(0)) - h(ps).mean(0)
+
+
+@pytest.mark.parametrize("acq, beta", [("drop-dis", None), ("drop-info", None),
+                                       ("drop-info", "10")])
+def test_dropout_queries_are_the_brute_force_argmax(cli, setup, tmp_path, acq, beta):
+    """`oprl query --acq drop-*` end to end (pool, oracle labels, an MC-dropout reward model)
+    against a brute-force search over every unlabelled pair."""
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.reward.model import load_reward_model
+
+    d, pool = setup
+    q0 = cli("query", pool, "--acq", "random", "-n", "6", "--seed", "0").out.strip()
+    lab = tmp_path / "labels.h5"
+    assert cli("label", "--oracle", q0, "-o", lab).code == 0
+    model = tmp_path / "drop.h5"
+    r = cli("fit-reward", lab, "-o", model, "--kind", "dropout", "--hidden", "16,16",
+            "--mc-samples", "20", "--lr", "1e-3", "--epochs", "3")
+    assert r.code == 0, r.err
+    extra = ("--acq-beta", beta) if beta else ()
+    r = cli("query", pool, "--model", model, "--labels", lab, "--acq", acq, "-n", "3",
+            "--seed", "4", *extra, "-o", tmp_path / "q.h5")
+    assert r.code == 0, r.err
+    q = read_queries(tmp_path / "q.h5")
+    assert q.acquisition == acq and len(q) == 3
+    p = read_pool(pool)
+    m = load_reward_model(model)
+    brute = _brute_force_scores(m, read_dataset(d), p, acq.split("-")[1], 4,
+                                float(beta) if beta else m.config.beta)
+    free = np.ones(p.num_pairs, bool)
+    free[read_labels(lab).pair_index] = False
+    assert not set(q.pair_index) & set(np.flatnonzero(~free))
+    best = brute[free].max()
+    assert best > 0  # the model's samples disagree somewhere: the argmax means something
+    assert brute[q.pair_index[0]] >= best - 1e-5, (brute[q.pair_index], best)
+    np.testing.assert_allclose(q.score, brute[q.pair_index], rtol=1e-3, atol=1e-5)
+    # best first, and no unlabelled pair outside the batch scores above its first pair
+    assert (np.diff(q.score) <= 1e-7).all()

@@ -421,8 +421,10 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
             "random_return": reference_value(random_return, "random-return"),
             "gt_return": reference_value(gt_return, "gt-return"),
             "success_radius": success_radius if goal is not None else None}
-    if env_id is not None:
-        refs["d4rl_min"] = refs["d4rl_max"] = None  # the dataset's references may not apply
+    if env_id is not None and spec:
+        # --env replaces the env the dataset recorded: the dataset's references may not apply
+        # (a dataset that records none, such as a D4RL flat file, keeps its references)
+        refs["d4rl_min"] = refs["d4rl_max"] = None
     rows_r, rows_l, rows_s, up, us = [], [], [], [], []
     for pi, t in enumerate(targets):
         for s in seeds:
