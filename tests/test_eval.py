@@ -11,6 +11,7 @@ import pytest
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.dataset import Dataset, write_dataset
 from oprl_cli.formats.eval_report import read_eval_report
+from oprl_cli.formats.policy import read_policy
 from oprl_cli.rl.evaluate import ActionSpace, rollout
 from oprl_cli.rl.train import save_policy, train
 from rl_fixtures import chain, pendulum
@@ -166,3 +167,49 @@ def test_rollout_success_and_task_rewards():
     one = rollout(towards, PointEnv, episodes=3, seed=5, max_steps=4, aspace=aspace, parallel=1)
     many = rollout(towards, PointEnv, episodes=3, seed=5, max_steps=4, aspace=aspace, parallel=3)
     np.testing.assert_array_equal(one["returns"], many["returns"])
+
+
+def test_maze_d4rl_score_and_success_rate_through_the_cli(cli, tmp_path):
+    """maze2d-umaze: `oprl eval` reports the D4RL-normalised score with umaze-dense's published
+    references (68.54 / 193.66: oprl's maze reward is the dense one) and the success rate (the ball within 0.5 of the goal at some
+    step, the start included), checked against a replay of the episodes written here."""
+    from oprl_cli.rl.evaluate import episode_seed, flat_obs, load_policy, make_env
+
+    ds = tmp_path / "umaze.h5"
+    r = cli("collect", "maze2d-umaze", "--steps", "2000", "--seed", "0", "-o", ds)
+    assert r.code == 0, r.err
+    pol = tmp_path / "bc.h5"
+    r = cli("train-policy", ds, "--algo", "bc", "--steps", "100", "--hidden", "32",
+            "--threads", "1", "-o", pol)
+    assert r.code == 0, r.err
+    r = cli("eval", pol, "--episodes", "24", "--seeds", "3", "--max-steps", "300", "--json",
+            "-o", tmp_path / "ev.h5")
+    assert r.code == 0, r.err
+    rep = read_eval_report(tmp_path / "ev.h5")
+    summary = json.loads(r.out)["summary"]
+    want = 100.0 * (rep.returns.mean(axis=1) - 68.54) / (193.66 - 68.54)
+    np.testing.assert_allclose(summary["d4rl_score"]["units"], want)
+    assert rep.success is not None and rep.success.shape == (1, 24)
+    assert summary["success_rate"]["mean"] == pytest.approx(rep.success.mean())
+    assert 0 < rep.success.mean() < 1  # some episodes reach the goal (5 of 24 measured)
+    # the replay: same env, same per-episode seeds, the policy's actions clipped to [-1, 1]
+    p = load_policy(pol)
+    goal = np.asarray(read_policy(pol).dataset_meta["goal"], np.float64)[:2]
+    got = []
+    for i in range(24):
+        env = make_env(p.env_spec)
+        s = episode_seed(3, i)
+        o, _ = env.reset(seed=s)
+        env.action_space.seed(s)
+        o = flat_obs(o)
+        hit = np.linalg.norm(o[:2] - goal) <= 0.5
+        for _ in range(300):
+            a = np.clip(np.asarray(p.act_fn(o[None]), np.float64)[0], -1, 1).astype(np.float32)
+            o, _, term, trunc, _ = env.step(a)
+            o = flat_obs(o)
+            hit |= bool(np.linalg.norm(o[:2] - goal) <= 0.5)
+            if term or trunc:
+                break
+        env.close()
+        got.append(hit)
+    np.testing.assert_array_equal(rep.success[0], got)
