@@ -50,6 +50,7 @@ T_TEACH = "tests/test_teachers.py"
 T_FIT = ("tests/test_fit_reward.py::test_bt_loss_matches_hand_computation",
          "tests/test_fit_reward.py::test_labels_to_pairs_targets_skip_and_padding",
          "tests/test_fit_reward.py::test_labels_outside_the_dataset_are_rejected",
+         "tests/test_fit_reward.py::test_label_snippet_bounds_are_exact",
          "tests/test_fit_reward.py::test_heldout_accuracy_rises_with_labels")
 T_POOL = "tests/test_pool.py"
 T_TARGETS = "tests/test_rl_targets.py"

@@ -84,6 +84,19 @@ def test_labels_outside_the_dataset_are_rejected(ds):
         labels_to_pairs(ds, lab)
 
 
+def test_label_snippet_bounds_are_exact(ds):
+    """A labelled snippet ending on the dataset's last row is used; one row further is refused."""
+    T = len(ds)
+    lab = oracle_labels(ds, np.array([T - L]), np.array([0]))
+    idx_a, idx_b, _ = labels_to_pairs(ds, lab)
+    assert idx_a[0, -1] == T - 1 and idx_b[0, 0] == 0
+    for sa, sb in ((T - L + 1, 0), (0, T - L + 1)):
+        lab = oracle_labels(ds, np.array([0]), np.array([1]))
+        lab.start_a[0], lab.start_b[0] = sa, sb
+        with pytest.raises(FormatError, match="outside the dataset"):
+            labels_to_pairs(ds, lab)
+
+
 def test_bt_loss_matches_hand_computation():
     ra = torch.tensor([[2.0, 0.0, 1.0]])
     rb = torch.tensor([[0.0, 0.0, 3.0]])

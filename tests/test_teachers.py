@@ -209,3 +209,15 @@ def test_label_bad_input(cli, tmp_path, queries):
         r = cli(*args)
         assert r.code == 2, (args, r.err)
         assert len(r.err.strip().splitlines()) == 1 and what in r.err, r.err
+
+
+def test_teach_snippet_bounds_are_exact():
+    """A snippet ending on the dataset's last row is answered; one row further is refused."""
+    ds = synthetic_dataset(n_episodes=3, mean_len=60)
+    T = len(ds)
+    lab = teach(ds, TeacherConfig(), [T - 10], [0], 10, seed=0)
+    c = ds.rewards.astype(np.float64)
+    assert lab[0] == (LABEL_A if c[T - 10:].sum() > c[:10].sum() else LABEL_B)
+    for sa, sb in (([T - 9], [0]), ([0], [T - 9]), ([-1], [0])):
+        with pytest.raises(OprlError, match="outside the dataset"):
+            teach(ds, TeacherConfig(), sa, sb, 10, seed=0)
