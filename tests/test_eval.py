@@ -171,8 +171,9 @@ def test_rollout_success_and_task_rewards():
 
 def test_maze_d4rl_score_and_success_rate_through_the_cli(cli, tmp_path):
     """maze2d-umaze: `oprl eval` reports the D4RL-normalised score with umaze-dense's published
-    references (68.54 / 193.66: oprl's maze reward is the dense one) and the success rate (the ball within 0.5 of the goal at some
-    step, the start included), checked against a replay of the episodes written here."""
+    references (68.54 / 193.66: oprl's maze reward is the dense one) and the success rate (the
+    ball within 0.5 of the goal at some step, the start included), checked against a replay of
+    the episodes written here."""
     from oprl_cli.rl.evaluate import episode_seed, flat_obs, load_policy, make_env
 
     ds = tmp_path / "umaze.h5"
