@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-full bench man man-install docs clean
+.PHONY: demo test test-full mutants bench man man-install docs clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -21,6 +21,10 @@ test: $(STAMP)
 
 test-full: $(STAMP)
 	OPRL_SLOW=1 MUJOCO_GL=egl $(BIN)/python -m pytest -q tests
+
+# planted bugs, one at a time in a copy of the tree: every one must make its tests fail
+mutants: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/python tests/mutants.py
 
 man: $(STAMP)
 	$(BIN)/python -m oprl_cli.cli.manpage man/

@@ -370,6 +370,12 @@ def main(argv=None) -> int:
     if not chosen:
         print("no mutant matches", file=sys.stderr)
         return 2
+    import signal
+
+    def stop(signum, frame):  # clean the temporary copy up on `kill` too
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
     with tempfile.TemporaryDirectory(prefix="oprl-mutants-") as tmp:
         tree = copy_tree(Path(tmp))
         # every snippet must be found before anything runs

@@ -159,6 +159,12 @@ def test_rollout_success_and_task_rewards():
     away = rollout(lambda o: -towards(o), PointEnv, episodes=4, seed=0, max_steps=10,
                    aspace=aspace, goal=[2.0, 0.0])
     assert not away["success"].any()
+    # the radius is 0.5: stopping 0.45 short of the goal succeeds, 0.7 short does not
+    for short, want in ((0.45, True), (0.7, False)):
+        stop = lambda o, s=short: np.clip(2.0 - s - o[:, :1], -1, 1)  # noqa: E731
+        out = rollout(stop, PointEnv, episodes=4, seed=0, max_steps=20, aspace=aspace,
+                      goal=[2.0, 0.0])
+        assert (out["success"] == want).all(), (short, out["success"])
     # a task reward sums a function of the visited transitions instead of the env reward
     steps = rollout(towards, PointEnv, episodes=2, seed=0, max_steps=5, aspace=aspace,
                     reward_fn=lambda o, a, n, m: np.ones(len(o)))
