@@ -16,7 +16,8 @@ import pytest
 import torch
 from torch import nn
 
-from oprl_cli.rl.common import Batch, EnsembleLinear, ReplayBuffer, td_lambda_returns
+from oprl_cli.rl.data import Batch, ReplayBuffer, td_lambda_returns
+from oprl_cli.rl.nets import EnsembleLinear
 from oprl_cli.rl.train import build, make_config
 from rl_fixtures import bandit, chain
 
