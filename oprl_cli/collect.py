@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from oprl_cli.envs.tasks import MAZES, MUJOCO_TASKS, TASKS, TaskInfo
+from oprl_cli.envs.tasks import TASKS, TaskInfo
 from oprl_cli.errors import OprlError
 
 #: name -> what it makes (family, default number of steps, ground-truth reward, ...)
@@ -52,17 +52,12 @@ def collect(name: str, steps: int | None = None, seed: int = 0, noise: float = D
         raise OprlError(f"--steps must be positive, got {n}")
     if int(seed) < 0:
         raise OprlError(f"--seed must be >= 0, got {seed}")
-    if noise and info.family != "maze":
+    from oprl_cli.envs.families import FAMILY_REGISTRY
+
+    family = FAMILY_REGISTRY.get(info.family)
+    if noise and not family.noise:
         raise OprlError(f"--noise applies only to the maze2d-* datasets, not to {name} "
                         "(its policy is already uniformly random)")
-    if info.family == "maze":
-        from oprl_cli.envs.maze import collect_maze
-
-        return collect_maze(MAZES[name], n, seed=seed, noise=float(noise), progress=progress)
-    if info.family == "mujoco":
-        from oprl_cli.envs.mujoco_random import collect_mujoco
-
-        return collect_mujoco(MUJOCO_TASKS[name], n, seed=seed, progress=progress)
-    from oprl_cli.envs.cartpole import collect_cartpole
-
-    return collect_cartpole(n, seed=seed, progress=progress)
+    ds = family.collector()(name, n, seed=seed, noise=float(noise), progress=progress)
+    ds.meta["family"] = family.name  # render and eval dispatch on it
+    return ds

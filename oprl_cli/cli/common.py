@@ -52,6 +52,19 @@ InputArg = Annotated[Optional[str], typer.Argument(
     show_default=False)]
 
 
+def builtin_names(what: str) -> str:
+    """The built-in names of an extension point for help texts, from its registry (nothing
+    heavy is imported): ``algorithm``, ``acquisition`` or ``task``. Installed plugins' names
+    are accepted too and listed in error messages."""
+    if what == "algorithm":
+        from oprl_cli.rl import ALGORITHM_REGISTRY as reg
+    elif what == "acquisition":
+        from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY as reg
+    else:
+        from oprl_cli.envs.rewards import TASK_REGISTRY as reg
+    return ", ".join(reg.builtin_names())
+
+
 def read_input_path(arg: str | None, what: str) -> str:
     """The input path: ``arg``, or the last non-empty line of stdin when ``arg`` is None/'-'."""
     if arg not in (None, "-"):
@@ -165,15 +178,20 @@ def check_positive(value: int | float, name: str) -> None:
 
 
 def training_length(algo: str, iterations: int | None, steps: int | None) -> int | None:
-    """The training length a command was given: --iterations for awr, --steps for the rest."""
-    if algo == "awr" and steps is not None:
-        raise OprlError("--steps is for iql / cql / bcq / bear / bc; AWR trains in --iterations")
-    if algo != "awr" and iterations is not None:
-        raise OprlError(f"--iterations is for awr; {algo} trains in --steps")
-    total = iterations if algo == "awr" else steps
+    """The training length a command was given: --iterations or --steps, whichever unit the
+    algorithm's class declares (``unit``); OprlError for the other one or an unknown name."""
+    from oprl_cli.rl import get_algorithm
+
+    unit = get_algorithm(algo).unit
+    if unit == "iteration" and steps is not None:
+        raise OprlError(f"--steps is for {' / '.join(_algos_in('step'))}; {algo} trains in "
+                        "--iterations")
+    if unit != "iteration" and iterations is not None:
+        raise OprlError(f"--iterations is for {' / '.join(_algos_in('iteration'))}; {algo} "
+                        "trains in --steps")
+    total = iterations if unit == "iteration" else steps
     if total is not None and total <= 0:
-        raise OprlError(f"--{'iterations' if algo == 'awr' else 'steps'} must be positive, "
-                        f"got {total}")
+        raise OprlError(f"--{unit}s must be positive, got {total}")
     return total
 
 
@@ -184,3 +202,9 @@ ExecutorOpt = Annotated[str, typer.Option(
 RayAddressOpt = Annotated[Optional[str], typer.Option(
     "--ray-address", help="With --executor ray: an existing cluster ('auto', "
     "'ray://head:10001'); default: start Ray here with --workers CPUs.")]
+
+
+def _algos_in(unit: str) -> list[str]:
+    from oprl_cli.rl import ALGORITHM_REGISTRY, get_algorithm
+
+    return [n for n in ALGORITHM_REGISTRY.builtin_names() if get_algorithm(n).unit == unit] or [unit]

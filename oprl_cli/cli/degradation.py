@@ -11,6 +11,7 @@ import typer
 from rich.table import Table
 
 from oprl_cli.cli.app import app
+from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (training_length, ExecutorOpt, ForceOpt, InputArg, JsonOpt, OutputOpt,
                                  RayAddressOpt, console, derive_output, emit, log, progress,
                                  read_input_path)
@@ -46,8 +47,9 @@ def degradation_table(res) -> Table:
 @app.command("degradation")
 def degradation_cmd(
     dataset: InputArg = None,
-    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bcq, "
-                                      "bear, bc.")] = "awr",
+    algo: Annotated[str, typer.Option("--algo", "-a", help="Offline RL algorithm: " +
+                                      builtin_names("algorithm") + " (awr is the paper's), or "
+                                      "an installed plugin's.")] = "awr",
     seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per reward (0..N-1); "
                                        "seed s is evaluated with evaluation seed s.")] = 3,
     workers: Annotated[Optional[int], typer.Option(

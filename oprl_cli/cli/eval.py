@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from oprl_cli.cli.app import app
+from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, JsonOpt, OutputOpt, console, derive_output, emit,
                                  progress, read_input_path)
 from oprl_cli.errors import OprlError
@@ -117,9 +118,10 @@ def eval_cmd(
         "--env", help="A gymnasium id to evaluate in instead of the dataset's recorded "
         "evaluation env.")] = None,
     task: Annotated[Optional[str], typer.Option(
-        "--task", help="Sum this TASK_REWARDS reward over the visited transitions (e.g. "
-        "cartpole-windmill-cw); 'env' sums the env's reward. Default: the dataset's gt_reward, "
-        "else the env's reward.")] = None,
+        "--task", help="Sum this task reward over the visited transitions: " +
+        builtin_names("task") + " or an installed plugin's (entry points oprl.tasks); 'env' "
+        "sums the env's reward. Default: the dataset's gt_reward, else the env's reward.")]
+        = None,
     episodes: Annotated[int, typer.Option("--episodes", "-n", help="Episodes per policy and "
                                           "seed.")] = 10,
     seeds: Annotated[str, typer.Option("--seeds", help="Evaluation seeds: 0,1,2 or 0-4. Each "

@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
+from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit, log,
                                  read_input_path)
 from oprl_cli.interactive import options as ia
@@ -16,7 +17,8 @@ from oprl_cli.interactive import options as ia
 # ---- teacher options (shared with learn-reward) ------------------------------------------------
 TaskOpt = Annotated[str, typer.Option(
     "--task", help="Reward the simulated teacher judges by: 'gt' (the dataset's own rewards) or "
-    "a task reward name (oprl_cli.envs.rewards, e.g. maze-dense, cartpole-balance).")]
+    "a task reward: " + builtin_names("task") + ", or an installed plugin's (entry points "
+    "oprl.tasks).")]
 BetaOpt = Annotated[float, typer.Option(
     "--beta", help="Teacher's Boltzmann rationality: P(A) = sigmoid(beta (R_A - R_B)); inf = "
     "perfectly rational.")]

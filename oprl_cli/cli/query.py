@@ -8,14 +8,15 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
+from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
                                  derive_output, emit, log, read_input_path)
-from oprl_cli.formats.queries import ACQUISITIONS
 
 AcqOpt = Annotated[str, typer.Option(
-    "--acq", help="Acquisition function: " + ", ".join(ACQUISITIONS) + " (ensem-* score with "
-    "an ensemble, drop-* with MC dropout; *-dis = disagreement p(1-p) of the posterior "
-    "samples' votes, *-info = information gain H(mean p) - mean H(p)).")]
+    "--acq", help="Acquisition function: " + builtin_names("acquisition") + " (ensem-* score "
+    "with an ensemble, drop-* with MC dropout; *-dis = disagreement p(1-p) of the posterior "
+    "samples' votes, *-info = information gain H(mean p) - mean H(p)), or an installed "
+    "plugin's (entry points oprl.acquisitions).")]
 
 
 def _show(queries, n_show: int = 10) -> None:
@@ -39,7 +40,8 @@ def query_cmd(
     n: Annotated[int, typer.Option("-n", "--num", help="Number of queries to choose.")] = 1,
     model: Annotated[Optional[Path], typer.Option(
         "--model", help="Reward model scoring the pairs (from fit-reward or learn-reward). "
-        "Without it, one is fitted from --labels; with neither, the round is random.",
+        "Without it, one is fitted from --labels; with neither (or no usable labels), the round "
+        "is random: the rule of oprl_cli.reward.loop.scorer_for.",
         show_default=False)] = None,
     labels: Annotated[Optional[Path], typer.Option(
         "--labels", help="Labels given so far: their pairs are never asked again, and without "
@@ -64,13 +66,13 @@ def query_cmd(
     array operations. Pairs in --labels are never asked again, and one batch never asks two
     pairs sharing a snippet. Prints the queries' path.
     """
-    from oprl_cli.errors import FormatError, OprlError
+    from oprl_cli.errors import OprlError
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.labels import read_labels
     from oprl_cli.formats.queries import write_queries
-    from oprl_cli.reward.loop import fit_for_acquisition, queries_from_search
+    from oprl_cli.reward.loop import queries_from_search, scorer_for
     from oprl_cli.reward.pool import check_labels_for_pool, labelled_pairs, open_pool_input
-    from oprl_cli.reward.select import check_model_for, parse_acquisition, search
+    from oprl_cli.reward.select import parse_acquisition, search
 
     kind, _ = parse_acquisition(acq)
     if n < 1:
@@ -91,30 +93,23 @@ def query_cmd(
         check_labels_for_pool(the_pool, lab, str(labels))
     exclude = labelled_pairs(the_pool, lab)
 
-    used, scorer, model_desc, inputs = acq, None, None, [pool_path]
+    if kind is not None and model is None and lab is not None and len(lab) == 0:
+        from oprl_cli.errors import FormatError
+
+        raise FormatError(labels, "holds no labels",
+                          "label some pairs first, or omit --labels for a random round")
+    inputs = [pool_path]
+    scorer_model = None
     if kind is not None and model is not None:
         from oprl_cli.reward.model import load_reward_model
 
-        scorer = load_reward_model(model)
-        if scorer.obs_dim != ds.obs_dim:
-            raise FormatError(model, f"model expects observations of size {scorer.obs_dim}, "
-                              f"the pool's dataset has {ds.obs_dim}",
-                              "use a reward model fitted on this dataset")
-        check_model_for(acq, scorer, str(model))
-        model_desc = str(model)
+        scorer_model = load_reward_model(model)
         inputs.append(model)
-    elif kind is not None and lab is not None:
-        if len(lab) == 0:
-            raise FormatError(labels, "holds no labels",
-                              "label some pairs first, or omit --labels for a random round")
-        log(f"fitting a {kind} model from the {len(lab)} labels in {labels} (as fit-reward "
-            "would; pass --model to reuse one)")
-        scorer, _ = fit_for_acquisition(ds, lab, acq, seed, labels_path=str(labels))
-        model_desc = f"fitted from {labels}"
-    elif kind is not None:
-        log(f"no labels yet: this round asks {n} random pairs (the paper's random initial "
-            f"queries); pass --labels/--model for {acq}")
-        used = "random"
+    sc = scorer_for(acq, ds, model=scorer_model, model_ref=None if model is None else str(model),
+                    labels=lab, labels_ref=None if labels is None else str(labels), seed=seed)
+    if sc.note:
+        log(sc.note)
+    used, scorer, model_desc = sc.used, sc.model, sc.description
     if lab is not None:
         inputs.append(labels)
 

@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
+from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
                                  derive_output, emit, log, progress, read_input_path)
 from oprl_cli.errors import OprlError
@@ -33,6 +34,17 @@ def parse_sets(items: list[str] | None) -> dict:
     return out
 
 
+def hidden_fields(config_class) -> list[str]:
+    """The config fields ``--hidden`` sets: ``hidden`` when the config has one, else
+    ``actor_hidden`` and ``critic_hidden`` (AWR; BCQ and BEAR, whose VAEs keep theirs)."""
+    from dataclasses import fields
+
+    names = [f.name for f in fields(config_class)]
+    if "hidden" in names:
+        return ["hidden"]
+    return [n for n in ("actor_hidden", "critic_hidden") if n in names]
+
+
 def format_metrics(m: dict) -> str:
     return " ".join(f"{k}={v:.3g}" for k, v in m.items())
 
@@ -40,16 +52,20 @@ def format_metrics(m: dict) -> str:
 @app.command("train-policy")
 def train_policy_cmd(
     dataset: InputArg = None,
-    algo: Annotated[str, typer.Option("--algo", "-a", help="awr (the paper's), iql, cql, bcq, "
-                                      "bear (these three: continuous actions only) or bc.")]
+    algo: Annotated[str, typer.Option("--algo", "-a", help="Offline RL algorithm: " +
+                                      builtin_names("algorithm") + " (awr is the paper's; cql, "
+                                      "bcq and bear: continuous actions only), or an installed "
+                                      "plugin's (entry points oprl.algorithms).")]
         = "awr",
     iterations: Annotated[Optional[int], typer.Option(
-        "--iterations", help="AWR iterations (each: critic_steps critic and actor_steps actor "
+        "--iterations", help="Training length of an algorithm whose unit is the iteration: "
+        "AWR iterations (each: critic_steps critic and actor_steps actor "
         "updates, TD(lambda) targets recomputed over the dataset). Default 400 (the paper's "
         "maze2d / hopper setting; it used 1,000 for halfcheetah).")] = None,
     steps: Annotated[Optional[int], typer.Option(
-        "--steps", help="Gradient steps for iql / cql / bcq / bear / bc. Defaults: iql, cql, bcq "
-        "and bear 100,000, bc 20,000.")] = None,
+        "--steps", help="Training length of an algorithm whose unit is the step (gradient steps: "
+        "iql, cql, bcq, bear, bc). Default: the algorithm's default_length: iql, cql, bcq and "
+        "bear 100,000, bc 20,000.")] = None,
     hidden: Annotated[Optional[str], typer.Option(
         "--hidden", help="Hidden layer sizes of every network, e.g. 256,256 (AWR default "
         "128,64; BCQ and BEAR 400,300 (their VAEs keep 750,750); others 256,256).")] = None,
@@ -80,12 +96,10 @@ def train_policy_cmd(
     JSON config + shapes + dataset SHA-256 + evaluation env, HDF5)."""
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.dataset import dataset_hash_path, dataset_sha256, read_dataset
-    from oprl_cli.rl import ALGORITHMS
-    from oprl_cli.rl.train import (DEFAULT_UNITS, checkpoint_path_for, make_config, save_policy,
-                                   train)
+    from oprl_cli.rl import get_algorithm
+    from oprl_cli.rl.train import checkpoint_path_for, make_config, save_policy, train
 
-    if algo not in ALGORITHMS:
-        raise OprlError(f"unknown --algo '{algo}'; choose one of {', '.join(ALGORITHMS)}")
+    algo_cls = get_algorithm(algo)  # one-line error listing the names when unknown
     total = training_length(algo, iterations, steps)
     src = read_input_path(dataset, "dataset")
     ds = read_dataset(src)
@@ -97,11 +111,8 @@ def train_policy_cmd(
             raise OprlError(f"--hidden {hidden}: expected sizes like 256,256") from e
         if not h or min(h) <= 0:
             raise OprlError(f"--hidden {hidden}: expected positive sizes like 256,256")
-        if algo in ("awr", "bcq", "bear"):  # bcq, bear: actor and critics (not the VAE)
-            overrides.setdefault("actor_hidden", h)
-            overrides.setdefault("critic_hidden", h)
-        else:
-            overrides.setdefault("hidden", h)
+        overrides.update({k: h for k in hidden_fields(algo_cls.config_class)
+                          if k not in overrides})
     if batch_size is not None:
         overrides["batch_size"] = batch_size
     config = make_config(algo, overrides)
@@ -110,8 +121,8 @@ def train_policy_cmd(
     if restart and ckpt.exists():
         ckpt.unlink()
     sha = dataset_sha256(src)
-    total_units = DEFAULT_UNITS[algo] if total is None else total
-    unit = "iteration" if algo == "awr" else "step"
+    total_units = algo_cls.default_length if total is None else total
+    unit = algo_cls.unit
     if ckpt.exists():
         log(f"resuming from checkpoint {ckpt}")
     interactive = console.is_terminal

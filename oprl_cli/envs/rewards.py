@@ -127,12 +127,42 @@ TASK_REWARDS: dict[str, TaskReward] = {
 }
 
 
+def _adapt(name: str, obj) -> TaskReward:
+    """A plugin's ``oprl.tasks`` entry: a :class:`TaskReward`, or a plain function
+    ``fn(obs, actions, next_obs, meta) -> (T,) float32`` (its docstring's first line
+    describes it)."""
+    if isinstance(obj, TaskReward):
+        return obj if obj.name == name else TaskReward(name, obj.description, obj.fn)
+    if callable(obj):
+        doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
+        return TaskReward(name, doc[0] if doc else name, obj)
+    raise TypeError(f"expected a TaskReward or a function (obs, actions, next_obs, meta), got "
+                    f"{type(obj).__name__}")
+
+
+def _registry():
+    from oprl_cli.registry import Registry
+
+    return Registry("task reward", "oprl.tasks", TASK_REWARDS, _adapt)
+
+
+#: name -> :class:`TaskReward`: :data:`TASK_REWARDS` (built in), then the ``oprl.tasks`` entry
+#: points of installed plugins. ``label --oracle --task``, ``relabel --task`` and ``eval --task``
+#: look names up here.
+TASK_REGISTRY = _registry()
+
+
 def get_task_reward(name: str) -> TaskReward:
-    try:
-        return TASK_REWARDS[name]
-    except KeyError:
-        raise OprlError(f"unknown task reward '{name}'; known: "
-                        f"{', '.join(sorted(TASK_REWARDS))}") from None
+    """The task reward ``name`` (built in or a plugin's); OprlError listing the names."""
+    return TASK_REGISTRY.get(name)
+
+
+def task_reward_names() -> list[str]:
+    return TASK_REGISTRY.names()
+
+
+def register_task_reward(reward: TaskReward, replace: bool = False) -> TaskReward:
+    return TASK_REGISTRY.register(reward.name, reward, replace=replace)
 
 
 # ---- environments ----------------------------------------------------------------------------

@@ -37,7 +37,8 @@ SCHEMA = Schema(
         Attr("dataset", "str", "the dataset's path or Minari id"),
         Attr("dataset_sha256", "str", "SHA-256 of the dataset's data file"),
         Attr("acquisition", "str", "acquisition actually used: one of " +
-             ", ".join(f"`{a}`" for a in ACQUISITIONS)),
+             ", ".join(f"`{a}`" for a in ACQUISITIONS) + " or a plugin's (`oprl.acquisitions` "
+             "entry point)"),
         Attr("requested_acquisition", "str", "acquisition asked for (differs from `acquisition` "
              "when a first round without labels fell back to `random`)"),
         Attr("model", "str", "reward model used for scoring (path, `fitted from <labels>`, or "
@@ -86,10 +87,13 @@ class Queries:
         if K and (self.length.min() < 1 or min(self.start_a.min(), self.start_b.min()) < 0):
             raise FormatError(where, "negative start or non-positive length",
                               "re-create the queries with `oprl query`")
+        from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY
+
         for name in ("acquisition", "requested_acquisition"):
-            if getattr(self, name) not in ACQUISITIONS:
+            if getattr(self, name) not in ACQUISITION_REGISTRY:
                 raise FormatError(where, f"unknown {name} '{getattr(self, name)}'",
-                                  f"expected one of {', '.join(ACQUISITIONS)}")
+                                  f"expected one of {', '.join(ACQUISITION_REGISTRY.names())} "
+                                  "(or install the plugin that provides it)")
 
 
 def write_queries(q: Queries, path: str | os.PathLike, prov: Provenance) -> Path:

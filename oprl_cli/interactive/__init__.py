@@ -282,9 +282,9 @@ def _live_source(opt: InteractiveOptions, ds, pool, store, log):
 
         model = load_reward_model(opt.model)
         model_sha = sha256_file(opt.model)
-        if model.obs_dim != ds.obs_dim:
-            raise OprlError(f"{opt.model}: model expects observations of size {model.obs_dim}, "
-                            f"the pool's dataset has {ds.obs_dim}; pass a model of this dataset")
+        from oprl_cli.reward.loop import check_model_fits
+
+        check_model_fits(model, ds, str(opt.model))
     if opt.epochs < 0:
         raise OprlError(f"--epochs must be >= 0, got {opt.epochs}")
     if len(store.labels):

@@ -75,9 +75,9 @@ class LiveLearner:
         from oprl_cli.reward.select import check_model_for, parse_acquisition
 
         kind, _ = parse_acquisition(acq)
-        if kind is not None and model0 is None:
-            raise OprlError(f"--active with --acq {acq} needs --model (a reward model from "
-                            "`oprl fit-reward`); or use --acq random")
+        # without a model, oprl_cli.reward.loop.scorer_for's rule applies: fit one from the
+        # labels once they hold a usable answer, until then ask random pairs
+        self.needs_model = kind is not None
         check_model_for(acq, model0)
         self.ds, self.pool, self.acq, self.model0 = ds, pool, acq, model0
         self.seed, self.epochs, self.beta = int(seed), int(epochs), beta
@@ -99,20 +99,36 @@ class LiveLearner:
 
         if asked.all():
             return None, float("nan"), "every candidate pair of the pool has been asked"
-        r = search(model, self.ds, self.pool, self.acq, 1, exclude=asked,
+        acq = self.acq if model is not None or not self.needs_model else "random"
+        r = search(model, self.ds, self.pool, acq, 1, exclude=asked,
                    seed=step_seed(self.seed, step, 2), beta=self.beta)
         self.picks += 1
         return int(r.idx[0]), float(r.scores[0]), "; ".join(r.notes)
 
     def refit(self, model, labels: Labels, step: int):
-        if model is None:  # random acquisition without a model: nothing to refit
-            return None
+        if model is None:
+            return self.start_model(labels, step)
         from oprl_cli.reward.fit import fit_reward
 
-        m, _ = fit_reward(self.ds, labels, self.fit_cfg, seed=step_seed(self.seed, step, 1),
-                          init=model)
+        cfg = self.fit_cfg or dataclasses.replace(model.config, epochs=self.epochs)
+        m, _ = fit_reward(self.ds, labels, cfg, seed=step_seed(self.seed, step, 1), init=model)
         self.refits += 1
         return m
+
+    def start_model(self, labels: Labels, step: int = 0):
+        """The model before any warm-started refit: ``model0``, else (an acquisition that needs
+        a model) one fitted from scratch from ``labels`` by the rule of
+        :func:`oprl_cli.reward.loop.scorer_for`, else None (random picks)."""
+        if self.model0 is not None:
+            return self.model0
+        if not self.needs_model:
+            return None
+        from oprl_cli.reward.loop import scorer_for
+
+        sc = scorer_for(self.acq, self.ds, labels=labels, seed=step_seed(self.seed, step, 1))
+        if sc.model is not None:
+            self.refits += 1
+        return sc.model
 
     def row(self, idx: int, label: int, teacher: str = "", when: float = 0.0) -> Labels:
         p = self.pair(idx)
@@ -128,8 +144,9 @@ class LiveLearner:
     def initial(self, labels: Labels) -> LiveState:
         """The state before the session's first answer: ``model0``, pairs in ``labels`` asked."""
         asked = self.asked_of(labels)
-        pair, score, note = self.pick(self.model0, asked, 0)
-        return LiveState(self.model0, labels, asked, 0, pair, score, note=note)
+        model = self.start_model(labels)
+        pair, score, note = self.pick(model, asked, 0)
+        return LiveState(model, labels, asked, 0, pair, score, note=note)
 
     def transition(self, state: LiveState, label: int, cancelled=None) -> LiveState:
         """The state after answering ``label`` on ``state.pair`` (pure: ``state`` unchanged)."""
@@ -159,7 +176,7 @@ class LiveLearner:
         """The state after the session's ``answers`` (file rows, in order), computed
         sequentially from ``model0`` on ``base`` (the labels before the session). Only the last
         pick is made (earlier picks do not influence the model)."""
-        state = LiveState(self.model0, base, self.asked_of(base), 0, None)
+        state = LiveState(self.start_model(base), base, self.asked_of(base), 0, None)
         for i in range(len(answers)):
             idx = int(answers.pair_index[i])
             one = labels_slice(answers, slice(i, i + 1))

@@ -7,6 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from oprl_cli.formats.queries import ACQUISITIONS
+
 InteractiveOpt = Annotated[bool, typer.Option(
     "--interactive", "-i", help="A person answers at a prompt on the terminal (keys 1/a = A, "
     "2/b = B, = equal, s skip, u undo, r replay, ? help, q quit); keys are read from the "
@@ -19,11 +21,13 @@ ActiveOpt = Annotated[Optional[str], typer.Option(
     "answer the model is refitted (--epochs, warm start) and the next pair is the one --acq "
     "picks with every label so far; computed ahead while you watch.", show_default=False)]
 ModelOpt = Annotated[Optional[str], typer.Option(
-    "--model", help="Reward model to start live active learning from (`oprl fit-reward`).",
+    "--model", help="Reward model to start live active learning from (`oprl fit-reward`). "
+    "Without it, an acquisition that needs a model fits one from the labels once they hold a "
+    "usable answer and asks random pairs until then (the rule `oprl query` follows).",
     show_default=False)]
 AcqOpt = Annotated[str, typer.Option(
-    "--acq", help="Acquisition for --active: random, ensem-dis, ensem-info, drop-dis, "
-    "drop-info.")]
+    "--acq", help="Acquisition for --active: " + ", ".join(ACQUISITIONS) + " or an installed "
+    "plugin's (entry points oprl.acquisitions).")]
 NOpt = Annotated[int, typer.Option("-n", "--queries-n", help="Labels to ask for with --active.")]
 ViewerOpt = Annotated[Optional[str], typer.Option(
     "--viewer", help="Open each pair's GIF with this command (e.g. 'eog', 'open', 'xdg-open'; "

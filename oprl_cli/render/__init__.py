@@ -25,18 +25,11 @@ RENDERERS = ("maze", "cartpole", "mujoco", "plot")
 
 
 def renderer_kind(ds) -> str:
-    meta = ds.meta or {}
-    name = " ".join(str(meta.get(k, "")) for k in ("task", "name", "minari_id")).lower()
-    spec = meta.get("env_spec") or {}
-    env_id = str(spec.get("id", "")).lower() if isinstance(spec, dict) else ""
-    if meta.get("maze_map") or "maze" in name or "maze" in env_id:
-        return "maze"
-    if "cartpole" in name or "cartpole" in env_id:
-        return "cartpole"
-    mujoco_names = ("cheetah", "hopper", "walker", "ant", "swimmer", "humanoid")
-    if ("qpos" in ds.infos and spec) or any(k in name or k in env_id for k in mujoco_names):
-        return "mujoco"
-    return "plot"
+    """The renderer of the dataset's environment family (``meta["family"]``, recorded by
+    `oprl collect`; guessed from its names for datasets without one)."""
+    from oprl_cli.envs.families import family_of
+
+    return family_of(ds.meta, ds.infos).renderer
 
 
 class PlotRenderer:

@@ -23,7 +23,13 @@ model's own ``config.beta`` = 1: the likelihood the model is trained with
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+from typing import Callable
+
 import numpy as np
+
+from oprl_cli.errors import OprlError
+from oprl_cli.registry import Registry
 
 #: Bradley-Terry temperature of the paper's public code for information gain
 PAPER_BETA = 10.0
@@ -138,3 +144,103 @@ def snippet_returns(state_rewards: np.ndarray, rows: np.ndarray, starts: np.ndar
     np.cumsum(r, axis=1, out=c[:, 1:])
     pos = np.searchsorted(rows, np.asarray(starts, np.int64))
     return (c[:, pos + int(length)] - c[:, pos]).astype(np.float32)
+
+
+# ---- the registry: name, posterior kind, score ------------------------------------------------
+
+ScoreFn = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+
+#: posterior kinds a reward model offers (:data:`oprl_cli.reward.model.KINDS`)
+POSTERIORS = ("ensemble", "dropout")
+
+
+@dataclass(frozen=True)
+class Acquisition:
+    """One acquisition function.
+
+    ``posterior``: the reward model kind whose posterior samples it scores (``"ensemble"`` or
+    ``"dropout"``), or None for one that needs no model (``random``: pairs ranked by a seeded
+    uniform key). ``score(ret_a, ret_b, beta) -> (P,)``: the score of ``P`` pairs from the
+    ``(S, P)`` posterior-sample returns of their snippets A and B (higher = ask sooner).
+    ``measure``: the built-ins' name for the fused fast path of :func:`score_pairs`.
+    """
+
+    name: str
+    posterior: str | None
+    score: ScoreFn | None = None
+    description: str = ""
+    measure: str | None = None
+
+    def __post_init__(self):
+        if self.posterior is not None and self.posterior not in POSTERIORS:
+            raise ValueError(f"acquisition '{self.name}': posterior must be one of "
+                             f"{', '.join(POSTERIORS)} or None, not {self.posterior!r}")
+        if self.posterior is not None and self.score is None and self.measure is None:
+            raise ValueError(f"acquisition '{self.name}' needs a score function")
+
+    @property
+    def needs_model(self) -> bool:
+        return self.posterior is not None
+
+    def score_pairs(self, returns: np.ndarray, pairs: np.ndarray, beta: float = 1.0,
+                    chunk: int = 8192) -> np.ndarray:
+        """``(P,)`` scores of ``pairs`` from ``(S, n_snippets)`` returns (see
+        :func:`score_pairs`)."""
+        if self.measure is not None:
+            return score_pairs(returns, pairs, self.measure, beta, chunk)
+        r = np.asarray(returns, dtype=np.float32)
+        pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+        out = np.empty(pairs.shape[0], np.float32)
+        for s in range(0, pairs.shape[0], chunk):
+            pr = pairs[s:s + chunk]
+            v = np.asarray(self.score(r[:, pr[:, 0]], r[:, pr[:, 1]], float(beta)),
+                           dtype=np.float32).reshape(-1)
+            if v.shape[0] != pr.shape[0]:
+                raise OprlError(f"acquisition '{self.name}': its score gave {v.shape[0]} values "
+                                f"for {pr.shape[0]} pairs")
+            out[s:s + chunk] = v
+        return out
+
+
+def _adapt(name: str, obj) -> Acquisition:
+    if isinstance(obj, Acquisition):
+        return obj if obj.name == name else replace(obj, name=name)
+    raise TypeError(f"expected an oprl_cli.reward.acquisition.Acquisition, got "
+                    f"{type(obj).__name__}")
+
+
+def _builtins() -> dict[str, Acquisition]:
+    def dis(a, b, beta):
+        return disagreement(a, b)
+
+    def info(a, b, beta):
+        return info_gain(a, b, beta)
+
+    return {a.name: a for a in [
+        Acquisition("random", None, None, "uniformly random pairs (no model)"),
+        Acquisition("ensem-dis", "ensemble", dis, "disagreement p(1-p) of an ensemble's votes",
+                    "dis"),
+        Acquisition("ensem-info", "ensemble", info, "information gain H(mean p) - mean H(p) of "
+                    "an ensemble", "info"),
+        Acquisition("drop-dis", "dropout", dis, "disagreement of MC-dropout samples' votes",
+                    "dis"),
+        Acquisition("drop-info", "dropout", info, "information gain of MC-dropout samples",
+                    "info"),
+    ]}
+
+
+#: name -> :class:`Acquisition` (built-ins, then the ``oprl.acquisitions`` entry points)
+ACQUISITION_REGISTRY = Registry("acquisition", "oprl.acquisitions", _builtins(), _adapt)
+
+
+def get_acquisition(name: str) -> Acquisition:
+    """The acquisition called ``name``; OprlError listing the names when unknown."""
+    return ACQUISITION_REGISTRY.get(name)
+
+
+def acquisition_names() -> list[str]:
+    return ACQUISITION_REGISTRY.names()
+
+
+def register_acquisition(acq: Acquisition, replace: bool = False) -> Acquisition:
+    return ACQUISITION_REGISTRY.register(acq.name, _adapt(acq.name, acq), replace=replace)

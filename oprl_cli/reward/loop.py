@@ -65,6 +65,79 @@ def fit_for_acquisition(ds, labels, acq: str, seed: int, config=None, labels_pat
     return model, metrics
 
 
+@dataclass
+class Scorer:
+    """What :func:`scorer_for` decided: the ``model`` that scores (None: a random round), the
+    acquisition ``used`` (``random`` when no model could be had), how the model was obtained
+    (``source``: "given", "fitted", or None) and a line for people (``note``)."""
+
+    model: object | None
+    used: str
+    requested: str
+    source: str | None
+    description: str | None  # the queries' `model` attribute: a path, "fitted from ...", None
+    note: str = ""
+
+
+def usable_labels(labels) -> int:
+    """Answers that can train a model: everything but skips."""
+    return 0 if labels is None else len(labels) - labels.counts()["skipped"]
+
+
+def scorer_for(acq: str, ds, *, model=None, model_ref: str | None = None, labels=None,
+               labels_ref: str | None = None, seed: int = 0, config=None) -> Scorer:
+    """THE rule for "this acquisition needs a reward model": which model scores the pairs.
+
+    An acquisition that scores with a reward model (every one but ``random``) gets it by the
+    first of these that applies:
+
+    1. the ``model`` given (it must be of the acquisition's posterior kind and fit ``ds``);
+    2. else a model fitted from the ``labels`` given, as ``oprl fit-reward`` would (its
+       defaults, or ``config``, with the kind the acquisition needs), when they hold at least
+       one usable (not skipped) answer;
+    3. else none: the round asks uniformly random pairs (the paper's random initial queries),
+       and the queries record ``acquisition = random``, ``requested_acquisition = acq``.
+
+    ``oprl query``, the ``learn-reward`` loop (its round 0 is case 3, every later round case 1)
+    and live labelling (``label --interactive --active``) all decide with this function.
+    """
+    from oprl_cli.reward.acquisition import get_acquisition
+    from oprl_cli.reward.select import check_model_for
+
+    a = get_acquisition(acq)
+    if not a.needs_model:
+        return Scorer(None, acq, acq, None, None)
+    if model is not None:
+        check_model_fits(model, ds, model_ref)
+        check_model_for(acq, model, model_ref)
+        return Scorer(model, acq, acq, "given", str(model_ref) if model_ref else None)
+    n = usable_labels(labels)
+    if n > 0:
+        where = labels_ref or "the labels"
+        m, _ = fit_for_acquisition(ds, labels, acq, seed, config=config, labels_path=labels_ref)
+        return Scorer(m, acq, acq, "fitted", f"fitted from {where}",
+                      f"fitting a {a.posterior} model from the {len(labels)} labels in {where} "
+                      "(as fit-reward would; pass --model to reuse one)")
+    why = "no labels yet" if labels is None or len(labels) == 0 else \
+        "no usable labels yet (all skipped)"
+    return Scorer(None, "random", acq, None, None,
+                  f"{why}: this round asks random pairs (the paper's random initial queries); "
+                  f"{acq} scores once there is a model or labels")
+
+
+def check_model_fits(model, ds, where: str | None = None) -> None:
+    """A reward model must take the dataset's observations (and actions, if it uses them)."""
+    from oprl_cli.errors import FormatError
+
+    if model.obs_dim != ds.obs_dim:
+        raise FormatError(where, f"model expects observations of size {model.obs_dim}, the "
+                          f"dataset has {ds.obs_dim}", "use a reward model fitted on this dataset")
+    act_dim = getattr(model, "act_dim", None)
+    if getattr(model.config, "use_actions", False) and act_dim and act_dim != ds.act_dim:
+        raise FormatError(where, f"model expects actions of size {act_dim}, the dataset has "
+                          f"{ds.act_dim}", "use a reward model fitted on this dataset")
+
+
 def queries_from_search(res: SearchResult, pool, pool_path, model_desc: str | None,
                         requested: str, labels_path: str | None) -> Queries:
     sa, sb, ln = pool.pair_rows(res.idx)
@@ -173,13 +246,12 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
         t0 = time.perf_counter()
         labels = read_labels(labels_path) if labels_path.exists() else None
         exclude = labelled_pairs(pool, labels)
-        if r == 0:
-            res = search(None, ds, pool, "random", cfg.initial, exclude, seed_r)
-            requested, model_desc = cfg.acq, None
-        else:
-            res = search(model, ds, pool, cfg.acq, cfg.per_round, exclude, seed_r,
-                         cfg.budget_s, cfg.acq_beta)
-            requested, model_desc = cfg.acq, str(reward_path)
+        # round 0: no model and no labels, so scorer_for's rule makes it a random round
+        sc = scorer_for(cfg.acq, ds, model=model, model_ref=str(reward_path), labels=None)
+        res = search(sc.model, ds, pool, sc.used, cfg.initial if r == 0 else cfg.per_round,
+                     exclude, seed_r, cfg.budget_s if sc.model is not None else None,
+                     cfg.acq_beta)
+        requested, model_desc = cfg.acq, None if r == 0 else str(reward_path)
         t_sel = time.perf_counter() - t0
         for note in res.notes:
             log(f"[yellow]note:[/] round {r}: {note}")

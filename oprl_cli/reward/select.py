@@ -28,33 +28,31 @@ import numpy as np
 
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.queries import ACQUISITIONS
-from oprl_cli.reward.acquisition import score_pairs, snippet_returns
+from oprl_cli.reward.acquisition import (ACQUISITION_REGISTRY, get_acquisition,
+                                         snippet_returns)
 
-#: acquisition -> (posterior kind needed, measure)
+#: built-in acquisition -> (posterior kind needed, measure) (compatibility view of the registry)
 ACQ_SPEC: dict[str, tuple[str | None, str | None]] = {
-    "random": (None, None),
-    "ensem-dis": ("ensemble", "dis"),
-    "ensem-info": ("ensemble", "info"),
-    "drop-dis": ("dropout", "dis"),
-    "drop-info": ("dropout", "info"),
-}
+    n: (get_acquisition(n).posterior, get_acquisition(n).measure)
+    for n in ACQUISITION_REGISTRY.builtin_names()}
 assert set(ACQ_SPEC) == set(ACQUISITIONS)
 BLOCK_ROWS = 1 << 15
 
 
 def parse_acquisition(acq: str) -> tuple[str | None, str | None]:
     """``(model kind, measure)`` of an acquisition name; OprlError listing the names."""
-    if acq not in ACQ_SPEC:
-        raise OprlError(f"unknown acquisition '{acq}'; use one of {', '.join(ACQUISITIONS)}")
-    return ACQ_SPEC[acq]
+    a = get_acquisition(acq)
+    return a.posterior, a.measure
 
 
 def check_model_for(acq: str, model, where: str | None = None) -> None:
-    kind, _ = parse_acquisition(acq)
+    kind = get_acquisition(acq).posterior
     if kind is None or model is None:
         return
     if model.config.kind != kind:
-        good = [a for a, (k, _) in ACQ_SPEC.items() if k == model.config.kind]
+        good = [n for n in ACQUISITION_REGISTRY.names()
+                if n in ACQUISITION_REGISTRY.builtin_names()
+                and get_acquisition(n).posterior == model.config.kind]
         w = f"{where}: " if where else ""
         raise OprlError(f"{w}{acq} needs a {kind} reward model but this one is "
                         f"{model.config.kind}; use {' or '.join(good)}, or a {kind} model")
@@ -162,7 +160,8 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
     temperature for information gain (default: the model's ``config.beta``).
     """
     t0 = time.perf_counter()
-    kind, measure = parse_acquisition(acq)
+    acquisition = get_acquisition(acq)
+    kind = acquisition.posterior
     if n < 1:
         raise OprlError(f"the number of queries must be at least 1, got {n}")
     if budget_s is not None and budget_s <= 0:
@@ -213,7 +212,7 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
         known[blk] = True
         ready = np.flatnonzero(pending & known[pa] & known[pb])
         if ready.size:
-            scores[ready] = score_pairs(returns, pool.pairs[ready], measure, beta)
+            scores[ready] = acquisition.score_pairs(returns, pool.pairs[ready], beta)
             pending[ready] = False
         if budget_s is not None and time.perf_counter() - t0 >= budget_s and \
                 s + per < snip_order.shape[0] and (free & ~pending).any():

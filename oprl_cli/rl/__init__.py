@@ -18,11 +18,17 @@
   mean / standard error / IQM over seeds.
 * :mod:`oprl_cli.rl.degradation` -- the paper's GT / Avg / Zero / Random table, trainings in
   parallel worker processes.
+
+Algorithms are registered in :data:`ALGORITHM_REGISTRY` (:func:`get_algorithm`,
+:func:`algorithm_names`); a new one is one file with an :class:`~oprl_cli.rl.common.Algorithm`
+subclass that describes itself (:func:`check_algorithm_class`) plus one line in
+:data:`ALGORITHMS` -- or an ``oprl.algorithms`` entry point of an installed package.
 """
 
 from __future__ import annotations
 
-#: algorithm name -> module implementing it
+#: built-in algorithm name -> module implementing it (kept for compatibility; the registry
+#: below is the source of truth and also holds plugins' algorithms)
 ALGORITHMS: dict[str, str] = {
     "awr": "oprl_cli.rl.awr",
     "iql": "oprl_cli.rl.iql",
@@ -31,3 +37,73 @@ ALGORITHMS: dict[str, str] = {
     "bcq": "oprl_cli.rl.bcq",
     "bear": "oprl_cli.rl.bear",
 }
+
+_CLASS_NAMES = {"awr": "AWR", "iql": "IQL", "cql": "CQL", "bc": "BC", "bcq": "BCQ",
+                "bear": "BEAR"}
+
+#: what an algorithm class must carry (see :func:`check_algorithm_class`)
+REQUIRED_ATTRIBUTES = ("name", "config_class", "unit", "default_length", "checkpoint_every",
+                       "policy_class", "discrete_ok")
+UNITS = ("iteration", "step")
+
+
+def check_algorithm_class(name: str, cls):
+    """``cls`` if it is a usable algorithm class, else TypeError saying what is missing.
+
+    An algorithm class (a subclass of :class:`oprl_cli.rl.common.Algorithm`) describes itself:
+    ``config_class`` (its config dataclass), ``unit`` ("iteration" or "step": what
+    ``train_unit`` does once), ``default_length`` (units of a default training),
+    ``checkpoint_every`` (units between checkpoints), ``policy_class`` (the exported policy
+    network, with ``from_config(dict)``, ``config_json()`` and ``act(obs)``) and
+    ``discrete_ok`` (whether it trains on discrete actions).
+    """
+    if not isinstance(cls, type):
+        raise TypeError(f"expected an algorithm class, got {type(cls).__name__}")
+    missing = [a for a in REQUIRED_ATTRIBUTES if not hasattr(cls, a)]
+    if missing:
+        raise TypeError(f"algorithm class {cls.__name__} lacks {', '.join(missing)}")
+    if cls.unit not in UNITS:
+        raise TypeError(f"algorithm class {cls.__name__}: unit must be one of "
+                        f"{', '.join(UNITS)}, not {cls.unit!r}")
+    for a in ("default_length", "checkpoint_every"):
+        v = getattr(cls, a)
+        if not isinstance(v, int) or v <= 0:
+            raise TypeError(f"algorithm class {cls.__name__}: {a} must be a positive int")
+    if not hasattr(cls.policy_class, "from_config"):
+        raise TypeError(f"algorithm class {cls.__name__}: policy_class has no from_config")
+    return cls
+
+
+def _adapt(name, obj):
+    return check_algorithm_class(name, obj)
+
+
+def _registry():
+    from oprl_cli.registry import Registry
+
+    return Registry("algorithm", "oprl.algorithms",
+                    {k: f"{m}:{_CLASS_NAMES[k]}" for k, m in ALGORITHMS.items()}, _adapt,
+                    option="--algo")
+
+
+#: name -> algorithm class (lazy: built-ins import their module on first use; plugins come
+#: from the ``oprl.algorithms`` entry points)
+ALGORITHM_REGISTRY = _registry()
+
+
+def get_algorithm(name: str):
+    """The algorithm class called ``name`` (built in or a plugin's); OprlError if unknown."""
+    return ALGORITHM_REGISTRY.get(name)
+
+
+def algorithm_names() -> list[str]:
+    """Every algorithm name: the built-ins, then installed plugins' (nothing is imported)."""
+    return ALGORITHM_REGISTRY.names()
+
+
+def register_algorithm(cls, name: str | None = None, replace: bool = False):
+    """Register an algorithm class in-process (a plugin's entry point does this for you)."""
+    name = name or cls.name
+    check_algorithm_class(name, cls)
+    ALGORITHM_REGISTRY.register(name, cls, replace=replace)
+    return cls

@@ -87,8 +87,13 @@ def bound_loss(mean_n: torch.Tensor) -> torch.Tensor:
 
 class AWR(Algorithm):
     name = "awr"
-    unit = "iteration"
     discrete_ok = True
+    # the registry reads these (oprl_cli.rl.check_algorithm_class)
+    config_class = AWRConfig
+    unit = "iteration"  # what one train_unit() is
+    default_length = 400  # the paper's maze2d / hopper setting (1,000 for halfcheetah)
+    checkpoint_every = 10
+    policy_class = Actor
 
     def __init__(self, config: AWRConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)

@@ -47,6 +47,12 @@ def fixed_std_nll(mu: torch.Tensor, act: torch.Tensor, std: float) -> torch.Tens
 class BC(Algorithm):
     name = "bc"
     discrete_ok = True
+    # the registry reads these (oprl_cli.rl.check_algorithm_class)
+    config_class = BCConfig
+    unit = "step"  # what one train_unit() is
+    default_length = 20_000
+    checkpoint_every = 5_000
+    policy_class = Actor
 
     def __init__(self, config: BCConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)

@@ -165,6 +165,12 @@ def soft_clipped_target(q_next: torch.Tensor, lmbda: float) -> torch.Tensor:
 class BCQ(Algorithm):
     name = "bcq"
     discrete_ok = False
+    # the registry reads these (oprl_cli.rl.check_algorithm_class)
+    config_class = BCQConfig
+    unit = "step"  # what one train_unit() is
+    default_length = 100_000
+    checkpoint_every = 2_000
+    policy_class = BCQPolicy
 
     def __init__(self, config: BCQConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)

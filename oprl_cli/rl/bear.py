@@ -187,6 +187,12 @@ def alpha_loss(log_alpha: torch.Tensor, mmd_s: torch.Tensor, epsilon: float) -> 
 class BEAR(Algorithm):
     name = "bear"
     discrete_ok = False
+    # the registry reads these (oprl_cli.rl.check_algorithm_class)
+    config_class = BEARConfig
+    unit = "step"  # what one train_unit() is
+    default_length = 100_000
+    checkpoint_every = 2_000
+    policy_class = BEARPolicy
 
     def __init__(self, config: BEARConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)

@@ -90,6 +90,12 @@ def alpha_loss(log_alpha: torch.Tensor, logp: torch.Tensor, target_entropy: floa
 class CQL(Algorithm):
     name = "cql"
     discrete_ok = False
+    # the registry reads these (oprl_cli.rl.check_algorithm_class)
+    config_class = CQLConfig
+    unit = "step"  # what one train_unit() is
+    default_length = 100_000
+    checkpoint_every = 2_000
+    policy_class = Actor
 
     def __init__(self, config: CQLConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)

@@ -304,16 +304,38 @@ class Evaluated:
     info: dict  # goes to the report's `policies` entry
 
 
+def _reports_success(meta: dict) -> bool:
+    """Whether the dataset's family has a goal to reach (maze); a dataset recording no family
+    reports success whenever its metadata has a ``goal`` (as before families existed)."""
+    from oprl_cli.envs.families import recorded_family
+
+    fam = recorded_family(meta)
+    return fam.success if fam is not None else True
+
+
+def rebuild_policy(algo: str, desc: dict):
+    """The policy network a policy file describes: its algorithm's ``policy_class``.
+
+    A file of an algorithm that is not registered (a plugin no longer installed) falls back to
+    oprl's own networks by the description's ``kind``.
+    """
+    from oprl_cli.rl import ALGORITHM_REGISTRY, get_algorithm
+    from oprl_cli.rl.policy import policy_from_config
+
+    if algo in ALGORITHM_REGISTRY:
+        return get_algorithm(algo).policy_class.from_config(desc)
+    return policy_from_config(desc)
+
+
 def load_policy(path: str | Path) -> Evaluated:
     from oprl_cli.formats.common import sha256_file
     from oprl_cli.formats.dataset import evaluation_env_spec
     from oprl_cli.formats.policy import read_policy
     from oprl_cli.formats.weights import to_torch_state
-    from oprl_cli.rl.policy import policy_from_config
 
     pf = read_policy(path)
     try:
-        actor = policy_from_config(pf.policy)
+        actor = rebuild_policy(pf.algo, pf.policy)
     except (TypeError, KeyError, ValueError) as e:
         raise OprlError(f"{path}: its policy description cannot be rebuilt ({e}); re-create "
                         "the file with `oprl train-policy`") from e
@@ -416,7 +438,7 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
         or (spec or {}).get("max_episode_steps") or env_max or 1000
     steps = int(steps)
     reward_label, reward_fn = resolve_reward(task, meta)
-    goal = meta.get("goal") if env_id is None else None
+    goal = meta.get("goal") if env_id is None and _reports_success(meta) else None
     refs = {"d4rl_min": meta.get("ref_min_score"), "d4rl_max": meta.get("ref_max_score"),
             "random_return": reference_value(random_return, "random-return"),
             "gt_return": reference_value(gt_return, "gt-return"),

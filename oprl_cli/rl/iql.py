@@ -66,6 +66,12 @@ def actor_loss(logp: torch.Tensor, adv: torch.Tensor, beta: float, max_w: float)
 class IQL(Algorithm):
     name = "iql"
     discrete_ok = True
+    # the registry reads these (oprl_cli.rl.check_algorithm_class)
+    config_class = IQLConfig
+    unit = "step"  # what one train_unit() is
+    default_length = 100_000
+    checkpoint_every = 5_000
+    policy_class = Actor
 
     def __init__(self, config: IQLConfig, spaces: Spaces, norm: Normalization):
         super().__init__(config, spaces, norm)

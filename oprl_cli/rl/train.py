@@ -11,7 +11,7 @@ algorithm, config and seed resumes from it and gives the same result as an unint
 from __future__ import annotations
 
 import contextlib
-import importlib
+from collections.abc import Mapping
 import signal
 import threading
 import time
@@ -25,18 +25,35 @@ import torch
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.policy import PolicyFile, read_policy, write_policy
-from oprl_cli.rl import ALGORITHMS
+from oprl_cli.rl import algorithm_names, get_algorithm
 from oprl_cli.rl.base import (Algorithm, config_from_dict, config_to_dict, flatten_state,
                               unflatten_state)
 from oprl_cli.rl.data import Normalization, ReplayBuffer, Spaces
 from oprl_cli.rl.runtime import set_threads, tune_allocator
 
-#: default training length: AWR iterations (the paper's maze2d setting) or gradient steps
-DEFAULT_UNITS = {"awr": 400, "iql": 100_000, "cql": 100_000, "bc": 20_000, "bcq": 100_000,
-                 "bear": 100_000}
-#: default checkpoint interval in units
-DEFAULT_CHECKPOINT_EVERY = {"awr": 10, "iql": 5_000, "cql": 2_000, "bc": 5_000, "bcq": 2_000,
-                            "bear": 2_000}
+class _AlgorithmAttribute(Mapping):
+    """Read-only ``name -> getattr(algorithm class, attr)`` over every registered algorithm."""
+
+    def __init__(self, attr: str):
+        self.attr = attr
+
+    def __getitem__(self, name: str):
+        try:
+            return getattr(get_algorithm(name), self.attr)
+        except OprlError:
+            raise KeyError(name) from None
+
+    def __iter__(self):
+        return iter(algorithm_names())
+
+    def __len__(self) -> int:
+        return len(algorithm_names())
+
+
+#: default training length per algorithm (its class's ``default_length``; compatibility view)
+DEFAULT_UNITS = _AlgorithmAttribute("default_length")
+#: default checkpoint interval in units (its class's ``checkpoint_every``; compatibility view)
+DEFAULT_CHECKPOINT_EVERY = _AlgorithmAttribute("checkpoint_every")
 CHECKPOINT_MAX_AGE_S = 300.0
 
 
@@ -53,17 +70,10 @@ def default_threads(name: str) -> int:
     """
     return 1
 
-_CLASSES = {"awr": ("AWR", "AWRConfig"), "iql": ("IQL", "IQLConfig"), "cql": ("CQL", "CQLConfig"),
-            "bc": ("BC", "BCConfig"), "bcq": ("BCQ", "BCQConfig"), "bear": ("BEAR", "BEARConfig")}
-
-
 def algorithm_classes(name: str):
     """(algorithm class, config class) for an algorithm name."""
-    if name not in ALGORITHMS:
-        raise OprlError(f"unknown algorithm '{name}'; choose one of {', '.join(ALGORITHMS)}")
-    mod = importlib.import_module(ALGORITHMS[name])
-    a, c = _CLASSES[name]
-    return getattr(mod, a), getattr(mod, c)
+    cls = get_algorithm(name)
+    return cls, cls.config_class
 
 
 def make_config(name: str, overrides: dict | None = None):
@@ -75,7 +85,7 @@ def build(name: str, ds, config) -> tuple[Algorithm, Spaces, Normalization]:
     algo_cls, _ = algorithm_classes(name)
     spaces = Spaces.from_dataset(ds)
     if spaces.discrete and not algo_cls.discrete_ok:
-        ok = ", ".join(k for k in ALGORITHMS if algorithm_classes(k)[0].discrete_ok)
+        ok = ", ".join(k for k in algorithm_names() if get_algorithm(k).discrete_ok)
         raise OprlError(f"{ds.source or 'dataset'}: has discrete actions, which {name} does not "
                         f"support; use one of {ok}")
     norm = Normalization.from_dataset(ds, spaces, getattr(config, "normalize_obs", True))
@@ -134,11 +144,11 @@ def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0
     """
     if config is None or isinstance(config, dict):
         config = make_config(name, config)
-    total = DEFAULT_UNITS[name] if total is None else int(total)
+    cls = get_algorithm(name)
+    total = cls.default_length if total is None else int(total)
     if total <= 0:
-        raise OprlError(f"the number of training {'iterations' if name == 'awr' else 'steps'} "
-                        f"must be positive, got {total}")
-    every = DEFAULT_CHECKPOINT_EVERY[name] if checkpoint_every is None else int(checkpoint_every)
+        raise OprlError(f"the number of training {cls.unit}s must be positive, got {total}")
+    every = cls.checkpoint_every if checkpoint_every is None else int(checkpoint_every)
     n_threads = set_threads(default_threads(name) if threads is None else threads)
     tune_allocator()
     torch.manual_seed(seed)
