@@ -61,3 +61,16 @@ def collect(name: str, steps: int | None = None, seed: int = 0, noise: float = D
     ds = family.collector()(name, n, seed=seed, noise=float(noise), progress=progress)
     ds.meta["family"] = family.name  # render and eval dispatch on it
     return ds
+
+
+# ``oprl_cli.collect`` is this module and also the API stage ``oprl_cli.collect(...)``
+# (:func:`oprl_cli.api.collect`): importing a submodule makes it the package's attribute, so the
+# module forwards calls to the stage.
+class _StageModule(__import__("types").ModuleType):
+    def __call__(self, *args, **kwargs):
+        from oprl_cli import api
+
+        return api.collect(*args, **kwargs)
+
+
+__import__("sys").modules[__name__].__class__ = _StageModule

@@ -3,7 +3,6 @@ and the one rule for an acquisition that needs a model when none exists."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 import pytest

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -11,7 +10,6 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import ForceOpt, JsonOpt, SeedOpt, emit, log, progress
 from oprl_cli.collect import COLLECTORS, DEFAULT_NOISE
-from oprl_cli.errors import OprlError
 
 _NAMES = ", ".join(COLLECTORS)
 
@@ -58,38 +56,18 @@ def collect_cmd(
     the evaluation environment and the D4RL reference scores. The same --seed gives identical
     data arrays.
     """
-    from oprl_cli.collect import collect
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import minari_id_output, output_format, write_dataset
+    from oprl_cli import api
 
-    if name not in COLLECTORS:
-        raise OprlError(f"unknown dataset name '{name}'; choose one of: {_NAMES}")
-    if fmt is not None and fmt not in ("minari", "hdf5"):
-        raise OprlError(f"--format must be minari or hdf5, got '{fmt}'")
-    if output is None:
-        output = Path(name + (".h5" if fmt == "hdf5" else ""))
-    elif minari_id_output(output) is not None:  # -o NAMESPACE/NAME-vN: into the Minari root
-        if fmt == "hdf5":
-            raise OprlError(f"-o {output} names a Minari dataset; drop --format hdf5 or give a "
-                            "path ending in .h5")
-        output = minari_id_output(output)
-    out_fmt = output_format(output, fmt)
-    if output.exists() and not force:
-        raise OprlError(f"{output}: already exists; pass --force to overwrite it or choose "
-                        "another -o")
-    total = COLLECTORS[name].default_steps if steps is None else steps
-    t0 = time.perf_counter()
+    total = COLLECTORS[name].default_steps if name in COLLECTORS and steps is None else steps
     with progress() as p:
-        task = p.add_task(f"collect {name}", total=total, info="")
-        ds = collect(name, steps=steps, seed=seed, noise=noise,
-                     progress=lambda done, n: p.update(task, completed=done, total=n))
-        t_sim = time.perf_counter() - t0
-        p.update(task, info=f"writing {out_fmt}")
-        write_dataset(ds, output, Provenance.make(inputs=[], seed=seed), fmt=out_fmt)
-    t_all = time.perf_counter() - t0
+        task = p.add_task(f"collect {name}", total=total or 0, info="")
+        res = api.collect(name, output, steps=steps, seed=seed, noise=noise, format=fmt,
+                          force=force,
+                          progress=lambda done, n: p.update(task, completed=done, total=n))
+    ds = res.dataset
     col = ds.meta.get("collection", {})
     extra = (f", {col['targets_reached']} targets reached" if "targets_reached" in col else "")
     log(f"{name}: {len(ds):,} steps in {ds.num_episodes:,} episodes{extra}; simulated in "
-        f"{t_sim:.1f} s, written in {t_all - t_sim:.1f} s")
-    emit(output, json_, name=name, steps=len(ds), episodes=ds.num_episodes, format=out_fmt,
-         seed=seed)
+        f"{res.simulate_s:.1f} s, written in {res.write_s:.1f} s")
+    emit(res.path, json_, name=name, steps=len(ds), episodes=ds.num_episodes,
+         format=res.format, seed=seed)

@@ -86,45 +86,8 @@ def read_input_path(arg: str | None, what: str) -> str:
     return line
 
 
-def _strip_suffixes(p: Path) -> str:
-    name = p.name
-    for suf in (".h5", ".hdf5"):
-        if name.endswith(suf):
-            return name[: -len(suf)]
-    return name
-
-
-def derive_output(out: Path | None, input_path: str | Path | None, tag: str, ext: str = ".h5",
-                  force: bool = False) -> Path:
-    """Where a command writes.
-
-    With ``-o``: that path; it must not exist unless ``--force``. Without: beside the input as
-    ``<input-stem>.<tag><ext>``, numbered (``-2``, ``-3``...) rather than overwriting.
-    """
-    if out is not None:
-        out = Path(out)
-        if out.exists() and not force:
-            raise OprlError(f"{out}: already exists; pass --force to overwrite it or choose "
-                            "another -o")
-        return out
-    base = Path(input_path) if input_path is not None else Path.cwd() / "oprl"
-    if input_path is not None and not base.exists():
-        from oprl_cli.formats.dataset import is_minari_id
-
-        if is_minari_id(input_path):  # a dataset in the Minari root: write here, by its name
-            base = Path.cwd() / base.name
-    base = base.parent / _strip_suffixes(base) if base.name else base
-    stem = base.name
-    for old in (".pool", ".queries", ".labels", ".reward", ".relabeled", ".policy", ".eval"):
-        if stem.endswith(old):
-            stem = stem[: -len(old)]
-    cand = base.parent / f"{stem}.{tag}{ext}"
-    if force or not cand.exists():
-        return cand
-    i = 2
-    while (base.parent / f"{stem}.{tag}-{i}{ext}").exists():
-        i += 1
-    return base.parent / f"{stem}.{tag}-{i}{ext}"
+# derive_output lives in oprl_cli.paths (the Python API uses it too); kept here by name
+from oprl_cli.paths import _strip_suffixes, derive_output  # noqa: E402,F401
 
 
 def emit(path: str | Path, as_json: bool = False, **fields) -> None:

@@ -10,8 +10,8 @@ from rich.table import Table
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
-from oprl_cli.cli.common import (ForceOpt, JsonOpt, OutputOpt, console, derive_output, emit,
-                                 progress, read_input_path)
+from oprl_cli.cli.common import (ForceOpt, JsonOpt, OutputOpt, console, emit, progress,
+                                 read_input_path)
 from oprl_cli.errors import OprlError
 
 
@@ -94,18 +94,9 @@ def _pm(d: dict, stat: str, digits=2) -> str:
 
 def _target_for_random(path: str):
     """The uniform-random policy in the env of a policy file or a dataset."""
-    from oprl_cli.formats.common import peek_kind
-    from oprl_cli.formats.dataset import evaluation_env_spec, read_dataset, resolve_source
-    from oprl_cli.rl.evaluate import load_policy, uniform_policy
+    from oprl_cli.api import uniform_random_target
 
-    fmt, p = resolve_source(path)
-    if fmt == "hdf5" and peek_kind(p) == "policy":
-        t = load_policy(path)
-        return uniform_policy(t.env_spec, t.meta)
-    ds = read_dataset(path)
-    u = uniform_policy(evaluation_env_spec(ds.meta), ds.meta)
-    u.info["dataset"] = path
-    return u
+    return uniform_random_target(path)
 
 
 @app.command("eval")
@@ -145,33 +136,20 @@ def eval_cmd(
     """Roll POLICY out with deterministic actions, sum the ground-truth reward and report the
     raw return, the D4RL-normalised score (where the dataset has reference scores), the paper's
     score (with --random-return and --gt-return) and, for mazes, the success rate."""
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.eval_report import write_eval_report
-    from oprl_cli.rl.evaluate import evaluate, load_policy
+    from oprl_cli import api
 
     paths = [p for p in (policies or []) if p != "-"]
     if not paths:
         paths = [read_input_path(None, "policy")]
     seed_list = parse_seeds(seeds)
-    if uniform_random:
-        if len(paths) != 1:
-            raise OprlError("--uniform-random takes one policy or dataset (naming the env)")
-        targets = [_target_for_random(paths[0])]
-    else:
-        targets = [load_policy(p) for p in paths]
-    out = derive_output(output, paths[0], "eval", ".h5", force)
-    total = episodes * len(seed_list) * len(targets)
+    n_targets = 1 if uniform_random else len(paths)
     with progress() as p:
-        task_id = p.add_task("evaluating", total=total, info="")
-        rep = evaluate(targets, episodes=episodes, seeds=seed_list, env_id=env, task=task,
-                       max_steps=max_steps, random_return=random_return, gt_return=gt_return,
-                       progress=lambda n: p.advance(task_id, n))
-    inputs = [p for p in paths if Path(p).is_file()]
-    for ref in (random_return, gt_return):
-        if ref is not None and Path(ref).is_file():
-            inputs.append(ref)
-    prov = Provenance.make(inputs=inputs, seed=seed_list[0])
-    path = write_eval_report(rep, out, prov)
+        task_id = p.add_task("evaluating", total=episodes * len(seed_list) * n_targets, info="")
+        res = api.evaluate(paths, output, episodes=episodes, seeds=seed_list, env=env,
+                           task=task, max_steps=max_steps, random_return=random_return,
+                           gt_return=gt_return, uniform_random=uniform_random, force=force,
+                           progress=lambda n: p.advance(task_id, n))
+    rep, path = res.report, res.path
     console.print(report_table(rep))
     emit(path, as_json, summary=rep.summary, reward=rep.reward, env=rep.env.get("id"),
          episode_steps=rep.episode_steps)

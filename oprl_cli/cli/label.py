@@ -36,14 +36,9 @@ EqualOpt = Annotated[Optional[float], typer.Option(
 
 def teacher_config(task: str, beta: float, gamma: float, mistake: float,
                    skip_below: float | None, equal_within: float | None):
-    from oprl_cli.reward.teachers import TeacherConfig
+    from oprl_cli.api import teacher
 
-    if task != "gt":
-        from oprl_cli.envs.rewards import get_task_reward
-
-        get_task_reward(task)  # one-line error listing the names when unknown
-    return TeacherConfig(reward=task, beta=beta, gamma=gamma, mistake=mistake,
-                         skip_below=skip_below, equal_within=equal_within).validate()
+    return teacher(task, beta, gamma, mistake, skip_below, equal_within)
 
 
 @app.command("label")
@@ -91,13 +86,8 @@ def label_cmd(
     simulated teacher can answer in that same flow (--interactive --oracle). Prints the labels
     file's path.
     """
-    import numpy as np
-
-    from oprl_cli.errors import FormatError, OprlError
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.labels import LABEL_NAMES, append_labels, read_labels
-    from oprl_cli.formats.queries import read_queries
-    from oprl_cli.reward.pool import load_dataset_checked, pair_keys
+    from oprl_cli.errors import OprlError
+    from oprl_cli.formats.labels import LABEL_NAMES
 
     if interactive:
         from oprl_cli.interactive import label_interactive
@@ -112,39 +102,21 @@ def label_cmd(
     if not oracle:
         raise OprlError("say who answers: --oracle (a simulated teacher) or --interactive "
                         "(a person at the terminal)")
+    from oprl_cli import api
+
     src = read_input_path(queries, "queries")
-    q = read_queries(src)
-    if output is not None and Path(output).exists() and not force:
-        out = Path(output)  # append
-    else:
-        out = derive_output(output, src, "labels", force=force)
-        if force and out.exists():
-            out.unlink()
-    from oprl_cli.locking import labels_lock
-
-    with labels_lock(out):  # one session at a time per labels file
-        old = read_labels(out) if out.exists() else None
-        if old is not None and old.dataset_sha256 != q.dataset_sha256:
-            raise FormatError(out, f"holds labels for another dataset ({old.dataset}) than the "
-                              f"queries' ({q.dataset})", "write to a new labels file with -o")
-        todo = q
-        if old is not None and len(old):
-            seen = np.isin(pair_keys(q.start_a, q.start_b), pair_keys(old.start_a, old.start_b))
-            if seen.any():
-                log(f"{int(seen.sum())} of {len(q)} queries are already in {out}; not asked again")
-                todo = _subset(q, ~seen)
-
-        ds, _ = load_dataset_checked(q.dataset, q.dataset_sha256, near=src)
-        teacher = teacher_config(task, beta, gamma, mistake, skip_below, equal_within)
-        from oprl_cli.reward.loop import oracle_labels
-
-        new = oracle_labels(ds, todo, teacher, seed)
-        append_labels(out, new, Provenance.make([src], seed=seed))
+    res = api.label(src, output, teacher_config=teacher_config(task, beta, gamma, mistake,
+                                                               skip_below, equal_within),
+                    seed=seed, force=force)
+    new, out = res.labels, res.path
+    if res.already:
+        log(f"{res.already} of {res.already + len(new)} queries are already in {out}; not "
+            "asked again")
     counts = {LABEL_NAMES[v]: int((new.label == v).sum()) for v in LABEL_NAMES}
-    total = (len(old) if old is not None else 0) + len(new)
-    log(f"{teacher.describe()}: {len(new)} answers ("
-        + ", ".join(f"{k} {v}" for k, v in counts.items() if v) + f"); {total} labels in {out}")
-    emit(out, json_, added=len(new), labels=total, counts=counts)
+    log(f"{res.teacher.describe()}: {len(new)} answers ("
+        + ", ".join(f"{k} {v}" for k, v in counts.items() if v) + f"); {res.total} labels in "
+        f"{out}")
+    emit(out, json_, added=len(new), labels=res.total, counts=counts)
 
 
 def _subset(q, mask):

@@ -7,8 +7,8 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, derive_output,
-                                 emit, log, read_input_path)
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, emit, log,
+                                 read_input_path)
 from oprl_cli.reward.pool import (DEFAULT_HELDOUT, DEFAULT_LENGTH, DEFAULT_PAIRS,
                                   DEFAULT_SNIPPETS)
 
@@ -41,20 +41,14 @@ def pool_cmd(
     candidate. The pool stores only row indices and refers to the dataset by path and SHA-256.
     Prints the pool's path.
     """
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import dataset_sha256, open_dataset
-    from oprl_cli.formats.pool import write_pool
-    from oprl_cli.reward.pool import PoolSpec, pool_for_dataset
+    from oprl_cli import api
 
     src = read_input_path(dataset, "dataset")
-    out = derive_output(output, src, "pool", force=force)
-    spec = PoolSpec(length=length, snippets=snippets, pairs=pairs, heldout=heldout,
-                    heldout_snippets=heldout_snippets, seed=seed).validate()
-    with open_dataset(src) as ds:  # the episode index only: no observation is read
-        pool = pool_for_dataset(ds, spec, src, dataset_sha256(src))
-    for note in spec.notes:
+    res = api.pool(src, output, length=length, snippets=snippets, pairs=pairs, heldout=heldout,
+                   heldout_snippets=heldout_snippets, seed=seed, force=force)
+    pool, out = res.pool, res.path
+    for note in res.notes:
         log(f"[yellow]note:[/] {note}")
-    write_pool(pool, out, Provenance.make([src], seed=seed))
     n_held = int(pool.heldout_snippet.sum())
     log(f"pool: {pool.num_snippets - n_held} candidate snippets of {length} steps, "
         f"{pool.num_pairs} pairs; {n_held} held-out snippets, {len(pool.heldout)} held-out "

@@ -9,8 +9,8 @@ import typer
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
-                                 derive_output, emit, log, read_input_path)
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console, emit,
+                                 log, read_input_path)
 
 AcqOpt = Annotated[str, typer.Option(
     "--acq", help="Acquisition function: " + builtin_names("acquisition") + " (ensem-* score "
@@ -66,61 +66,20 @@ def query_cmd(
     array operations. Pairs in --labels are never asked again, and one batch never asks two
     pairs sharing a snippet. Prints the queries' path.
     """
-    from oprl_cli.errors import OprlError
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.labels import read_labels
-    from oprl_cli.formats.queries import write_queries
-    from oprl_cli.reward.loop import queries_from_search, scorer_for
-    from oprl_cli.reward.pool import check_labels_for_pool, labelled_pairs, open_pool_input
-    from oprl_cli.reward.select import parse_acquisition, search
+    from oprl_cli import api
 
-    kind, _ = parse_acquisition(acq)
-    if n < 1:
-        raise OprlError(f"-n must be at least 1, got {n}")
-    if budget_s is not None and budget_s <= 0:
-        raise OprlError(f"--budget-s must be positive, got {budget_s}")
     src = read_input_path(pool, "pool or dataset")
-    out = derive_output(output, src, "queries", force=force)
-    the_pool, pool_path, ds, _, made = open_pool_input(src)
-    if made:
-        log(f"made the default pool {pool_path} ({the_pool.num_pairs} candidate pairs)")
-    elif str(pool_path) != src:
-        log(f"using the default pool {pool_path}")
-
-    lab = None
-    if labels is not None:
-        lab = read_labels(labels)
-        check_labels_for_pool(the_pool, lab, str(labels))
-    exclude = labelled_pairs(the_pool, lab)
-
-    if kind is not None and model is None and lab is not None and len(lab) == 0:
-        from oprl_cli.errors import FormatError
-
-        raise FormatError(labels, "holds no labels",
-                          "label some pairs first, or omit --labels for a random round")
-    inputs = [pool_path]
-    scorer_model = None
-    if kind is not None and model is not None:
-        from oprl_cli.reward.model import load_reward_model
-
-        scorer_model = load_reward_model(model)
-        inputs.append(model)
-    sc = scorer_for(acq, ds, model=scorer_model, model_ref=None if model is None else str(model),
-                    labels=lab, labels_ref=None if labels is None else str(labels), seed=seed)
-    if sc.note:
-        log(sc.note)
-    used, scorer, model_desc = sc.used, sc.model, sc.description
-    if lab is not None:
-        inputs.append(labels)
-
-    res = search(scorer, ds, the_pool, used, n, exclude, seed, budget_s, acq_beta)
+    res = api.choose_queries(src, acq, n, model=model, labels=labels, output=output, seed=seed,
+                             budget_s=budget_s, beta=acq_beta, force=force)
     for note in res.notes:
+        log(note)
+    if res.scorer.note:
+        log(res.scorer.note)
+    for note in res.search.notes:
         log(f"[yellow]note:[/] {note}")
-    q = queries_from_search(res, the_pool, pool_path, model_desc, acq,
-                            None if labels is None else str(labels))
-    write_queries(q, out, Provenance.make(inputs, seed=seed))
+    q, out = res.queries, res.path
     _show(q)
-    log(f"scored {res.scored} of {res.candidates} unlabelled pairs in {res.seconds:.2f} s "
-        f"-> {out}")
-    emit(out, json_, queries=len(q), acquisition=q.acquisition, pool=str(pool_path),
-         scored=res.scored, candidates=res.candidates)
+    log(f"scored {res.search.scored} of {res.search.candidates} unlabelled pairs in "
+        f"{res.search.seconds:.2f} s -> {out}")
+    emit(out, json_, queries=len(q), acquisition=q.acquisition, pool=str(res.pool_path),
+         scored=res.search.scored, candidates=res.search.candidates)

@@ -31,23 +31,18 @@ def relabel_cmd(
     """Replace the rewards of DATASET; everything else (observations, actions, episode ends,
     infos, metadata) is kept. The output keeps the input's format (Minari folder or oprl HDF5;
     an -o ending in .h5 writes HDF5) and records in meta.reward what was done."""
-    from oprl_cli.formats.dataset import minari_id_output, open_dataset
-    from oprl_cli.relabel import output_format_for, relabel_file
+    from oprl_cli import api
 
     src = read_input_path(dataset, "dataset")
-    with open_dataset(src) as ds:  # the episode index: the data is read chunk by chunk
-        steps = len(ds)
-        fmt = "minari" if minari_id_output(output) else output_format_for(ds, output)
-    out = derive_output(minari_id_output(output) or output, src, "relabeled",
-                        ".h5" if fmt == "hdf5" else "", force)
     with progress() as p:
-        task = p.add_task(f"relabel ({reward})", total=steps, info="")
+        task = p.add_task(f"relabel ({reward})", total=None, info="")
 
         def cb(done, total):
-            p.update(task, completed=done)
+            p.update(task, completed=done, total=total)
 
-        path, new = relabel_file(src, reward, out, normalize=normalize, seed=seed, progress=cb,
-                                 fmt=fmt)
+        res = api.relabel(src, reward, output, normalize=normalize, seed=seed, force=force,
+                          progress=cb)
+    path, new = res.path, res.dataset
     rec = new.meta["reward"]
     raw = rec.get("raw", {})
     log(f"relabelled {len(new):,} transitions with {rec['source']} "

@@ -34,17 +34,6 @@ def parse_sets(items: list[str] | None) -> dict:
     return out
 
 
-def hidden_fields(config_class) -> list[str]:
-    """The config fields ``--hidden`` sets: ``hidden`` when the config has one, else
-    ``actor_hidden`` and ``critic_hidden`` (AWR; BCQ and BEAR, whose VAEs keep theirs)."""
-    from dataclasses import fields
-
-    names = [f.name for f in fields(config_class)]
-    if "hidden" in names:
-        return ["hidden"]
-    return [n for n in ("actor_hidden", "critic_hidden") if n in names]
-
-
 def format_metrics(m: dict) -> str:
     return " ".join(f"{k}={v:.3g}" for k, v in m.items())
 
@@ -94,16 +83,14 @@ def train_policy_cmd(
 ) -> None:
     """Train a policy offline on DATASET's rewards and write it as a policy file (weights +
     JSON config + shapes + dataset SHA-256 + evaluation env, HDF5)."""
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import dataset_hash_path, dataset_sha256, read_dataset
+    from oprl_cli import api
     from oprl_cli.rl import get_algorithm
-    from oprl_cli.rl.train import checkpoint_path_for, make_config, save_policy, train
+    from oprl_cli.rl.train import checkpoint_path_for
 
     algo_cls = get_algorithm(algo)  # one-line error listing the names when unknown
     total = training_length(algo, iterations, steps)
     src = read_input_path(dataset, "dataset")
-    ds = read_dataset(src)
-    overrides = parse_sets(sets)
+    h = None
     if hidden is not None:
         try:
             h = [int(x) for x in hidden.replace(" ", "").split(",") if x]
@@ -111,19 +98,12 @@ def train_policy_cmd(
             raise OprlError(f"--hidden {hidden}: expected sizes like 256,256") from e
         if not h or min(h) <= 0:
             raise OprlError(f"--hidden {hidden}: expected positive sizes like 256,256")
-        overrides.update({k: h for k in hidden_fields(algo_cls.config_class)
-                          if k not in overrides})
-    if batch_size is not None:
-        overrides["batch_size"] = batch_size
-    config = make_config(algo, overrides)
-    out = derive_output(output, src, "policy", ".h5", force)
-    ckpt = checkpoint_path_for(out)
-    if restart and ckpt.exists():
-        ckpt.unlink()
-    sha = dataset_sha256(src)
+    config = api.algorithm_config(algo, parse_sets(sets), hidden=h, batch_size=batch_size)
     total_units = algo_cls.default_length if total is None else total
     unit = algo_cls.unit
-    if ckpt.exists():
+    out = derive_output(output, src, "policy", ".h5", force)
+    ckpt = checkpoint_path_for(out)
+    if ckpt.exists() and not restart:
         log(f"resuming from checkpoint {ckpt}")
     interactive = console.is_terminal
     state = {"next_log": 0.0, "t0": time.perf_counter()}
@@ -140,13 +120,11 @@ def train_policy_cmd(
                     log(f"{algo}: {unit} {done}/{tot} ({now:.0f}s) {format_metrics(metrics)}")
                     state["next_log"] = frac + 0.1
 
-        res = train(ds, algo, config=config, total=total_units, seed=seed, threads=threads,
-                    checkpoint=ckpt, checkpoint_every=checkpoint_every, resume=True,
-                    dataset_ref=src, dataset_sha256=sha, progress=cb)
-    prov = Provenance.make(inputs=[dataset_hash_path(src)], seed=seed)
-    path = save_policy(res, out, prov)
-    if ckpt.exists() and not keep_checkpoint:
-        ckpt.unlink()
+        run = api.train_policy(src, algo, out, length=total, config=config, seed=seed,
+                               threads=threads, checkpoint_every=checkpoint_every,
+                               restart=restart, keep_checkpoint=keep_checkpoint, force=force,
+                               progress=cb)
+    res, path = run.result, run.path
     log(f"{algo}: {res.units} {unit}s in {res.wall_s:.1f}s "
         f"({'resumed at ' + str(res.resumed_from) + ', ' if res.resumed_from else ''}"
         f"{res.threads} threads) -> {path}")

@@ -282,7 +282,7 @@ def _live_source(opt: InteractiveOptions, ds, pool, store, log):
 
         model = load_reward_model(opt.model)
         model_sha = sha256_file(opt.model)
-        from oprl_cli.reward.loop import check_model_fits
+        from oprl_cli.checks import check_model_fits
 
         check_model_fits(model, ds, str(opt.model))
     if opt.epochs < 0:

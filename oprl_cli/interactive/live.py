@@ -95,23 +95,26 @@ class LiveLearner:
         return Pair(int(sa[0]), int(sb[0]), int(ln[0]), int(idx))
 
     def pick(self, model, asked: np.ndarray, step: int) -> tuple[int | None, float, str]:
-        from oprl_cli.reward.select import search
+        from oprl_cli import api
 
         if asked.all():
             return None, float("nan"), "every candidate pair of the pool has been asked"
-        acq = self.acq if model is not None or not self.needs_model else "random"
-        r = search(model, self.ds, self.pool, acq, 1, exclude=asked,
-                   seed=step_seed(self.seed, step, 2), beta=self.beta)
+        # no model yet: api.choose_queries applies scorer_for's rule (a random pick)
+        c = api.choose_queries(self.pool, self.acq, 1, model=model, exclude=asked,
+                               dataset=self.ds, seed=step_seed(self.seed, step, 2),
+                               beta=self.beta, write=False)
+        r = c.search
         self.picks += 1
         return int(r.idx[0]), float(r.scores[0]), "; ".join(r.notes)
 
     def refit(self, model, labels: Labels, step: int):
         if model is None:
             return self.start_model(labels, step)
-        from oprl_cli.reward.fit import fit_reward
+        from oprl_cli import api
 
         cfg = self.fit_cfg or dataclasses.replace(model.config, epochs=self.epochs)
-        m, _ = fit_reward(self.ds, labels, cfg, seed=step_seed(self.seed, step, 1), init=model)
+        m = api.fit_reward(labels, dataset=self.ds, config=cfg, init=model,
+                           seed=step_seed(self.seed, step, 1), write=False).model
         self.refits += 1
         return m
 

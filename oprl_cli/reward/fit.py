@@ -250,13 +250,10 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
                         "; label some pairs first (oprl label)")
     cfg = _effective_config(config, init)
     if init is not None:
-        if init.obs_dim != dataset.obs_dim:
-            raise OprlError(f"{getattr(init, 'source', 'init model')}: model expects obs_dim "
-                            f"{init.obs_dim}, dataset has {dataset.obs_dim}; warm-start only "
-                            "from a model of this dataset")
-        if init.config.use_actions and init.act_dim != dataset.act_dim:
-            raise OprlError(f"{getattr(init, 'source', 'init model')}: model expects act_dim "
-                            f"{init.act_dim}, dataset has {dataset.act_dim}")
+        from oprl_cli.checks import check_model_fits
+
+        check_model_fits(init, dataset, getattr(init, "source", "init model"),
+                         fix="warm-start only from a model of this dataset")
         # the fitted tensors are fresh clones (below), so the init's are shared, not copied
         model = RewardModel(cfg, init.obs_dim, init.act_dim, init.layers, init.input_mean,
                             init.input_std, init.discrete_actions)

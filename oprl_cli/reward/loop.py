@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,10 +36,9 @@ import numpy as np
 
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance, current_command
-from oprl_cli.formats.labels import Labels, append_labels, read_labels
-from oprl_cli.formats.queries import Queries, write_queries
-from oprl_cli.reward.pool import labelled_pairs
-from oprl_cli.reward.select import SearchResult, parse_acquisition, search
+from oprl_cli.formats.labels import Labels, read_labels
+from oprl_cli.formats.queries import Queries
+from oprl_cli.reward.select import SearchResult, parse_acquisition
 from oprl_cli.reward.teachers import TeacherConfig, teach, teacher_rewards
 
 
@@ -101,6 +99,7 @@ def scorer_for(acq: str, ds, *, model=None, model_ref: str | None = None, labels
     ``oprl query``, the ``learn-reward`` loop (its round 0 is case 3, every later round case 1)
     and live labelling (``label --interactive --active``) all decide with this function.
     """
+    from oprl_cli.checks import check_model_fits
     from oprl_cli.reward.acquisition import get_acquisition
     from oprl_cli.reward.select import check_model_for
 
@@ -123,19 +122,6 @@ def scorer_for(acq: str, ds, *, model=None, model_ref: str | None = None, labels
     return Scorer(None, "random", acq, None, None,
                   f"{why}: this round asks random pairs (the paper's random initial queries); "
                   f"{acq} scores once there is a model or labels")
-
-
-def check_model_fits(model, ds, where: str | None = None) -> None:
-    """A reward model must take the dataset's observations (and actions, if it uses them)."""
-    from oprl_cli.errors import FormatError
-
-    if model.obs_dim != ds.obs_dim:
-        raise FormatError(where, f"model expects observations of size {model.obs_dim}, the "
-                          f"dataset has {ds.obs_dim}", "use a reward model fitted on this dataset")
-    act_dim = getattr(model, "act_dim", None)
-    if getattr(model.config, "use_actions", False) and act_dim and act_dim != ds.act_dim:
-        raise FormatError(where, f"model expects actions of size {act_dim}, the dataset has "
-                          f"{ds.act_dim}", "use a reward model fitted on this dataset")
 
 
 def queries_from_search(res: SearchResult, pool, pool_path, model_desc: str | None,
@@ -203,21 +189,19 @@ class LoopConfig:
 
 
 def _json_safe(o):
-    if isinstance(o, dict):
-        return {k: _json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_safe(v) for v in o]
-    if isinstance(o, np.generic):
-        o = o.item()
-    if isinstance(o, float) and not math.isfinite(o):
-        return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
-    return o
+    from oprl_cli.checks import json_safe
+
+    return json_safe(o, nonfinite="string")
 
 
 def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig,
              out_dir: str | Path, log: Callable[[str], None] = lambda s: None) -> dict:
-    """Run the active loop; write its files into ``out_dir``; return the summary dict."""
-    from oprl_cli.reward.fit import fit_reward
+    """Run the active loop; write its files into ``out_dir``; return the summary dict.
+
+    Each round is the API's stages on objects: :func:`oprl_cli.api.choose_queries`,
+    :func:`oprl_cli.api.label` and :func:`oprl_cli.api.fit_reward`.
+    """
+    from oprl_cli import api
     from oprl_cli.reward.model import RewardConfig, save_reward_model
 
     cfg.validate()
@@ -245,27 +229,28 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
         seed_r = cfg.seed + r
         t0 = time.perf_counter()
         labels = read_labels(labels_path) if labels_path.exists() else None
-        exclude = labelled_pairs(pool, labels)
-        # round 0: no model and no labels, so scorer_for's rule makes it a random round
-        sc = scorer_for(cfg.acq, ds, model=model, model_ref=str(reward_path), labels=None)
-        res = search(sc.model, ds, pool, sc.used, cfg.initial if r == 0 else cfg.per_round,
-                     exclude, seed_r, cfg.budget_s if sc.model is not None else None,
-                     cfg.acq_beta)
-        requested, model_desc = cfg.acq, None if r == 0 else str(reward_path)
+        # choose: round 0 has no model and no labels, so scorer_for's rule makes it random
+        q_path = out / f"queries-{r:02d}.h5"
+        q_inputs = [pool_path] + ([reward_path] if r > 0 else []) + \
+            ([labels_path] if labels is not None else [])
+        chosen = api.choose_queries(
+            pool, cfg.acq, cfg.initial if r == 0 else cfg.per_round, model=model,
+            pool_ref=pool_path,
+            model_ref=str(reward_path), labels=labels,
+            labels_ref=str(labels_path) if labels is not None else None, dataset=ds,
+            seed=seed_r, budget_s=cfg.budget_s, beta=cfg.acq_beta, output=q_path,
+            provenance_inputs=q_inputs, command=cmd)
+        res, q = chosen.search, chosen.queries
         t_sel = time.perf_counter() - t0
         for note in res.notes:
             log(f"[yellow]note:[/] round {r}: {note}")
-        q_path = out / f"queries-{r:02d}.h5"
-        q = queries_from_search(res, pool, pool_path, model_desc, requested,
-                                str(labels_path) if labels is not None else None)
-        q_inputs = [pool_path] + ([reward_path] if model_desc else []) + \
-            ([labels_path] if labels is not None else [])
-        write_queries(q, q_path, Provenance.make(q_inputs, seed=seed_r, command=cmd))
+        # label: the simulated teacher answers; appended to labels.h5
         t1 = time.perf_counter()
-        new = oracle_labels(ds, q, cfg.teacher, seed_r)
-        append_labels(labels_path, new, Provenance.make([q_path], seed=seed_r, command=cmd))
+        new = api.label(q, labels_path, teacher_config=cfg.teacher, seed=seed_r, dataset=ds,
+                        provenance_inputs=[q_path], command=cmd).labels
         t_lab = time.perf_counter() - t1
         labels = read_labels(labels_path)
+        # fit: from scratch in round 0 (or without warm starts), else warm from the last model
         t2 = time.perf_counter()
         if r == 0 or not cfg.warm_start:
             fcfg = dataclasses.replace(rcfg, epochs=cfg.epochs_initial)
@@ -274,13 +259,15 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
             fcfg = dataclasses.replace(rcfg, epochs=cfg.epochs_round)
             init = model
         try:
-            model, metrics = fit_reward(ds_eval, labels, fcfg, seed=seed_r, init=init,
-                                        heldout=heldout, labels_path=str(labels_path))
+            fitted = api.fit_reward(labels, dataset=ds_eval, config=fcfg, init=init,
+                                    heldout=heldout, seed=seed_r, write=False,
+                                    labels_ref=str(labels_path))
         except OprlError as e:
             if r == 0 and "no usable labels" in str(e):
                 raise OprlError(f"the teacher skipped all {cfg.initial} initial pairs; lower "
                                 "--skip-below or raise --initial") from e
             raise
+        model, metrics = fitted.model, fitted.metrics
         t_fit = time.perf_counter() - t2
         fit_prov = Provenance.make([labels_path] + ([reward_path] if init is not None else []),
                                    seed=seed_r, command=cmd)

@@ -1,0 +1,740 @@
+"""oprl's public Python API: one function per stage of the pipeline.
+
+>>> import oprl_cli as oprl
+>>> ds = oprl.collect("maze2d-umaze", "umaze.h5", steps=20_000).path       # a dataset file
+>>> pool = oprl.pool("umaze.h5").path                                       # candidate pairs
+>>> q = oprl.choose_queries(pool, "ensem-dis", 10, output="q0.h5")         # round 0: random
+>>> lab = oprl.label("q0.h5", "labels.h5", task="gt").path                 # a simulated teacher
+>>> rm = oprl.fit_reward(lab, "reward.h5").path                             # a reward model
+>>> rel = oprl.relabel("umaze.h5", rm, "umaze.rl.h5").path                  # learned rewards
+>>> pol = oprl.train_policy(rel, "awr", "policy.h5", length=50).path
+>>> oprl.evaluate([pol], "eval.h5", episodes=5).report.summary
+>>> oprl.degradation("umaze.h5", "awr", "deg.json", seeds=2).result.degradation_pct
+
+Each function takes files (paths) or the objects they hold, returns a small result object
+(its ``path`` is what was written, when an ``output`` was given or derived) and raises
+:class:`~oprl_cli.errors.OprlError` with one line saying what is wrong and how to fix it. The
+``oprl`` commands are these functions behind argument parsing and printing; ``learn-reward``
+(:mod:`oprl_cli.reward.loop`) and live labelling (:mod:`oprl_cli.interactive.live`) call the
+same :func:`choose_queries`, :func:`label` and :func:`fit_reward`.
+
+Outputs. ``output=None`` with ``write=True`` (the default of the file-making stages) derives
+the name beside the input as the commands do (:func:`oprl_cli.paths.derive_output`);
+``write=False`` returns the objects without writing anything.
+
+The rule for an acquisition that needs a model when none exists is
+:func:`oprl_cli.reward.loop.scorer_for` (given model, else fitted from the labels, else a
+random round); cross-file checks live in :mod:`oprl_cli.checks`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from oprl_cli.errors import OprlError
+from oprl_cli.paths import derive_output
+
+PathLike = str | os.PathLike
+
+__all__ = ["collect", "pool", "choose_queries", "label", "fit_reward", "relabel",
+           "train_policy", "evaluate", "degradation", "reward_config",
+           "CollectResult", "PoolResult", "QueriesResult", "LabelResult", "FitResult",
+           "RelabelResult", "TrainPolicyResult", "EvalResult", "DegradationRun"]
+
+
+def _is_path(x) -> bool:
+    return isinstance(x, (str, os.PathLike))
+
+
+# ---- collect --------------------------------------------------------------------------------
+
+@dataclass
+class CollectResult:
+    dataset: Any  # formats.dataset.Dataset
+    path: Path | None
+    format: str | None
+    simulate_s: float
+    write_s: float
+
+
+def collect(name: str, output: PathLike | None = None, *, steps: int | None = None,
+            seed: int = 0, noise: float = 0.0, format: str | None = None, force: bool = False,
+            write: bool = True, progress: Callable[[int, int], None] | None = None
+            ) -> CollectResult:
+    """Make the dataset ``name`` (:data:`oprl_cli.collect.COLLECTORS`) and write it to
+    ``output`` (default ``./NAME``, a Minari folder; ``./NAME.h5`` with ``format="hdf5"``)."""
+    from oprl_cli.collect import COLLECTORS
+    from oprl_cli.collect import collect as make
+
+    if name not in COLLECTORS:
+        raise OprlError(f"unknown dataset name '{name}'; choose one of: "
+                        f"{', '.join(COLLECTORS)}")
+    if format is not None and format not in ("minari", "hdf5"):
+        raise OprlError(f"--format must be minari or hdf5, got '{format}'")
+    out = fmt = None
+    if write:
+        from oprl_cli.formats.dataset import output_format
+
+        from oprl_cli.formats.dataset import minari_id_output
+
+        if output is None:
+            out = Path(name + (".h5" if format == "hdf5" else ""))
+        elif minari_id_output(output) is not None:  # -o NAMESPACE/NAME-vN: the Minari root
+            if format == "hdf5":
+                raise OprlError(f"-o {output} names a Minari dataset; drop --format hdf5 or "
+                                "give a path ending in .h5")
+            out = minari_id_output(output)
+        else:
+            out = Path(output)
+        fmt = output_format(out, format)
+        if out.exists() and not force:
+            raise OprlError(f"{out}: already exists; pass --force to overwrite it or choose "
+                            "another -o")
+    t0 = time.perf_counter()
+    ds = make(name, steps=steps, seed=seed, noise=noise, progress=progress)
+    t_sim = time.perf_counter() - t0
+    if write:
+        from oprl_cli.formats.common import Provenance
+        from oprl_cli.formats.dataset import write_dataset
+
+        write_dataset(ds, out, Provenance.make(inputs=[], seed=seed), fmt=fmt)
+    return CollectResult(ds, out, fmt, t_sim, time.perf_counter() - t0 - t_sim)
+
+
+# ---- pool -----------------------------------------------------------------------------------
+
+@dataclass
+class PoolResult:
+    pool: Any  # formats.pool.Pool
+    path: Path | None
+    notes: list[str] = field(default_factory=list)
+
+
+def pool(dataset: PathLike, output: PathLike | None = None, *, length: int | None = None,
+         snippets: int | None = None, pairs: int | None = None, heldout: int | None = None,
+         heldout_snippets: int | None = None, seed: int = 0, force: bool = False,
+         write: bool = True) -> PoolResult:
+    """Draw a pool of candidate snippet pairs (and held-out pairs) from a dataset file."""
+    from oprl_cli.formats.dataset import dataset_sha256, open_dataset
+    from oprl_cli.reward.pool import PoolSpec, pool_for_dataset
+
+    spec = PoolSpec(seed=seed)
+    for k, v in (("length", length), ("snippets", snippets), ("pairs", pairs),
+                 ("heldout", heldout), ("heldout_snippets", heldout_snippets)):
+        if v is not None:
+            setattr(spec, k, v)
+    spec.validate()
+    src = str(dataset)
+    out = derive_output(output, src, "pool", force=force) if write else None
+    with open_dataset(src) as ds:  # the episode index only: no observation is read
+        p = pool_for_dataset(ds, spec, src, dataset_sha256(src))
+    if out is not None:
+        from oprl_cli.formats.common import Provenance
+        from oprl_cli.formats.pool import write_pool
+
+        write_pool(p, out, Provenance.make([src], seed=seed))
+    return PoolResult(p, out, list(spec.notes))
+
+
+# ---- choose queries -------------------------------------------------------------------------
+
+@dataclass
+class QueriesResult:
+    queries: Any  # formats.queries.Queries
+    path: Path | None
+    search: Any  # reward.select.SearchResult
+    scorer: Any  # reward.loop.Scorer: the model used and how it was obtained
+    pool: Any
+    pool_path: Path | None
+    dataset: Any
+    made_pool: bool = False
+    notes: list[str] = field(default_factory=list)
+
+
+def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labels=None,
+                   output: PathLike | None = None, seed: int = 0,
+                   budget_s: float | None = None, beta: float | None = None,
+                   exclude=None, dataset=None, write: bool = True, force: bool = False,
+                   model_ref: str | None = None, labels_ref: str | None = None,
+                   pool_ref: PathLike | None = None, reward_config=None, provenance_inputs: list | None = None,
+                   command: list | None = None) -> QueriesResult:
+    """Choose the ``n`` most informative unlabelled pairs of ``pool`` with acquisition ``acq``.
+
+    ``pool``: a pool file, a dataset file (its default pool is made or reused beside it) or a
+    :class:`~oprl_cli.formats.pool.Pool` (then ``dataset`` is its Dataset and ``pool_ref`` the
+    path the queries record). ``model``: a
+    reward-model file or :class:`~oprl_cli.reward.model.RewardModel`; ``labels``: a labels file
+    or :class:`~oprl_cli.formats.labels.Labels` (their pairs are never asked again). Which model
+    scores is :func:`oprl_cli.reward.loop.scorer_for`'s rule. ``exclude``: more pair indices (or
+    a boolean mask) not to ask. Writes the queries to ``output`` (derived beside the pool when
+    None) unless ``write=False``.
+    """
+    from oprl_cli.checks import check_labels_for_pool
+    from oprl_cli.reward.loop import queries_from_search, scorer_for
+    from oprl_cli.reward.pool import labelled_pairs, open_pool_input
+    from oprl_cli.reward.select import parse_acquisition, search
+
+    kind, _ = parse_acquisition(acq)
+    if n < 1:
+        raise OprlError(f"-n must be at least 1, got {n}")
+    if budget_s is not None and budget_s <= 0:
+        raise OprlError(f"--budget-s must be positive, got {budget_s}")
+    made, notes = False, []
+    if _is_path(pool):
+        src = str(pool)
+        out = derive_output(output, src, "queries", force=force) if write else None
+        the_pool, pool_path, ds, _, made = open_pool_input(src)
+        pool_path = Path(pool_path)
+        if made:
+            notes.append(f"made the default pool {pool_path} ({the_pool.num_pairs} candidate "
+                         "pairs)")
+        elif str(pool_path) != src:
+            notes.append(f"using the default pool {pool_path}")
+    else:
+        if dataset is None:
+            raise OprlError("choose_queries: a Pool object needs its dataset (dataset=...)")
+        the_pool, ds = pool, dataset
+        ref = pool_ref or getattr(pool, "source", "") or None
+        pool_path = Path(ref) if ref else None
+        out = Path(output) if (write and output is not None) else None
+    lab = labels
+    if _is_path(labels):
+        from oprl_cli.formats.labels import read_labels
+
+        labels_ref = labels_ref or str(labels)
+        lab = read_labels(labels)
+    if lab is not None:
+        check_labels_for_pool(the_pool, lab, labels_ref)
+    ex = labelled_pairs(the_pool, lab)
+    if exclude is not None:
+        from oprl_cli.reward.select import _exclude_mask
+
+        ex = ex | _exclude_mask(exclude, the_pool.num_pairs)
+    if kind is not None and model is None and lab is not None and len(lab) == 0 and \
+            labels_ref is not None:
+        from oprl_cli.errors import FormatError
+
+        raise FormatError(labels_ref, "holds no labels",
+                          "label some pairs first, or omit --labels for a random round")
+    scorer_model = model
+    if _is_path(model):
+        model_ref = model_ref or str(model)
+        scorer_model = None
+        if kind is not None:
+            from oprl_cli.reward.model import load_reward_model
+
+            scorer_model = load_reward_model(model)
+    sc = scorer_for(acq, ds, model=scorer_model, model_ref=model_ref, labels=lab,
+                    labels_ref=labels_ref, seed=seed, config=reward_config)
+    res = search(sc.model, ds, the_pool, sc.used, n, ex, seed,
+                 budget_s if sc.model is not None else None, beta)
+    q = queries_from_search(res, the_pool, pool_path, sc.description, acq, labels_ref)
+    if out is not None:
+        from oprl_cli.formats.common import Provenance
+        from oprl_cli.formats.queries import write_queries
+
+        inputs = provenance_inputs
+        if inputs is None:
+            inputs = [pool_path] + ([model] if _is_path(model) and kind is not None else []) + \
+                ([labels] if _is_path(labels) else [])
+        write_queries(q, out, Provenance.make([i for i in inputs if i is not None], seed=seed,
+                                              command=command))
+    return QueriesResult(q, out, res, sc, the_pool, pool_path, ds, made, notes)
+
+
+# ---- label ----------------------------------------------------------------------------------
+
+@dataclass
+class LabelResult:
+    labels: Any  # the new answers (formats.labels.Labels)
+    path: Path | None
+    total: int  # labels in the file after appending
+    already: int  # queries found in the file already (not asked again)
+    teacher: Any  # reward.teachers.TeacherConfig
+
+
+def teacher(task: str = "gt", beta: float = float("inf"), gamma: float = 1.0,
+            mistake: float = 0.0, skip_below: float | None = None,
+            equal_within: float | None = None):
+    """A simulated teacher (:class:`~oprl_cli.reward.teachers.TeacherConfig`), validated; its
+    ``task`` is ``gt`` or a task reward of :data:`oprl_cli.envs.rewards.TASK_REGISTRY`."""
+    from oprl_cli.reward.teachers import TeacherConfig
+
+    if task != "gt":
+        from oprl_cli.envs.rewards import get_task_reward
+
+        get_task_reward(task)  # one-line error listing the names when unknown
+    return TeacherConfig(reward=task, beta=beta, gamma=gamma, mistake=mistake,
+                         skip_below=skip_below, equal_within=equal_within).validate()
+
+
+def label(queries, output: PathLike | None = None, *, teacher_config=None, task: str = "gt",
+          beta: float = float("inf"), gamma: float = 1.0, mistake: float = 0.0,
+          skip_below: float | None = None, equal_within: float | None = None, seed: int = 0,
+          dataset=None, force: bool = False, write: bool = True,
+          provenance_inputs: list | None = None, command: list | None = None) -> LabelResult:
+    """A simulated teacher answers ``queries`` (a file or :class:`Queries`); the answers are
+    appended to ``output`` (created when missing; with ``force`` replaced; default beside the
+    queries). Pairs the file holds already are not asked again. ``dataset``: the Dataset
+    (default: found through the queries' reference, SHA-256 checked)."""
+    from oprl_cli.formats.labels import read_labels
+
+    t = teacher_config or teacher(task, beta, gamma, mistake, skip_below, equal_within)
+    src = None
+    q = queries
+    if _is_path(queries):
+        from oprl_cli.formats.queries import read_queries
+
+        src = str(queries)
+        q = read_queries(src)
+    out = None
+    if write:
+        if output is not None and Path(output).exists() and not force:
+            out = Path(output)  # append
+        else:
+            if output is None and src is None:
+                raise OprlError("label: give output= for Queries objects")
+            out = derive_output(output, src, "labels", force=force)
+            if force and out.exists():
+                out.unlink()
+    if out is None:
+        return _label(q, None, None, t, seed, dataset, src, provenance_inputs, command)
+    from oprl_cli.locking import labels_lock
+
+    with labels_lock(out):  # one session at a time per labels file
+        return _label(q, out, read_labels(out) if out.exists() else None, t, seed, dataset, src,
+                      provenance_inputs, command)
+
+
+def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command) -> LabelResult:
+    import numpy as np
+
+    from oprl_cli.checks import check_same_dataset
+    from oprl_cli.formats.labels import append_labels
+    from oprl_cli.reward.loop import oracle_labels
+    from oprl_cli.reward.pool import load_dataset_checked, pair_keys
+
+    if old is not None:
+        check_same_dataset(old.dataset_sha256, q.dataset_sha256, out,
+                           f"holds labels for another dataset ({old.dataset}) than the "
+                           f"queries' ({q.dataset})", "write to a new labels file with -o")
+    todo, already = q, 0
+    if old is not None and len(old):
+        seen = np.isin(pair_keys(q.start_a, q.start_b), pair_keys(old.start_a, old.start_b))
+        already = int(seen.sum())
+        if seen.any():
+            todo = dataclasses.replace(q, **{k: getattr(q, k)[~seen] for k in
+                                             ("pair_index", "start_a", "start_b", "length",
+                                              "score")})
+    ds = dataset
+    if ds is None:
+        ds, _ = load_dataset_checked(q.dataset, q.dataset_sha256, near=src)
+    new = oracle_labels(ds, todo, t, seed)
+    total = (len(old) if old is not None else 0) + len(new)
+    if out is not None:
+        from oprl_cli.formats.common import Provenance
+
+        inputs = provenance_inputs if provenance_inputs is not None else \
+            ([src] if src is not None else [])
+        append_labels(out, new, Provenance.make(inputs, seed=seed, command=command))
+    return LabelResult(new, out, total, already, t)
+
+
+# ---- fit reward -----------------------------------------------------------------------------
+
+def reward_config(init=None, *, kind: str | None = None, members: int | None = None,
+                  hidden: Sequence[int] | None = None, use_actions: bool | None = None,
+                  dropout: float | None = None, mc_samples: int | None = None,
+                  lr: float | None = None, epochs: int | None = None,
+                  batch_size: int | None = None, bootstrap: bool | None = None,
+                  init_ref: str | None = None):
+    """A :class:`~oprl_cli.reward.model.RewardConfig` from options, defaults and a warm start.
+
+    With ``init`` (a RewardModel) its architecture is kept: an option that contradicts it is an
+    error; ``epochs`` defaults to 1 when warm-starting, else 5.
+    """
+    from oprl_cli.reward.model import RewardConfig
+
+    if init is not None:
+        where = init_ref or "the --init model"
+        given = {"hidden": tuple(hidden) if hidden else None, "use_actions": use_actions,
+                 "dropout": dropout}
+        if kind is not None and kind != init.config.kind:
+            raise OprlError(f"--kind {kind} contradicts --init {where} (a "
+                            f"{init.config.kind} model); drop --kind or --init")
+        if members is not None and init.config.kind == "ensemble" and \
+                members != init.config.members:
+            raise OprlError(f"--members {members} contradicts --init {where} "
+                            f"({init.config.members} members); drop one of them")
+        for k in ("hidden", "use_actions", "dropout"):
+            v = given[k]
+            if v is not None and v != getattr(init.config, k):
+                raise OprlError(f"--{k.replace('_', '-')} {v} contradicts --init {where} "
+                                f"({k} {getattr(init.config, k)}); drop one of them")
+        base = init.config
+    else:
+        base = RewardConfig()
+    d = RewardConfig()
+    return RewardConfig(
+        kind=kind or base.kind,
+        members=members if members is not None else base.members,
+        hidden=tuple(hidden) if hidden else base.hidden,
+        use_actions=use_actions if use_actions is not None else base.use_actions,
+        dropout=dropout if dropout is not None else base.dropout,
+        mc_samples=mc_samples if mc_samples is not None else base.mc_samples,
+        lr=lr if lr is not None else d.lr,
+        epochs=epochs if epochs is not None else (1 if init is not None else 5),
+        batch_size=batch_size if batch_size is not None else d.batch_size,
+        beta=base.beta, bootstrap=bool(bootstrap) if bootstrap is not None else d.bootstrap,
+        normalize=base.normalize,
+    ).validate()
+
+
+@dataclass
+class FitResult:
+    model: Any  # reward.model.RewardModel
+    metrics: dict
+    path: Path | None
+    dataset_path: str | None
+    config: Any
+    heldout_pool: str | None = None  # the pool whose held-out pairs were scored
+    heldout_pool_via: str | None = None  # "--pool", or how it was found through provenance
+
+
+def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=None,
+               init=None, pool=None, heldout=None, seed: int = 0, force: bool = False,
+               write: bool = True, on_epoch=None, labels_ref: str | None = None,
+               init_ref: str | None = None, find_pool: bool = True,
+               provenance_inputs: list | None = None, command: list | None = None,
+               **options) -> FitResult:
+    """Fit a Bradley-Terry reward model to ``labels`` (a file or Labels).
+
+    ``dataset``: a file or Dataset (default: the labels' dataset, found by reference and
+    SHA-256-checked). ``config``: a RewardConfig, or the ``options`` of :func:`reward_config`
+    (kind, members, hidden, ...). ``init``: a model file or RewardModel to warm-start from.
+    ``pool`` (a file or Pool) or ``heldout`` (rows ``(start_a, start_b, length)``): held-out
+    pairs to report accuracy on, against the dataset's rewards; with neither (and
+    ``find_pool``), labels given as a file find their pool through their provenance, used when
+    the dataset's rewards are its ground truth. The metrics are stored in the model file.
+    """
+    from oprl_cli.checks import check_model_fits, check_pool_dataset, check_same_dataset
+    from oprl_cli.reward.fit import fit_reward as fit
+    from oprl_cli.reward.pool import load_dataset_checked
+
+    lab = labels
+    if _is_path(labels):
+        from oprl_cli.formats.labels import read_labels
+
+        labels_ref = str(labels)
+        lab = read_labels(labels)
+    where = labels_ref or "labels"
+    if len(lab) == 0 or (lab.label == -1).all():
+        raise OprlError(f"{where}: holds no usable labels ({len(lab)} answers, "
+                        f"{int((lab.label == -1).sum())} skipped); label some pairs first "
+                        "(oprl label)")
+    out = derive_output(output, labels_ref, "reward", force=force) if write else None
+    ds_path = None
+    if dataset is None:
+        ds, ds_path = load_dataset_checked(lab.dataset, lab.dataset_sha256, near=labels_ref)
+    elif _is_path(dataset):
+        from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+
+        ds_path = str(dataset)
+        ds = read_dataset(ds_path)
+        if lab.dataset_sha256:
+            check_same_dataset(lab.dataset_sha256, dataset_sha256(ds_path), None,
+                               f"{where}: labels are for another dataset ({lab.dataset}, "
+                               f"SHA-256 {lab.dataset_sha256[:12]}...), not {ds_path}",
+                               "pass the dataset the labels were given on")
+    else:
+        ds = dataset
+    init_model = init
+    if _is_path(init):
+        from oprl_cli.reward.model import load_reward_model
+
+        init_ref = str(init)
+        init_model = load_reward_model(init)
+    cfg = config
+    if cfg is None:
+        cfg = reward_config(init_model, init_ref=init_ref, **options)
+    elif options:
+        raise OprlError("fit_reward: pass either config or its options, not both")
+    if init_model is not None:
+        check_model_fits(init_model, ds, init_ref, f"dataset {ds_path or 'given'}",
+                         "warm-start from a model of this dataset")
+    pool_ref, pool_via = None, None
+    if pool is None and heldout is None and find_pool and labels_ref:
+        # the labels' own pool, found through their provenance (when the rewards are the GT)
+        from oprl_cli.lineage import has_ground_truth_rewards, labels_pool
+
+        found, why = labels_pool(lab, labels_ref)
+        if found and has_ground_truth_rewards(ds) and _has_heldout(found):
+            pool, pool_via = found, why
+    elif pool is not None:
+        pool_via = "--pool"
+    if pool is not None:
+        p = pool
+        if _is_path(pool):
+            from oprl_cli.formats.pool import read_pool
+
+            pool_ref = str(pool)
+            p = read_pool(pool)
+        check_same_dataset(p.dataset_sha256, lab.dataset_sha256, None,
+                           f"{pool_ref or 'pool'}: pool is for another dataset ({p.dataset}) "
+                           f"than the labels ({lab.dataset})", "pass the labels' pool")
+        check_pool_dataset(p, ds, pool_ref)
+        if p.heldout.shape[0] == 0:
+            raise OprlError(f"{pool_ref or 'pool'}: pool has no held-out pairs; re-create it "
+                            "with held-out pairs or drop --pool")
+        heldout = p.pair_rows(heldout=True)
+    model, metrics = fit(ds, lab, cfg, seed=seed, init=init_model, heldout=heldout,
+                         labels_path=labels_ref, on_epoch=on_epoch)
+    if out is not None:
+        from oprl_cli.formats.common import Provenance
+        from oprl_cli.formats.dataset import dataset_hash_path
+        from oprl_cli.reward.model import save_reward_model
+
+        inputs = provenance_inputs
+        if inputs is None:
+            inputs = [labels_ref] + ([str(dataset_hash_path(ds_path))] if ds_path else []) + \
+                ([init_ref] if init_ref else []) + ([pool_ref] if pool_ref else [])
+        prov = Provenance.make(inputs=[i for i in inputs if i], seed=seed, command=command)
+        extra = {"dataset": str(ds_path), "dataset_sha256": lab.dataset_sha256,
+                 "labels": str(labels_ref)} if ds_path else None
+        if pool_ref is not None:
+            metrics.update(heldout_pool=pool_ref, heldout_pool_via=pool_via)
+        save_reward_model(model, out, prov, metrics=metrics,
+                          **({"extra": extra} if extra else {}))
+    return FitResult(model, metrics, out, None if ds_path is None else str(ds_path), cfg,
+                     pool_ref, pool_via)
+
+
+def _has_heldout(pool_path: str) -> bool:
+    from oprl_cli.formats.pool import read_pool
+
+    try:
+        return read_pool(pool_path).heldout.shape[0] > 0
+    except OprlError:
+        return False
+
+
+# ---- relabel --------------------------------------------------------------------------------
+
+@dataclass
+class RelabelResult:
+    dataset: Any  # the relabelled Dataset (write=False), else what was written (.meta, len)
+    path: Path | None
+
+
+def relabel(dataset: PathLike, reward: PathLike, output: PathLike | None = None, *,
+            normalize: str = "none", seed: int = 0, force: bool = False, write: bool = True,
+            progress: Callable[[int, int], None] | None = None) -> RelabelResult:
+    """Replace a dataset's rewards with ``reward``: a reward-model file, ``zero``, ``avg``,
+    ``random``, ``gt`` (see :mod:`oprl_cli.relabel`). The output keeps the input's format (an
+    ``output`` ending in .h5 writes oprl HDF5; a Minari id writes into the local Minari root);
+    the dataset is read chunk by chunk. ``write=False`` returns the relabelled Dataset (read
+    whole) without writing."""
+    from oprl_cli.formats.dataset import minari_id_output, open_dataset, read_dataset
+    from oprl_cli.relabel import output_format_for, relabel as rel, relabel_file
+
+    src = str(dataset)
+    if not write:
+        return RelabelResult(rel(read_dataset(src), str(reward), normalize=normalize,
+                                 seed=seed, progress=progress), None)
+    with open_dataset(src) as ds:  # the episode index: the data is read chunk by chunk
+        fmt = "minari" if minari_id_output(output) else output_format_for(ds, output)
+    out = derive_output(minari_id_output(output) or output, src, "relabeled",
+                        ".h5" if fmt == "hdf5" else "", force)
+    path, new = relabel_file(src, str(reward), out, normalize=normalize, seed=seed,
+                             progress=progress, fmt=fmt)
+    return RelabelResult(new, path)
+
+
+# ---- train policy ---------------------------------------------------------------------------
+
+@dataclass
+class TrainPolicyResult:
+    result: Any  # rl.train.TrainResult
+    path: Path | None
+    algorithm: type
+    resumed: bool = False
+
+
+def algorithm_config(algo: str, overrides: dict | None = None, *,
+                     hidden: Sequence[int] | None = None, batch_size: int | None = None):
+    """The config dataclass of algorithm ``algo`` with ``overrides`` (``--set``), ``hidden``
+    (the config's ``hidden``, else ``actor_hidden`` and ``critic_hidden``) and
+    ``batch_size``."""
+    from dataclasses import fields
+
+    from oprl_cli.rl import get_algorithm
+    from oprl_cli.rl.train import make_config
+
+    cls = get_algorithm(algo)
+    ov = dict(overrides or {})
+    if hidden is not None:
+        names = [f.name for f in fields(cls.config_class)]
+        targets = ["hidden"] if "hidden" in names else \
+            [n for n in ("actor_hidden", "critic_hidden") if n in names]
+        ov.update({k: list(hidden) for k in targets if k not in ov})
+    if batch_size is not None:
+        ov["batch_size"] = batch_size
+    return make_config(algo, ov)
+
+
+def train_policy(dataset: PathLike, algo: str = "awr", output: PathLike | None = None, *,
+                 length: int | None = None, config=None, seed: int = 0,
+                 threads: int | None = None, checkpoint_every: int | None = None,
+                 restart: bool = False, keep_checkpoint: bool = False, force: bool = False,
+                 progress=None) -> TrainPolicyResult:
+    """Train algorithm ``algo`` offline on a dataset file's rewards; write the policy file.
+
+    ``length``: training units (the algorithm's ``unit``; default its ``default_length``).
+    ``config``: its config dataclass or a dict of overrides. A checkpoint beside the output
+    (``NAME.ckpt.h5``) is resumed from unless ``restart``; removed after a finished run unless
+    ``keep_checkpoint``. ``progress(done, total, metrics)`` is called now and then.
+    """
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.dataset import dataset_hash_path, dataset_sha256, read_dataset
+    from oprl_cli.rl import get_algorithm
+    from oprl_cli.rl.train import checkpoint_path_for, make_config, save_policy, train
+
+    cls = get_algorithm(algo)
+    if length is not None and length <= 0:
+        raise OprlError(f"--{cls.unit}s must be positive, got {length}")
+    src = str(dataset)
+    ds = read_dataset(src)
+    if config is None or isinstance(config, dict):
+        config = make_config(algo, config)
+    out = derive_output(output, src, "policy", ".h5", force)
+    ckpt = checkpoint_path_for(out)
+    if restart and ckpt.exists():
+        ckpt.unlink()
+    resumed = ckpt.exists()
+    res = train(ds, algo, config=config, total=cls.default_length if length is None else length,
+                seed=seed, threads=threads, checkpoint=ckpt, checkpoint_every=checkpoint_every,
+                resume=True, dataset_ref=src, dataset_sha256=dataset_sha256(src),
+                progress=progress)
+    path = save_policy(res, out, Provenance.make(inputs=[dataset_hash_path(src)], seed=seed))
+    if ckpt.exists() and not keep_checkpoint:
+        ckpt.unlink()
+    return TrainPolicyResult(res, Path(path), cls, resumed)
+
+
+# ---- evaluate -------------------------------------------------------------------------------
+
+@dataclass
+class EvalResult:
+    report: Any  # formats.eval_report.EvalReport
+    path: Path | None
+
+
+def uniform_random_target(path: PathLike):
+    """The uniform-random policy in the env of a policy file or a dataset."""
+    from oprl_cli.formats.common import peek_kind
+    from oprl_cli.formats.dataset import evaluation_env_spec, read_dataset, resolve_source
+    from oprl_cli.rl.evaluate import load_policy, uniform_policy
+
+    path = str(path)
+    fmt, p = resolve_source(path)
+    if fmt == "hdf5" and peek_kind(p) == "policy":
+        t = load_policy(path)
+        return uniform_policy(t.env_spec, t.meta)
+    ds = read_dataset(path)
+    u = uniform_policy(evaluation_env_spec(ds.meta), ds.meta)
+    u.info["dataset"] = path
+    return u
+
+
+def evaluate(policies: Sequence[PathLike] | PathLike, output: PathLike | None = None, *,
+             episodes: int = 10, seeds: Sequence[int] = (0,), env: str | None = None,
+             task: str | None = None, max_steps: int | None = None,
+             random_return=None, gt_return=None, uniform_random: bool = False,
+             force: bool = False, write: bool = True,
+             progress: Callable[[int], None] | None = None) -> EvalResult:
+    """Roll policy files out (deterministic actions) and write an eval report.
+
+    ``task``: a task reward (:data:`oprl_cli.envs.rewards.TASK_REGISTRY`) to sum instead of
+    the dataset's ground truth; ``env``: a gymnasium id to evaluate in instead of the recorded
+    evaluation env; ``uniform_random``: evaluate a seeded uniform random policy in the env of
+    the one policy or dataset given. ``random_return`` / ``gt_return``: the paper's score 0 /
+    100 (numbers or eval-report files).
+    """
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.rl.evaluate import evaluate as run, load_policy
+
+    paths = [str(policies)] if _is_path(policies) else [str(p) for p in policies]
+    if not paths:
+        raise OprlError("no policy given")
+    seeds = list(seeds)
+    if uniform_random:
+        if len(paths) != 1:
+            raise OprlError("--uniform-random takes one policy or dataset (naming the env)")
+        targets = [uniform_random_target(paths[0])]
+    else:
+        targets = [load_policy(p) for p in paths]
+    out = derive_output(output, paths[0], "eval", ".h5", force) if write else None
+    rep = run(targets, episodes=episodes, seeds=seeds, env_id=env, task=task,
+              max_steps=max_steps, random_return=random_return, gt_return=gt_return,
+              progress=progress)
+    path = None
+    if out is not None:
+        from oprl_cli.formats.eval_report import write_eval_report
+
+        inputs = [p for p in paths if Path(p).is_file()]
+        for ref in (random_return, gt_return):
+            if ref is not None and Path(str(ref)).is_file():
+                inputs.append(str(ref))
+        path = write_eval_report(rep, out, Provenance.make(inputs=inputs, seed=seeds[0]))
+    return EvalResult(rep, None if path is None else Path(path))
+
+
+# ---- degradation ----------------------------------------------------------------------------
+
+@dataclass
+class DegradationRun:
+    result: Any  # rl.degradation.DegradationResult
+    path: Path | None
+    work_dir: Path
+    workers: int
+    data: dict  # what the JSON results file holds
+
+
+def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = None, *,
+                seeds: int = 3, workers: int | None = None, config: dict | None = None,
+                length: int | None = None, eval_episodes: int = 10,
+                max_steps: int | None = None, work_dir: PathLike | None = None,
+                force: bool = False, progress=None) -> DegradationRun:
+    """The paper's GT / Avg / Zero / Random experiment on a dataset file (see
+    :mod:`oprl_cli.rl.degradation`); writes the JSON results file."""
+    import json
+
+    from oprl_cli.formats.common import atomic_path, current_command
+    from oprl_cli.rl import get_algorithm
+    from oprl_cli.rl.degradation import run_degradation
+
+    cls = get_algorithm(algo)
+    if length is not None and length <= 0:
+        raise OprlError(f"--{cls.unit}s must be positive, got {length}")
+    if workers is None:
+        workers = max(1, os.cpu_count() or 1)
+    src = str(dataset)
+    out = derive_output(output, src, "degradation", ".json", force)
+    wd = Path(work_dir) if work_dir is not None else \
+        out.with_name(out.name[:-5] + ".runs" if out.name.endswith(".json")
+                      else out.name + ".runs")
+    res = run_degradation(src, algo=algo, seeds=seeds, workers=workers, config=config,
+                          total=length, eval_episodes=eval_episodes, max_steps=max_steps,
+                          work_dir=wd, progress=progress)
+    data = res.to_json()
+    data["command"] = current_command()
+    data["work_dir"] = str(wd)
+    data["workers"] = workers
+    with atomic_path(out) as tmp:
+        tmp.write_text(json.dumps(data, indent=1))
+    return DegradationRun(res, out, wd, workers, data)
