@@ -463,11 +463,20 @@ def test_live_cli_oracle_resume_and_settings_check(setup, tmp_path, cli):
     assert r.code == 2 and "other settings" in r.err and len(r.err.strip().splitlines()) == 1
 
 
+def test_live_without_a_model_follows_the_one_rule(setup, tmp_path):
+    """No --model: instead of refusing (as before issue 12), live labelling follows
+    oprl_cli.reward.loop.scorer_for like `oprl query`: random picks until an answer is usable,
+    then a model fitted from the labels picks (tests/test_registry.py checks the sequence)."""
+    env = {"OPRL_TTY": "none"}
+    r = run_cli("label", "--interactive", "--oracle", "--active", setup["pool"], "-n", "2",
+                "-o", tmp_path / "a.h5", env=env)
+    assert r.code == 0, r.err
+    lab = read_labels(tmp_path / "a.h5")
+    assert len(lab) == 2 and all(t.startswith("oracle:") for t in lab.teacher)
+
+
 def test_bad_interactive_input(setup, tmp_path):
     env = {"OPRL_TTY": "none"}
-    r = run_cli("label", "--interactive", "--oracle", "--active", setup["pool"], "-o",
-                tmp_path / "a.h5", env=env)
-    assert r.code == 2 and "--model" in r.err
     r = run_cli("label", "--interactive", setup["q"], "--active", setup["pool"], env=env)
     assert r.code == 2 and "not both" in r.err
     r = run_cli("label", "--interactive", "--oracle", setup["q"], "--images", "png", env=env)
