@@ -188,10 +188,9 @@ def relabel_rewards(ds: Dataset | DatasetReader, reward: str, *, normalize: str 
         from oprl_cli.reward.model import load_reward_model
 
         model = load_reward_model(p)
-        if int(model.obs_dim) != ds.obs_dim:
-            raise OprlError(f"{reward}: reward model takes {model.obs_dim}-dimensional "
-                            f"observations, the dataset {ds.source or ''} has {ds.obs_dim}; "
-                            "use a model fitted on this dataset")
+        from oprl_cli.checks import check_model_fits
+
+        check_model_fits(model, ds, reward, f"the dataset {ds.source or ''}".strip())
         r = model_rewards(model, ds, chunk, progress)
         rec.update({"source": "model", "model": str(reward), "model_sha256": sha256_file(p),
                     "model_kind": getattr(getattr(model, "config", None), "kind", None)})

@@ -56,9 +56,11 @@ def degradation_cmd(
         "--workers", "-j", help="Parallel worker processes, one torch thread each (default: "
         "one per CPU core; 1 trains in this process).")] = None,
     iterations: Annotated[Optional[int], typer.Option(
-        "--iterations", help="AWR iterations per training (default 400, the paper's).")] = None,
+        "--iterations", help="Training length per training, for an algorithm whose unit is "
+        "the iteration (awr; default: its default_length, 400, the paper's).")] = None,
     steps: Annotated[Optional[int], typer.Option(
-        "--steps", help="Gradient steps per training for iql / cql / bcq / bear / bc.")] = None,
+        "--steps", help="Training length per training, for an algorithm whose unit is the "
+        "gradient step (iql, cql, bcq, bear, bc; default: its default_length).")] = None,
     sets: Annotated[Optional[list[str]], typer.Option(
         "--set", help="Algorithm config field KEY=VALUE (repeatable), e.g. --set "
         "actor_steps=500.")] = None,
