@@ -11,7 +11,7 @@ __version__ = "0.1.0"
 #: oprl_cli`` stays cheap: ``import oprl_cli as oprl; oprl.choose_queries(...)``
 _API = ("collect", "pool", "choose_queries", "label", "fit_reward", "relabel", "train_policy",
         "evaluate", "degradation", "reward_config", "teacher", "algorithm_config")
-__all__ = ["__version__", *_API]
+__all__ = ["__version__", "configure", *_API]
 
 
 def __getattr__(name: str):
