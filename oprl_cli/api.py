@@ -709,7 +709,7 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
                 seeds: int = 3, workers: int | None = None, config: dict | None = None,
                 length: int | None = None, eval_episodes: int = 10,
                 max_steps: int | None = None, work_dir: PathLike | None = None,
-                force: bool = False, progress=None) -> DegradationRun:
+                force: bool = False, progress=None, executor=None) -> DegradationRun:
     """The paper's GT / Avg / Zero / Random experiment on a dataset file (see
     :mod:`oprl_cli.rl.degradation`); writes the JSON results file."""
     import json
@@ -730,7 +730,8 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
                       else out.name + ".runs")
     res = run_degradation(src, algo=algo, seeds=seeds, workers=workers, config=config,
                           total=length, eval_episodes=eval_episodes, max_steps=max_steps,
-                          work_dir=wd, progress=progress)
+                          work_dir=wd, progress=progress,
+                          **({"executor": executor} if executor is not None else {}))
     data = res.to_json()
     data["command"] = current_command()
     data["work_dir"] = str(wd)
