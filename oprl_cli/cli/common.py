@@ -47,6 +47,9 @@ DatasetOutputOpt = Annotated[Optional[Path], typer.Option(
 ForceOpt = Annotated[bool, typer.Option("--force", help="Overwrite an existing output.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON object on stdout instead of "
                                        "the output path.")]
+DeviceOpt = Annotated[str, typer.Option(
+    "--device", help="Where torch computes: auto (a CUDA GPU when torch sees one, else the CPU), "
+    "cpu, cuda or cuda:N. Files written do not depend on it.")]
 InputArg = Annotated[Optional[str], typer.Argument(
     help="Input path; omitted or '-' reads the path from stdin (the previous pipeline step).",
     show_default=False)]

@@ -15,6 +15,8 @@ from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (training_length, ExecutorOpt, ForceOpt, InputArg, JsonOpt, OutputOpt,
                                  RayAddressOpt, console, derive_output, emit, log, progress,
                                  read_input_path)
+from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 
 
@@ -77,11 +79,13 @@ def degradation_cmd(
     output: OutputOpt = None,
     force: ForceOpt = False,
     as_json: JsonOpt = False,
+    device: DeviceOpt = "auto",
 ) -> None:
     """Train on the GT, Avg and Zero rewards (SEEDS each, in parallel workers), evaluate each
     and a uniform random policy, and print the paper's table with the degradation %
     max(GT - max(Avg, Zero, Random), 0) / (GT - min(Avg, Zero, Random)) x 100. Writes a JSON
     results file."""
+    use_device(device)
     from oprl_cli.cli.train_policy import format_metrics, parse_sets
     from oprl_cli.formats.common import atomic_path, current_command
     from oprl_cli.executors import make_executor

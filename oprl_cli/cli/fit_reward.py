@@ -11,6 +11,8 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, emit, log,
                                  progress, read_input_path)
+from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 from oprl_cli.reward.model import RewardConfig
 
@@ -71,6 +73,7 @@ def fit_reward_cmd(
     seed: SeedOpt = 0,
     force: ForceOpt = False,
     json_: JsonOpt = False,
+    device: DeviceOpt = "auto",
 ) -> None:
     """Fit a Bradley-Terry reward model to preference labels.
 
@@ -82,6 +85,7 @@ def fit_reward_cmd(
     (or a JSON object with --json); the held-out accuracy (with --pool) and training metrics
     go to stderr.
     """
+    use_device(device)
     from oprl_cli import api
     from oprl_cli.reward.model import load_reward_model
 

@@ -12,6 +12,8 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit, log,
                                  read_input_path)
+from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.device import use_device
 from oprl_cli.interactive import options as ia
 
 # ---- teacher options (shared with learn-reward) ------------------------------------------------
@@ -75,6 +77,7 @@ def label_cmd(
     epochs: ia.EpochsOpt = 1,
     no_speculate: ia.NoSpeculateOpt = False,
     latency_log: ia.LatencyLogOpt = None,
+    device: DeviceOpt = "auto",
 ) -> None:
     """Answer the queries (A better, B better, equal, or skip) and append the answers, with
     the teacher and the time of each, to a labels file.
@@ -86,6 +89,8 @@ def label_cmd(
     simulated teacher can answer in that same flow (--interactive --oracle). Prints the labels
     file's path.
     """
+    if active:
+        use_device(device)
     from oprl_cli.errors import OprlError
     from oprl_cli.formats.labels import LABEL_NAMES
 

@@ -12,6 +12,8 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit,
                                  log, read_input_path)
+from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.device import use_device
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
                                 teacher_config)
 from oprl_cli.cli.query import AcqOpt
@@ -81,6 +83,7 @@ def learn_reward_cmd(
     seed: SeedOpt = 0,
     force: ForceOpt = False,
     json_: JsonOpt = False,
+    device: DeviceOpt = "auto",
 ) -> None:
     """Active reward learning in one process: ask --initial random pairs, fit, then for each of
     --rounds rounds pick --per-round queries with --acq, have the teacher answer, and refit.
@@ -90,6 +93,7 @@ def learn_reward_cmd(
     DATASET may also be a pool. Held-out pairwise accuracy (against the teacher's reward) goes
     to stderr after every round. Prints the final reward model's path (--json: the summary).
     """
+    use_device(device)
     from oprl_cli.errors import OprlError
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.dataset import dataset_sha256, read_dataset

@@ -11,6 +11,8 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console, emit,
                                  log, read_input_path)
+from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.device import use_device
 
 AcqOpt = Annotated[str, typer.Option(
     "--acq", help="Acquisition function: " + builtin_names("acquisition") + " (ensem-* score "
@@ -57,6 +59,7 @@ def query_cmd(
     seed: SeedOpt = 0,
     force: ForceOpt = False,
     json_: JsonOpt = False,
+    device: DeviceOpt = "auto",
 ) -> None:
     """Choose the N most informative candidate pairs of a pool and write them as queries.
 
@@ -66,6 +69,7 @@ def query_cmd(
     array operations. Pairs in --labels are never asked again, and one batch never asks two
     pairs sharing a snippet. Prints the queries' path.
     """
+    use_device(device)
     from oprl_cli import api
 
     src = read_input_path(pool, "pool or dataset")

@@ -12,6 +12,8 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
                                  derive_output, emit, log, progress, read_input_path)
+from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 
 
@@ -80,9 +82,11 @@ def train_policy_cmd(
     seed: SeedOpt = 0,
     force: ForceOpt = False,
     as_json: JsonOpt = False,
+    device: DeviceOpt = "auto",
 ) -> None:
     """Train a policy offline on DATASET's rewards and write it as a policy file (weights +
     JSON config + shapes + dataset SHA-256 + evaluation env, HDF5)."""
+    use_device(device)
     from oprl_cli import api
     from oprl_cli.rl import get_algorithm
     from oprl_cli.rl.train import checkpoint_path_for

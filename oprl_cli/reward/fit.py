@@ -220,7 +220,7 @@ def label_counts(labels) -> dict:
 def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 0,
                init: RewardModel | None = None,
                heldout: tuple | None = None, *, labels_path: str | None = None,
-               on_epoch=None) -> tuple[RewardModel, dict]:
+               on_epoch=None, device=None) -> tuple[RewardModel, dict]:
     """Fit a reward model to ``labels`` on ``dataset``; returns ``(model, metrics)``.
 
     ``init``: warm start from this model (its architecture and input statistics are kept; only
@@ -228,7 +228,9 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
     ``mc_samples``, ``bootstrap``); ``init`` itself is not modified. ``heldout``:
     ``(starts_a, starts_b, length)`` pairs for ``heldout_accuracy`` against the dataset's
     ground-truth rewards. ``on_epoch(epoch, loss)`` is called after each epoch. The same seed
-    gives the same model.
+    gives the same model. ``device``: where to train (default: ``init``'s device, else the
+    process's, :func:`oprl_cli.device.current_device`); random draws are made on the CPU, so the
+    seed means the same on every device.
 
     Metrics: ``train_loss`` (mean BT loss over members in the last epoch, before the epoch's
     updates finished), ``final_loss`` (after training, on all pairs), ``train_accuracy``
@@ -256,28 +258,31 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
                          fix="warm-start only from a model of this dataset")
         # the fitted tensors are fresh clones (below), so the init's are shared, not copied
         model = RewardModel(cfg, init.obs_dim, init.act_dim, init.layers, init.input_mean,
-                            init.input_std, init.discrete_actions)
+                            init.input_std, init.discrete_actions,
+                            device=init.device if device is None else device)
     else:
         model = RewardModel.create(cfg, dataset.obs_dim, dataset.act_dim, seed,
                                    discrete_actions=dataset.discrete)
+        model.to(device)
         if cfg.normalize:
             x = model.features(dataset.observations, dataset.actions if cfg.use_actions else None)
             mean = x.mean(0)
             std = x.std(0)
             std = torch.where(std > 1e-6, std, torch.ones_like(std))
-            model.input_mean, model.input_std = mean, std
+            model.input_mean, model.input_std = mean.to(model.device), std.to(model.device)
+    dev = model.device
 
     # gather the rows the pairs touch, once; a zero row at the end stands for padding
     idx = np.stack([idx_a, idx_b], axis=1)  # (N, 2, L)
     obs, acts, pos = _gather_inputs(model, dataset, idx)
     with torch.no_grad():
-        X = model.normalize(model.features(obs, acts))
+        X = model.normalize(model.features(obs, acts).to(dev))
     R = X.shape[0]
-    X = torch.cat([X, torch.zeros(1, X.shape[1])], dim=0)
-    pad = torch.from_numpy(pos < 0)
-    pos_t = torch.from_numpy(np.where(pos < 0, R, pos))  # (N, 2, L)
+    X = torch.cat([X, torch.zeros(1, X.shape[1], device=dev)], dim=0)
+    pad = torch.from_numpy(pos < 0).to(dev)
+    pos_t = torch.from_numpy(np.where(pos < 0, R, pos)).to(dev)  # (N, 2, L)
     valid = (~pad).to(torch.float32)
-    tgt = torch.from_numpy(target)
+    tgt = torch.from_numpy(target).to(dev)
     L = pos_t.shape[2]
 
     M = model.num_networks
@@ -309,7 +314,7 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
         x = X[rows.reshape(M, -1)]  # (M, b*2*L, D)
         mask = None
         if use_drop:
-            keep = (torch.rand((M, b, 1, H), generator=gen) >= cfg.dropout).to(torch.float32)
+            keep = (torch.rand((M, b, 1, H), generator=gen) >= cfg.dropout).to(dev, torch.float32)
             mask = (keep / (1.0 - cfg.dropout)).expand(M, b, 2 * L, H).reshape(M, -1, H)
         h = mlp_hidden(layers[:-1], x, mask)
         Wl, bl = layers[-1]
@@ -320,7 +325,7 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
         order = np.stack([base[m][rngs[m].permutation(N)] for m in range(M)])
         tot, nb = 0.0, 0
         for k in range(0, N, B):
-            sel = torch.from_numpy(np.ascontiguousarray(order[:, k:k + B]))
+            sel = torch.from_numpy(np.ascontiguousarray(order[:, k:k + B])).to(dev)
             ret = forward(sel)
             loss_m = bt_loss(ret[..., 0], ret[..., 1], tgt[sel])
             loss = loss_m.sum()  # members are independent: each gets its own mean loss
@@ -346,7 +351,7 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
         r = torch.baddbmm(bl, h, Wl).reshape(M, N, 2, L) * valid
         ret = r.sum(-1)  # (M, N, 2); for dropout: the no-dropout network (the mean)
         final_loss = float(bt_loss(ret[..., 0], ret[..., 1], tgt).mean())
-        d = (ret[..., 0] - ret[..., 1]).mean(0).numpy()
+        d = (ret[..., 0] - ret[..., 1]).mean(0).cpu().numpy()
     strict = target != 0.5
     acc = float(np.mean(np.where(d[strict] == 0, 0.5,
                                  (d[strict] > 0) == (target[strict] > 0.5)))) \

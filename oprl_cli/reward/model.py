@@ -38,6 +38,14 @@ DEFAULT_CHUNK = 2048
 #: how the stacked networks run at inference: "loop" (one GEMM per member and layer on the shared
 #: chunk) measured ~15-20% faster than "bmm" (baddbmm over stacked weights) on the 2-core CPU
 DEFAULT_BACKEND = "loop"
+#: rows per chunk and backend on a CUDA device (one big batched product per layer)
+CUDA_CHUNK = 1 << 16
+#: precision of inference (scoring, relabelling): "float32", "bfloat16" (hidden layers in
+#: bfloat16, the output layer and every sum in float32) or "auto" (bfloat16 where the hardware
+#: multiplies bfloat16 natively -- AMX / AVX512-BF16 CPUs and CUDA GPUs -- else float32); see
+#: :func:`resolve_precision` and benchmarks/bench_reward_forward.py for the measured agreement
+PRECISIONS = ("float32", "bfloat16", "auto")
+DEFAULT_PRECISION = "float32"
 
 
 @dataclass
@@ -158,6 +166,29 @@ def configure_threads() -> int:
     return runtime.apply_torch_threads()
 
 
+def native_bfloat16(device=None) -> bool:
+    """True when ``device`` multiplies bfloat16 natively: a CUDA GPU, or a CPU with AMX-BF16 or
+    AVX512-BF16 (elsewhere oneDNN emulates bfloat16, measured ~3x slower than float32)."""
+    import torch
+
+    from oprl_cli.device import current_device, is_cuda
+
+    if is_cuda(current_device(device)):
+        return True
+    caps = getattr(torch.cpu, "get_capabilities", lambda: {})()
+    return bool(caps.get("amx_bf16") or caps.get("avx512_bf16"))
+
+
+def resolve_precision(precision: str | None, device=None) -> str:
+    """``float32`` or ``bfloat16`` for a precision name (None: :data:`DEFAULT_PRECISION`)."""
+    p = DEFAULT_PRECISION if precision is None else precision
+    if p not in PRECISIONS:
+        raise OprlError(f"unknown precision '{p}'; use one of {', '.join(PRECISIONS)}")
+    if p == "auto":
+        return "bfloat16" if native_bfloat16(device) else "float32"
+    return p
+
+
 # ---- the stacked MLP -----------------------------------------------------------------------------
 
 def init_layers(in_dim: int, hidden: tuple[int, ...], networks: int, seeds: list[int]):
@@ -207,23 +238,26 @@ class RewardModel:
 
     def __init__(self, config: RewardConfig, obs_dim: int, act_dim: int, layers,
                  input_mean=None, input_std=None, discrete_actions: bool = False,
-                 metrics: dict | None = None):
+                 metrics: dict | None = None, device=None):
         import torch
+
+        from oprl_cli.device import current_device
 
         configure_threads()
         self.config = config.validate()
         self.obs_dim = int(obs_dim)
         self.act_dim = int(act_dim)
         self.discrete_actions = bool(discrete_actions)
+        self.device = current_device(device)
+        dev = self.device
         d = self.in_dim
-        self.layers = [(torch.as_tensor(np.ascontiguousarray(W), dtype=torch.float32),
-                        torch.as_tensor(np.ascontiguousarray(b), dtype=torch.float32))
-                       for W, b in layers]
-        self.input_mean = torch.zeros(d) if input_mean is None else \
-            torch.as_tensor(np.asarray(input_mean, np.float32)).clone()
-        self.input_std = torch.ones(d) if input_std is None else \
-            torch.as_tensor(np.asarray(input_std, np.float32)).clone()
+        self.layers = [(_as_f32(W, dev), _as_f32(b, dev)) for W, b in layers]
+        self.input_mean = torch.zeros(d, device=dev) if input_mean is None else \
+            _as_f32(input_mean, dev).clone()
+        self.input_std = torch.ones(d, device=dev) if input_std is None else \
+            _as_f32(input_std, dev).clone()
         self.metrics = dict(metrics or {})
+        self._low: tuple | None = None  # (layers id, bfloat16 hidden layers) cache
         self._check_shapes()
 
     # ---- construction ----------------------------------------------------------------------
@@ -270,16 +304,31 @@ class RewardModel:
         return RewardModel(_copy.deepcopy(self.config), self.obs_dim, self.act_dim,
                            [(W.clone(), b.clone()) for W, b in self.layers],
                            self.input_mean.clone(), self.input_std.clone(),
-                           self.discrete_actions, _copy.deepcopy(self.metrics))
+                           self.discrete_actions, _copy.deepcopy(self.metrics), self.device)
+
+    def to(self, device) -> "RewardModel":
+        """This model with its tensors on ``device`` (itself when already there)."""
+        from oprl_cli.device import current_device
+
+        dev = current_device(device)
+        if dev == self.device:
+            return self
+        self.device = dev
+        self.layers = [(W.to(dev), b.to(dev)) for W, b in self.layers]
+        self.input_mean = self.input_mean.to(dev)
+        self.input_std = self.input_std.to(dev)
+        self._low = None
+        return self
 
     # ---- state dict (what the file stores) ---------------------------------------------------
     def state_dict(self) -> dict[str, np.ndarray]:
+        """CPU arrays, whatever the device: files never depend on where a model ran."""
         out: dict[str, np.ndarray] = {}
         for i, (W, b) in enumerate(self.layers):
-            out[f"layers.{i}.weight"] = W.detach().numpy()
-            out[f"layers.{i}.bias"] = b.detach().numpy()
-        out["input.mean"] = self.input_mean.numpy()
-        out["input.std"] = self.input_std.numpy()
+            out[f"layers.{i}.weight"] = W.detach().cpu().numpy()
+            out[f"layers.{i}.bias"] = b.detach().cpu().numpy()
+        out["input.mean"] = self.input_mean.detach().cpu().numpy()
+        out["input.std"] = self.input_std.detach().cpu().numpy()
         return out
 
     def expected_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -336,108 +385,156 @@ class RewardModel:
         keep = rng.random((self.config.mc_samples, self.config.hidden[-1])) >= p
         return (keep / (1.0 - p)).astype(np.float32)
 
-    def state_rewards(self, obs, acts=None, seed: int = 0, chunk: int = DEFAULT_CHUNK,
-                      backend: str = DEFAULT_BACKEND) -> np.ndarray:
+    def state_rewards(self, obs, acts=None, seed: int = 0, chunk: int | None = None,
+                      backend: str | None = None, precision: str | None = None) -> np.ndarray:
         """Per-state reward of every posterior sample: ``(S, T)`` float32.
 
         ``S`` = ensemble members, or MC-dropout samples with masks fixed by ``seed`` (the same
         seed gives the same samples). One pass over the states in chunks of ``chunk`` rows,
         every network evaluated on each chunk while it is in cache, under
-        ``torch.inference_mode``. ``backend``: ``"loop"`` (one GEMM per member and layer on
-        the shared chunk; fastest on CPU, see benchmarks/bench_reward_forward.py) or ``"bmm"``
-        (one ``baddbmm`` per layer over the stacked ``(M, in, out)`` weights).
+        ``torch.inference_mode``, on the model's device (the result is always a CPU array).
+        ``backend``: ``"loop"`` (one GEMM per member and layer on the shared chunk; fastest on
+        CPU, see benchmarks/bench_reward_forward.py) or ``"bmm"`` (one ``baddbmm`` per layer
+        over the stacked ``(M, in, out)`` weights; the default on CUDA). ``precision``: see
+        :data:`PRECISIONS` (default :data:`DEFAULT_PRECISION`).
         """
         import torch
 
+        chunk, backend, low = self._plan(chunk, backend, precision)
         x_all = self.features(obs, acts)
         T = x_all.shape[0]
+        dev = self.device
         if self.config.kind == "ensemble":
             S = self.num_networks
         else:
             S = self.config.mc_samples
             Wl, bl = self.layers[-1]
-            masks = torch.from_numpy(self.dropout_masks(seed))  # (S, H)
+            masks = torch.from_numpy(self.dropout_masks(seed)).to(dev)  # (S, H)
             w_mc = (masks * Wl[0, :, 0]).T.contiguous()  # (H, S): sample s = mask s
             b_mc = bl[0, 0].expand(S).contiguous()
-        out = torch.empty((S, T), dtype=torch.float32)
+        out = torch.empty((S, T), dtype=torch.float32, device=dev)
         with torch.inference_mode():
-            bufs = self._buffers(min(chunk, max(T, 1)))
+            bufs = self._buffers(min(chunk, max(T, 1)), low)
             for s in range(0, T, chunk):
-                x = self.normalize(x_all[s:s + chunk])
+                x = self.normalize(x_all[s:s + chunk].to(dev, non_blocking=True))
                 if self.config.kind == "ensemble":
-                    self._ensemble_chunk(x, backend, out[:, s:s + chunk], bufs)
+                    self._ensemble_chunk(x, backend, out[:, s:s + chunk], bufs, low)
                 else:
-                    h = self._hidden_chunk(x, backend, bufs)[0]  # (n, H)
+                    h = self._hidden_chunk(x, backend, bufs, low)[0].float()  # (n, H)
                     out[:, s:s + chunk] = torch.addmm(b_mc, h, w_mc).T
-        return out.numpy()
+        return out.cpu().numpy()
 
-    def _buffers(self, rows: int) -> list:
+    def _plan(self, chunk, backend, precision):
+        """``(chunk, backend, bfloat16 hidden layers or None)`` for this model's device."""
+        from oprl_cli.device import is_cuda
+
+        cuda = is_cuda(self.device)
+        chunk = int(chunk or (CUDA_CHUNK if cuda else DEFAULT_CHUNK))
+        backend = backend or ("bmm" if cuda else DEFAULT_BACKEND)
+        if backend not in ("loop", "bmm"):
+            raise OprlError(f"unknown forward backend '{backend}'; use loop or bmm")
+        low = self._bf16_layers() if resolve_precision(precision, self.device) == "bfloat16" \
+            else None
+        return chunk, backend, low
+
+    def _bf16_layers(self):
+        """The hidden layers in bfloat16 (``[(W (M, in, out), b (M, 1, out))]``), cached until
+        ``self.layers`` is replaced (a refit assigns a new list)."""
+        import torch
+
+        if self._low is None or self._low[0] is not self.layers:
+            low = [(W.detach().to(torch.bfloat16).contiguous(),
+                    b.detach().to(torch.bfloat16).unsqueeze(1).contiguous())
+                   for W, b in self.layers[:-1]]
+            self._low = (self.layers, low)
+        return self._low[1]
+
+    def _buffers(self, rows: int, low=None) -> list:
         """Reused per-layer activation buffers for the loop backend: allocating fresh
         megabyte-sized tensors per GEMM costs page faults (measured ~6% of the pass)."""
         import torch
 
-        return [torch.empty((rows, W.shape[2]), dtype=torch.float32) for W, _ in
-                self.layers[:-1]]
+        dt = torch.float32 if low is None else torch.bfloat16
+        return [torch.empty((rows, W.shape[2]), dtype=dt, device=self.device)
+                for W, _ in self.layers[:-1]]
 
-    def _member_hidden(self, j: int, x, bufs):
+    def _member_hidden(self, j: int, x, bufs, low=None):
         import torch
 
         n = x.shape[0]
-        h = x
-        for (W, b), buf in zip(self.layers[:-1], bufs):
+        if low is None:
+            h = x
+            for (W, b), buf in zip(self.layers[:-1], bufs):
+                o = buf[:n]
+                torch.addmm(b[j], h, W[j], out=o)
+                h = o.relu_()
+            return h
+        h = x.to(torch.bfloat16)
+        for (W, b), buf in zip(low, bufs):
             o = buf[:n]
             torch.addmm(b[j], h, W[j], out=o)
             h = o.relu_()
         return h
 
-    def _hidden_chunk(self, x, backend: str, bufs=None):
-        """Last hidden activations ``(M, n, H)`` of all networks on one chunk."""
+    def _hidden_chunk(self, x, backend: str, bufs=None, low=None):
+        """Last hidden activations ``(M, n, H)`` of all networks on one chunk (bfloat16 with
+        ``low``)."""
         import torch
 
         if backend == "bmm":
+            if low is not None:
+                return mlp_hidden(low, x.to(torch.bfloat16))
             return mlp_hidden(self._prepared()[:-1], x)
         if backend != "loop":
             raise OprlError(f"unknown forward backend '{backend}'; use loop or bmm")
-        bufs = bufs or self._buffers(x.shape[0])
-        return torch.stack([self._member_hidden(j, x, bufs) for j in range(self.num_networks)])
+        bufs = bufs or self._buffers(x.shape[0], low)
+        return torch.stack([self._member_hidden(j, x, bufs, low)
+                            for j in range(self.num_networks)])
 
-    def _ensemble_chunk(self, x, backend: str, out=None, bufs=None):
-        """Rewards ``(M, n)`` of all ensemble members on one (standardised) chunk."""
+    def _ensemble_chunk(self, x, backend: str, out=None, bufs=None, low=None):
+        """Rewards ``(M, n)`` of all ensemble members on one (standardised) chunk. With
+        ``low`` (bfloat16 hidden layers) the output layer still runs in float32."""
         import torch
 
         Wl, bl = self.layers[-1]
         n = x.shape[0]
         if out is None:
-            out = torch.empty((self.num_networks, n), dtype=torch.float32)
+            out = torch.empty((self.num_networks, n), dtype=torch.float32, device=self.device)
         if backend == "bmm":
-            h = mlp_hidden(self._prepared()[:-1], x)
+            h = self._hidden_chunk(x, "bmm", low=low).float()
             out.copy_(torch.baddbmm(bl.unsqueeze(1), h, Wl).squeeze(2))
             return out
         if backend != "loop":
             raise OprlError(f"unknown forward backend '{backend}'; use loop or bmm")
-        bufs = bufs or self._buffers(n)
+        bufs = bufs or self._buffers(n, low)
         for j in range(self.num_networks):
-            h = self._member_hidden(j, x, bufs)
+            h = self._member_hidden(j, x, bufs, low)
+            if low is not None:
+                h = h.float()
             torch.addmv(bl[j, 0].expand(n), h, Wl[j, :, 0], out=out[j])
         return out
 
-    def mean_rewards(self, obs, acts=None, chunk: int = DEFAULT_CHUNK) -> np.ndarray:
+    def mean_rewards(self, obs, acts=None, chunk: int | None = None,
+                     precision: str | None = None, backend: str | None = None) -> np.ndarray:
         """Posterior-mean reward per state ``(T,)`` float32: the mean over ensemble members;
         for dropout, the network without dropout, which is exactly the expectation over
         dropout masks (the dropped layer feeds the linear output)."""
         import torch
 
         if self.config.kind == "ensemble":
-            return self.state_rewards(obs, acts, chunk=chunk).mean(axis=0)
+            return self.state_rewards(obs, acts, chunk=chunk, backend=backend,
+                                      precision=precision).mean(axis=0)
+        chunk, _, low = self._plan(chunk, backend, precision)
         x_all = self.features(obs, acts)
         Wl, bl = self.layers[-1]
-        out = torch.empty(x_all.shape[0], dtype=torch.float32)
+        out = torch.empty(x_all.shape[0], dtype=torch.float32, device=self.device)
         with torch.inference_mode():
-            bufs = self._buffers(min(chunk, max(x_all.shape[0], 1)))
+            bufs = self._buffers(min(chunk, max(x_all.shape[0], 1)), low)
             for s in range(0, x_all.shape[0], chunk):
-                h = self._member_hidden(0, self.normalize(x_all[s:s + chunk]), bufs)
+                x = self.normalize(x_all[s:s + chunk].to(self.device, non_blocking=True))
+                h = self._member_hidden(0, x, bufs, low).float()
                 out[s:s + chunk] = torch.addmv(bl[0, 0].expand(h.shape[0]), h, Wl[0, :, 0])
-        return out.numpy()
+        return out.cpu().numpy()
 
     def describe(self) -> str:
         c = self.config
@@ -445,6 +542,15 @@ class RewardModel:
             f"MC dropout (p={c.dropout}, {c.mc_samples} samples)"
         inp = "state-action" if c.use_actions else "state"
         return f"{what}, {inp} MLP {'-'.join(map(str, c.hidden))}-1"
+
+
+def _as_f32(a, device):
+    """A float32 tensor on ``device`` from a numpy array or a tensor (no copy when it is one)."""
+    import torch
+
+    if isinstance(a, torch.Tensor):
+        return a.detach().to(device=device, dtype=torch.float32)
+    return torch.as_tensor(np.ascontiguousarray(a, dtype=np.float32)).to(device)
 
 
 def expected_shapes(config: RewardConfig, in_dim: int) -> dict[str, tuple[int, ...]]:
@@ -482,8 +588,11 @@ def save_reward_model(model: RewardModel, path, prov, metrics: dict | None = Non
                               state=model.state_dict(), prov=prov, metrics=m, extra=extra)
 
 
-def load_reward_model(path) -> RewardModel:
-    """Read a reward-model file; :class:`FormatError` (one line) on a bad or foreign file."""
+def load_reward_model(path, device=None) -> RewardModel:
+    """Read a reward-model file; :class:`FormatError` (one line) on a bad or foreign file.
+
+    The arrays are read on the CPU and the model is put on ``device`` (default: the process's,
+    :func:`oprl_cli.device.current_device`)."""
     from oprl_cli.formats.reward_model import read_reward_model
 
     f = read_reward_model(path)
@@ -506,7 +615,7 @@ def load_reward_model(path) -> RewardModel:
     n = len(cfg.hidden) + 1
     layers = [(st[f"layers.{i}.weight"], st[f"layers.{i}.bias"]) for i in range(n)]
     model = RewardModel(cfg, f["obs_dim"], f["act_dim"], layers, st["input.mean"],
-                        st["input.std"], f["discrete_actions"], f["metrics"])
+                        st["input.std"], f["discrete_actions"], f["metrics"], device)
     model.source = str(path)
     model.provenance = f.get("provenance", {})
     return model

@@ -128,13 +128,36 @@ class TrainResult:
 ProgressFn = Callable[[int, int, dict], None]
 
 
-def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0,
+def train(ds, name: str, *, device=None, **kw) -> TrainResult:
+    """Train algorithm ``name`` on dataset ``ds`` on ``device`` (``auto`` / ``cpu`` / ``cuda[:N]``;
+    default the process's, :func:`oprl_cli.device.current_device`); the keywords are
+    :func:`_train`'s. Off the CPU, tensors made during training default to the device and the
+    dataset's tensors are moved there; the files written are the same CPU arrays either way.
+    (CUDA runs have not been measured or tested: no GPU was available.)"""
+    from oprl_cli.device import current_device
+
+    dev = current_device(device)
+    if dev.type == "cpu":
+        return _train(ds, name, **kw)
+    with torch.device(dev):
+        return _train(ds, name, _device=dev, **kw)
+
+
+def _move_to(dev, algo: Algorithm, buffer: ReplayBuffer) -> None:
+    for m in algo.modules().values():
+        m.to(dev)
+    for k, v in list(vars(buffer).items()):
+        if isinstance(v, torch.Tensor):
+            setattr(buffer, k, v.to(dev))
+
+
+def _train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0,
           threads: int | None = None, checkpoint: str | Path | None = None,
           checkpoint_every: int | None = None, resume: bool = True,
           dataset_ref: str = "", dataset_sha256: str = "",
           progress: ProgressFn | None = None, report_every_s: float = 0.25,
           on_unit: Callable[[int, dict], None] | None = None,
-          on_build: Callable[[Algorithm], None] | None = None) -> TrainResult:
+          on_build: Callable[[Algorithm], None] | None = None, _device=None) -> TrainResult:
     """Train algorithm ``name`` on dataset ``ds``; see the module docstring.
 
     ``config``: a config dataclass or dict of overrides. ``progress(units_done, total, metrics)``
@@ -157,6 +180,8 @@ def train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0
     if on_build is not None:
         on_build(algo)
     buffer = ReplayBuffer(ds, norm, spaces, getattr(config, "recent_transitions", 0))
+    if _device is not None:
+        _move_to(_device, algo, buffer)
     done = 0
     resumed = None
     wall_before = 0.0

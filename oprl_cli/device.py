@@ -1,0 +1,68 @@
+"""Where torch computes: ``--device auto | cpu | cuda | cuda:N``, resolved in one place.
+
+``auto`` is CUDA when torch sees a GPU, else the CPU. The choice is process-wide
+(:func:`use_device`, called once by every command that trains, scores or relabels; it also sets
+``OPRL_DEVICE`` so worker processes inherit it) and each compute path asks
+:func:`current_device` (or takes an explicit ``device``). Nothing device-specific is ever
+written to a file: weights are stored as CPU arrays and loaded onto the CPU, then moved to the
+device the run asks for, so a file made on a GPU reads anywhere and vice versa.
+
+The library's own default, when no command chose, is ``OPRL_DEVICE`` or the CPU (so that
+importing oprl never touches a GPU by surprise).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+from oprl_cli.errors import OprlError
+
+CHOICES = "auto, cpu, cuda or cuda:N"
+_CURRENT: list = [None]  # the resolved torch.device, once chosen
+
+
+def resolve_device(spec: str | None = "auto"):
+    """``torch.device`` for ``spec``; :class:`OprlError` (one line, exit 2) when it names
+    something this machine does not have or a name that is not a device."""
+    import torch
+
+    s = "auto" if spec is None else str(spec).strip().lower()
+    if s == "auto":
+        return torch.device("cuda") if torch.cuda.is_available() else torch.device("cpu")
+    if s == "cpu":
+        return torch.device("cpu")
+    m = re.fullmatch(r"cuda(?::(\d+))?", s)
+    if m is None:
+        raise OprlError(f"unknown --device '{spec}'; use {CHOICES}")
+    if not torch.cuda.is_available():
+        why = "this torch is a CPU-only build" if torch.version.cuda is None else \
+            "torch sees no CUDA GPU (driver or CUDA_VISIBLE_DEVICES)"
+        raise OprlError(f"--device {spec}: {why}; use --device cpu (or auto)")
+    n = torch.cuda.device_count()
+    if m.group(1) is not None and int(m.group(1)) >= n:
+        raise OprlError(f"--device {spec}: torch sees {n} CUDA GPU(s), numbered 0..{n - 1}")
+    return torch.device(s)
+
+
+def use_device(spec: str | None = "auto"):
+    """Resolve ``spec`` and make it the process's device (and the inherited ``OPRL_DEVICE``)."""
+    dev = resolve_device(spec)
+    _CURRENT[0] = dev
+    os.environ["OPRL_DEVICE"] = str(dev)
+    return dev
+
+
+def current_device(device=None):
+    """``device`` resolved when given, else the process's device (see the module docstring)."""
+    if device is not None:
+        import torch
+
+        return device if isinstance(device, torch.device) else resolve_device(device)
+    if _CURRENT[0] is None:
+        _CURRENT[0] = resolve_device(os.environ.get("OPRL_DEVICE") or "cpu")
+    return _CURRENT[0]
+
+
+def is_cuda(device) -> bool:
+    return getattr(device, "type", str(device)) == "cuda"
