@@ -16,6 +16,11 @@ refits of 1 epoch per answer.
 
     python benchmarks/bench_live_latency.py                      # defaults
     python benchmarks/bench_live_latency.py --snippets 250 --pairs 5000
+    python benchmarks/bench_live_latency.py --answers 15 --baseline --precision bfloat16
+
+``--precision`` is the scoring precision (``oprl label --precision``); refits stay float32.
+``--busy`` keeps one other process spinning on a core for the whole run (the "other core
+busy" condition of the live-loop goal).
 """
 
 from __future__ import annotations
@@ -122,7 +127,8 @@ def run(args, work: Path, tag: str, speculate: bool):
     rec = json.loads(log_path.read_text())
     lat = np.asarray(res.latencies)
     tr = np.asarray(rec["transitions_s"]).reshape(-1, 2)
-    print(f"\n[{tag}] {len(lat)} answers -> next query on screen (think time {args.think_s:g} s, "
+    print(f"\n[{tag}] load average {os.getloadavg()}, precision {args.precision}")
+    print(f"[{tag}] {len(lat)} answers -> next query on screen (think time {args.think_s:g} s, "
           f"images: {args.images}, {nbytes[0] / 1e6:.1f} MB written to the terminal, "
           f"{wall:.0f} s wall)")
     print(f"  p50 {np.percentile(lat, 50):.3f} s   p95 {np.percentile(lat, 95):.3f} s   "
@@ -149,6 +155,9 @@ def verify(args, work: Path, tag: str = "speculative") -> int:
     from oprl_cli.reward.pool import load_dataset_checked
 
     configure_threads()
+    from oprl_cli.reward.model import use_precision
+
+    use_precision(args.precision)
     pool = read_pool(work / "pool.h5")
     ds, _ = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=work / "pool.h5")
     lab = read_labels(work / f"live-{tag}.h5")
@@ -181,6 +190,9 @@ def main() -> None:
     ap.add_argument("--verify", action="store_true", help="check against a sequential "
                     "recomputation")
     ap.add_argument("--workdir", default=None)
+    ap.add_argument("--precision", default="float32", help="scoring precision: float32, "
+                    "bfloat16 or auto")
+    ap.add_argument("--busy", action="store_true", help="keep another core busy meanwhile")
     ap.add_argument("--verify-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.verify_only:
@@ -193,6 +205,17 @@ def main() -> None:
     from oprl_cli.reward.model import configure_threads
 
     configure_threads()
+    from oprl_cli.reward.model import use_precision
+
+    use_precision(args.precision)
+    busy = None
+    if args.busy:
+        import subprocess
+
+        import atexit
+
+        busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        atexit.register(busy.kill)
     print(f"machine: {os.cpu_count()} CPUs visible, {len(os.sched_getaffinity(0))} usable, "
           f"torch threads {torch.get_num_threads()}, load average {os.getloadavg()}")
     work = Path(args.workdir or tempfile.mkdtemp(prefix="oprl-bench-live-"))
@@ -205,9 +228,13 @@ def main() -> None:
         import subprocess
 
         rc = subprocess.call([sys.executable, __file__, "--verify-only", "--workdir", str(work),
-                              "--acq", args.acq, "--seed", str(args.seed)])
+                              "--acq", args.acq, "--seed", str(args.seed),
+                              "--precision", args.precision])
         if rc:
             sys.exit(rc)
+    if busy is not None:
+        busy.kill()
+        busy.wait()
     print(f"\nload average at the end {os.getloadavg()}; files in {work}")
 
 

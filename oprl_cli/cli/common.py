@@ -50,6 +50,12 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="Print a JSON object on st
 DeviceOpt = Annotated[str, typer.Option(
     "--device", help="Where torch computes: auto (a CUDA GPU when torch sees one, else the CPU), "
     "cpu, cuda or cuda:N. Files written do not depend on it.")]
+PrecisionOpt = Annotated[str, typer.Option(
+    "--precision", help="Arithmetic of the reward network when it scores or relabels (training "
+    "is always float32): float32; bfloat16 (hidden layers in bfloat16, sums in float32; its "
+    "agreement with float32 is measured by benchmarks/bench_reward_forward.py --agreement); auto "
+    "(bfloat16 where the hardware multiplies it natively -- AMX or AVX512-BF16 CPUs, CUDA GPUs "
+    "-- else float32).")]
 InputArg = Annotated[Optional[str], typer.Argument(
     help="Input path; omitted or '-' reads the path from stdin (the previous pipeline step).",
     show_default=False)]

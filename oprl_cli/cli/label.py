@@ -12,8 +12,9 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit, log,
                                  read_input_path)
-from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
 from oprl_cli.device import use_device
+from oprl_cli.reward.model import use_precision
 from oprl_cli.interactive import options as ia
 
 # ---- teacher options (shared with learn-reward) ------------------------------------------------
@@ -78,6 +79,7 @@ def label_cmd(
     no_speculate: ia.NoSpeculateOpt = False,
     latency_log: ia.LatencyLogOpt = None,
     device: DeviceOpt = "auto",
+    precision: PrecisionOpt = "float32",
 ) -> None:
     """Answer the queries (A better, B better, equal, or skip) and append the answers, with
     the teacher and the time of each, to a labels file.
@@ -91,6 +93,7 @@ def label_cmd(
     """
     if active:
         use_device(device)
+        use_precision(precision)
     from oprl_cli.errors import OprlError
     from oprl_cli.formats.labels import LABEL_NAMES
 

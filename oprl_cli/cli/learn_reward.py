@@ -12,8 +12,9 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit,
                                  log, read_input_path)
-from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
 from oprl_cli.device import use_device
+from oprl_cli.reward.model import use_precision
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
                                 teacher_config)
 from oprl_cli.cli.query import AcqOpt
@@ -84,6 +85,7 @@ def learn_reward_cmd(
     force: ForceOpt = False,
     json_: JsonOpt = False,
     device: DeviceOpt = "auto",
+    precision: PrecisionOpt = "float32",
 ) -> None:
     """Active reward learning in one process: ask --initial random pairs, fit, then for each of
     --rounds rounds pick --per-round queries with --acq, have the teacher answer, and refit.
@@ -94,6 +96,7 @@ def learn_reward_cmd(
     to stderr after every round. Prints the final reward model's path (--json: the summary).
     """
     use_device(device)
+    use_precision(precision)
     from oprl_cli.errors import OprlError
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.dataset import dataset_sha256, read_dataset

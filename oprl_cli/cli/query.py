@@ -13,6 +13,9 @@ from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt
                                  log, read_input_path)
 from oprl_cli.cli.common import DeviceOpt
 from oprl_cli.device import use_device
+from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
+from oprl_cli.device import use_device
+from oprl_cli.reward.model import use_precision
 
 AcqOpt = Annotated[str, typer.Option(
     "--acq", help="Acquisition function: " + builtin_names("acquisition") + " (ensem-* score "
@@ -60,6 +63,7 @@ def query_cmd(
     force: ForceOpt = False,
     json_: JsonOpt = False,
     device: DeviceOpt = "auto",
+    precision: PrecisionOpt = "float32",
 ) -> None:
     """Choose the N most informative candidate pairs of a pool and write them as queries.
 
@@ -70,6 +74,7 @@ def query_cmd(
     pairs sharing a snippet. Prints the queries' path.
     """
     use_device(device)
+    use_precision(precision)
     from oprl_cli import api
 
     src = read_input_path(pool, "pool or dataset")

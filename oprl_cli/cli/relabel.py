@@ -10,7 +10,9 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (DatasetOutputOpt, ForceOpt, InputArg, JsonOpt, SeedOpt,
                                  derive_output, emit, log, progress, read_input_path)
 from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
 from oprl_cli.device import use_device
+from oprl_cli.reward.model import use_precision
 
 
 @app.command("relabel")
@@ -30,11 +32,13 @@ def relabel_cmd(
     force: ForceOpt = False,
     as_json: JsonOpt = False,
     device: DeviceOpt = "auto",
+    precision: PrecisionOpt = "float32",
 ) -> None:
     """Replace the rewards of DATASET; everything else (observations, actions, episode ends,
     infos, metadata) is kept. The output keeps the input's format (Minari folder or oprl HDF5;
     an -o ending in .h5 writes HDF5) and records in meta.reward what was done."""
     use_device(device)
+    use_precision(precision)
     from oprl_cli import api
 
     src = read_input_path(dataset, "dataset")

@@ -254,9 +254,8 @@ class CancellableModel:
         return getattr(self._model, name)
 
     def state_rewards(self, obs, acts=None, seed: int = 0, **kw):
-        from oprl_cli.reward.model import DEFAULT_CHUNK
-
-        piece = 4 * int(kw.get("chunk", DEFAULT_CHUNK))
+        # the model's own chunk for this device (kw may name one)
+        piece = 4 * self._model._plan(kw.get("chunk"), kw.get("backend"), "float32")[0]
         T = obs.shape[0]
         if T <= piece:
             if self._cancelled():

@@ -179,6 +179,16 @@ def native_bfloat16(device=None) -> bool:
     return bool(caps.get("amx_bf16") or caps.get("avx512_bf16"))
 
 
+def use_precision(precision: str) -> str:
+    """Make ``precision`` the process's inference precision (what ``precision=None`` means);
+    the CLI's ``--precision``. Training always runs in float32."""
+    global DEFAULT_PRECISION
+    if precision not in PRECISIONS:
+        raise OprlError(f"unknown --precision '{precision}'; use one of {', '.join(PRECISIONS)}")
+    DEFAULT_PRECISION = precision
+    return precision
+
+
 def resolve_precision(precision: str | None, device=None) -> str:
     """``float32`` or ``bfloat16`` for a precision name (None: :data:`DEFAULT_PRECISION`)."""
     p = DEFAULT_PRECISION if precision is None else precision

@@ -1,0 +1,120 @@
+"""`oprl relabel` wall time: a dataset relabelled with a 7-member ensemble, reading and writing
+included, and where the time goes.
+
+Prints, with the load average beside every timing (the machine is shared):
+  * the end-to-end wall time of ``oprl relabel DATASET --reward MODEL -o OUT`` run as a
+    subprocess (interpreter and torch start-up, reading, the forward pass, writing), once per
+    ``--precision``;
+  * the same stages timed in this process: read, forward (posterior mean of every transition,
+    ``oprl_cli.relabel.model_rewards``), write (same format as the input), and the forward
+    pass's GFLOP/s;
+  * with bfloat16 in ``--precision``: the relabelled rewards' largest error relative to
+    float32 (of the range and the std) and their Spearman rank correlation, and whether this CPU
+    multiplies bfloat16 natively (AMX / AVX512-BF16; without it oneDNN emulates it, slower).
+
+The model is a freshly initialised 7-member ensemble of the paper's MLP (512-256-128-64-32);
+its speed does not depend on its weights. Usage::
+
+    python benchmarks/bench_relabel.py --dataset umaze.h5            # oprl HDF5, 1M steps
+    python benchmarks/bench_relabel.py --dataset umaze.h5 --precision float32,bfloat16
+    python benchmarks/bench_relabel.py --dataset maze2d-umaze        # a Minari folder
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import oprl_cli  # noqa: E402,F401  (sets OMP_WAIT_POLICY=PASSIVE before torch loads)
+
+
+def load() -> str:
+    return "load %.2f %.2f %.2f" % os.getloadavg()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", required=True, help="dataset path (oprl HDF5 or Minari folder)")
+    ap.add_argument("--members", type=int, default=7)
+    ap.add_argument("--precision", default="float32",
+                    help="comma-separated: float32, bfloat16, auto")
+    ap.add_argument("--no-cli", action="store_true", help="skip the subprocess runs")
+    ap.add_argument("--workdir", default=None)
+    args = ap.parse_args()
+
+    import torch
+
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.dataset import read_dataset, write_dataset
+    from oprl_cli.relabel import model_rewards, output_format_for
+    from oprl_cli.reward.model import (RewardConfig, RewardModel, configure_threads,
+                                       native_bfloat16, save_reward_model, use_precision)
+
+    threads = configure_threads()
+    print(f"torch {torch.__version__}, {threads} threads, bfloat16 native on this CPU: "
+          f"{native_bfloat16('cpu')}; {load()} at start", flush=True)
+    work = Path(args.workdir or tempfile.mkdtemp(prefix="oprl-bench-relabel-"))
+    work.mkdir(parents=True, exist_ok=True)
+    precs = [p.strip() for p in args.precision.split(",") if p.strip()]
+
+    t = time.perf_counter()
+    ds = read_dataset(args.dataset)
+    t_read = time.perf_counter() - t
+    print(f"read {args.dataset}: {len(ds):,} steps in {t_read:.2f} s ({load()})", flush=True)
+    cfg = RewardConfig(members=args.members)
+    model = RewardModel.create(cfg, ds.obs_dim, ds.act_dim, seed=0)
+    mp = save_reward_model(model, work / "reward.h5", Provenance.make(seed=0))
+    sizes = [model.in_dim, *cfg.hidden, 1]
+    flops = 2 * sum(a * b for a, b in zip(sizes[:-1], sizes[1:])) * len(ds) * args.members
+    fmt = output_format_for(ds, None)
+    ext = ".h5" if fmt == "hdf5" else ""
+
+    rewards = {}
+    for p in precs:
+        use_precision(p)
+        t = time.perf_counter()
+        r = model_rewards(model, ds)
+        dt = time.perf_counter() - t
+        rewards[p] = r
+        print(f"forward {p}: {dt:.2f} s, {flops / 1e12:.2f} TFLOP, {flops / dt / 1e9:.1f} GFLOP/s "
+              f"({load()})", flush=True)
+    use_precision("float32")
+    t = time.perf_counter()
+    write_dataset(ds.with_rewards(rewards[precs[0]], {"source": "bench"}), work / f"w{ext}",
+                  Provenance.make(seed=0), fmt=fmt)
+    print(f"write ({fmt}): {time.perf_counter() - t:.2f} s ({load()})", flush=True)
+    if "float32" in rewards and "bfloat16" in rewards:
+        from bench_reward_forward import spearman
+
+        a, b = rewards["float32"].astype(np.float64), rewards["bfloat16"].astype(np.float64)
+        e = np.abs(b - a)
+        print(f"bfloat16 vs float32 rewards: largest error {100 * e.max() / (a.max() - a.min()):.3f}"
+              f"% of the range, {100 * e.max() / a.std():.3f}% of the std, mean "
+              f"{100 * e.mean() / a.std():.4f}% of the std; Spearman {spearman(a, b):.6f}")
+
+    if not args.no_cli:
+        for p in precs:
+            out = work / f"cli-{p}{ext}"
+            cmd = [sys.executable, "-m", "oprl_cli", "relabel", str(args.dataset), "--reward",
+                   str(mp), "--precision", p, "--device", "cpu", "-o", str(out), "--force"]
+            t = time.perf_counter()
+            rc = subprocess.call(cmd, stdout=subprocess.DEVNULL)
+            dt = time.perf_counter() - t
+            print(f"oprl relabel --precision {p}: {dt:.2f} s wall end to end (rc {rc}; "
+                  f"{load()}); goal <= 10 s: {'met' if rc == 0 and dt <= 10 else 'NOT met'}",
+                  flush=True)
+    print(f"files in {work}")
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    main()
