@@ -121,6 +121,13 @@ def model_rewards(model, ds: Dataset | DatasetReader, chunk: int = CHUNK,
     return out
 
 
+def model_precision(model) -> str:
+    """The arithmetic the model's rewards were computed in (``--precision``, resolved)."""
+    from oprl_cli.reward.model import resolve_precision
+
+    return resolve_precision(None, getattr(model, "device", None))
+
+
 def normalize_rewards(r: np.ndarray, how: str) -> tuple[np.ndarray, dict]:
     """Apply ``how`` (none / standard / minmax); returns the rewards and offset/scale used."""
     if how not in NORMALIZATIONS:
@@ -180,6 +187,7 @@ def relabel_rewards(ds: Dataset | DatasetReader, reward: str, *, normalize: str 
         model = random_reward_model(ds.obs_dim, ds.act_dim, seed, discrete_actions=ds.discrete)
         r = model_rewards(model, ds, chunk, progress)
         rec["seed"] = int(seed)
+        rec["precision"] = model_precision(model)
     else:
         p = Path(reward)
         if not p.exists():
@@ -192,6 +200,7 @@ def relabel_rewards(ds: Dataset | DatasetReader, reward: str, *, normalize: str 
 
         check_model_fits(model, ds, reward, f"the dataset {ds.source or ''}".strip())
         r = model_rewards(model, ds, chunk, progress)
+        rec["precision"] = model_precision(model)
         rec.update({"source": "model", "model": str(reward), "model_sha256": sha256_file(p),
                     "model_kind": getattr(getattr(model, "config", None), "kind", None)})
     if progress is not None and reward not in ("random",) and rec["source"] != "model":

@@ -23,8 +23,11 @@ from reward_helpers import synthetic_dataset, write_synthetic
 @pytest.fixture(autouse=True)
 def _fresh_device(monkeypatch):
     """Every test starts without a chosen device and leaves none behind."""
+    import oprl_cli.reward.model as rm
+
     monkeypatch.setattr(device_mod, "_CURRENT", [None])
     monkeypatch.setenv("OPRL_DEVICE", "")
+    monkeypatch.setattr(rm, "DEFAULT_PRECISION", "float32")  # --precision is process-wide too
 
 
 def test_resolution_of_every_spelling(monkeypatch):
@@ -126,3 +129,21 @@ def test_bfloat16_scoring_is_close_to_float32_and_auto_needs_native_support(monk
     assert resolve_precision("auto") == "bfloat16"
     with pytest.raises(OprlError, match="unknown precision"):
         resolve_precision("float8")
+
+
+def test_relabel_precision_is_recorded_and_bfloat16_stays_close(cli, data, tmp_path):
+    d, src, mp = data
+    outs = {}
+    for p in ("float32", "bfloat16"):
+        r = cli("relabel", str(src), "--reward", str(mp), "--precision", p, "-o",
+                str(tmp_path / f"{p}.h5"))
+        assert r.code == 0, r.err
+        outs[p] = read_dataset(tmp_path / f"{p}.h5")
+        assert outs[p].meta["reward"]["precision"] == p
+    a, b = outs["float32"].rewards, outs["bfloat16"].rewards
+    assert not np.array_equal(a, b)
+    assert np.abs(a - b).max() < 0.02 * (a.max() - a.min())
+    r = cli("relabel", str(src), "--reward", str(mp), "--precision", "float8", "-o",
+            str(tmp_path / "x.h5"))
+    assert r.code == 2 and "unknown --precision 'float8'" in r.err
+    assert len(r.err.strip().splitlines()) == 1 and not (tmp_path / "x.h5").exists()

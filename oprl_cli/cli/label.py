@@ -79,7 +79,7 @@ def label_cmd(
     no_speculate: ia.NoSpeculateOpt = False,
     latency_log: ia.LatencyLogOpt = None,
     device: DeviceOpt = "auto",
-    precision: PrecisionOpt = "float32",
+    precision: PrecisionOpt = "auto",
 ) -> None:
     """Answer the queries (A better, B better, equal, or skip) and append the answers, with
     the teacher and the time of each, to a labels file.

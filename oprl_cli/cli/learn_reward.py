@@ -85,7 +85,7 @@ def learn_reward_cmd(
     force: ForceOpt = False,
     json_: JsonOpt = False,
     device: DeviceOpt = "auto",
-    precision: PrecisionOpt = "float32",
+    precision: PrecisionOpt = "auto",
 ) -> None:
     """Active reward learning in one process: ask --initial random pairs, fit, then for each of
     --rounds rounds pick --per-round queries with --acq, have the teacher answer, and refit.

@@ -63,7 +63,7 @@ def query_cmd(
     force: ForceOpt = False,
     json_: JsonOpt = False,
     device: DeviceOpt = "auto",
-    precision: PrecisionOpt = "float32",
+    precision: PrecisionOpt = "auto",
 ) -> None:
     """Choose the N most informative candidate pairs of a pool and write them as queries.
 

@@ -43,7 +43,13 @@ CUDA_CHUNK = 1 << 16
 #: precision of inference (scoring, relabelling): "float32", "bfloat16" (hidden layers in
 #: bfloat16, the output layer and every sum in float32) or "auto" (bfloat16 where the hardware
 #: multiplies bfloat16 natively -- AMX / AVX512-BF16 CPUs and CUDA GPUs -- else float32); see
-#: :func:`resolve_precision` and benchmarks/bench_reward_forward.py for the measured agreement
+#: :func:`resolve_precision`. benchmarks/bench_reward_forward.py --agreement measured bfloat16
+#: against float32 on maze2d-umaze's default pool (1,000 snippets, 10,000 pairs, 7 members, models
+#: of 5-40 labels): the same query chosen in 8 of 8 searches (ensem-dis and ensem-info), top-10
+#: overlap 9-10 of 10, Spearman of the pair scores >= 0.99998; relabelling: largest error 0.3% of
+#: the rewards' range (1.0% of their std), Spearman 0.999997. So the scoring commands (query,
+#: label --active, learn-reward) default to "auto"; relabelling and this library default to
+#: float32 (a relabelled dataset is reused across machines; no policy was trained on both).
 PRECISIONS = ("float32", "bfloat16", "auto")
 DEFAULT_PRECISION = "float32"
 
