@@ -34,7 +34,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import oprl_cli  # noqa: E402,F401  (sets OMP_WAIT_POLICY=PASSIVE before torch loads)
+from oprl_cli import runtime  # noqa: E402
+
+runtime.configure()  # the process settings `oprl` chooses, before torch is imported
 
 
 def load() -> str:
