@@ -11,8 +11,6 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console, emit,
                                  log, read_input_path)
-from oprl_cli.cli.common import DeviceOpt
-from oprl_cli.device import use_device
 from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
 from oprl_cli.device import use_device
 from oprl_cli.reward.model import use_precision
