@@ -11,11 +11,22 @@ halfcheetah):
    the dataset and turned into weights ``w = min(exp(A / temperature), weight_clip)``;
 4. ``actor_steps`` SGD steps on ``-mean(w * log pi(a | s))`` plus the action-bound penalty.
 
+Steps 3-4 of iteration k and step 2 of iteration k+1 depend only on the critic of step 2 of
+iteration k: the fast path (:class:`~oprl_cli.rl.batched.AWREngine`, used by the training
+driver; the code below is its autograd reference) runs them side by side. Each phase draws its
+batches from its own :class:`torch.Generator` (``critic_gen``, ``actor_gen``, seeded from the
+run's seed), one ``(steps, batch)`` draw per phase, so the order of the phases cannot change
+the data, and a run trained in a batch of K draws what it draws alone.
+
 Step 3's critic is the one step 1 of the next iteration uses, so each iteration evaluates it
 over the dataset once. The actor is a Gaussian with a fixed standard deviation (``action_std``,
 in normalised action units) and a ReLU MLP mean; for a discrete action space a categorical
 policy with the same trunk. Batches are drawn uniformly with replacement (the original code
 shuffles and cycles; in expectation the same).
+
+``counters`` track ``critic_iters`` and ``actor_iters``: after an iteration of the fast path
+the critic is usually one phase ahead (its next phase ran beside the actor's), which a
+checkpoint records so that a resumed run continues exactly.
 """
 
 from __future__ import annotations
@@ -107,14 +118,39 @@ class AWR(Algorithm):
                                          momentum=c.actor_momentum, foreach=True)
         self.critic_opt = torch.optim.SGD(self.critic.parameters(), lr=c.critic_lr,
                                           momentum=c.critic_momentum, foreach=True)
-        self._targets: torch.Tensor | None = None  # TD(lambda) returns with the current critic
-        self._weights: torch.Tensor | None = None
+        # one generator per phase, from the seeded global generator: the data order of a run
+        # is the same alone, in a batch, and with the phases overlapped
+        s = torch.randint(0, 2 ** 62, (2,)).tolist()
+        self.critic_gen = torch.Generator().manual_seed(int(s[0]))
+        self.actor_gen = torch.Generator().manual_seed(int(s[1]))
+        self.counters.update(critic_iters=0, actor_iters=0)
+        self._vg: tuple[np.ndarray, np.ndarray] | None = None  # (V, G) of the current critic
+        self._engine = None  # the fast path (oprl_cli.rl.batched.AWREngine), built on first use
+        self.total_units: int | None = None  # set by the driver: no critic phase past the end
+        self.use_engine = True  # False: the autograd reference below
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "critic": self.critic}
 
     def optimizers(self):
         return {"actor": self.actor_opt, "critic": self.critic_opt}
+
+    def state_dict(self) -> dict:
+        if self._engine is not None:
+            self._engine.sync_optimizers()
+        sd = super().state_dict()
+        sd["modules"]["rng"] = {"critic_gen": self.critic_gen.get_state(),
+                                "actor_gen": self.actor_gen.get_state()}
+        return sd
+
+    def load_state_dict(self, sd: dict) -> None:
+        super().load_state_dict(sd)
+        rng = sd["modules"].get("rng", {})
+        for k in ("critic_gen", "actor_gen"):
+            if k in rng:
+                getattr(self, k).set_state(rng[k].to(torch.uint8))
+        self._engine = None
+        self._vg = None
 
     # ---- dataset-wide quantities ----
     @torch.inference_mode()
@@ -172,38 +208,58 @@ class AWR(Algorithm):
         return {"critic_loss": self.update_critic(batch), "actor_loss": self.update_actor(batch)}
 
     def prepare(self, buffer: ReplayBuffer) -> None:
-        self._targets = None
+        self._vg = None
+        if self._engine is not None:
+            self._engine.close()
+        self._engine = None
+
+    def _draw(self, gen: torch.Generator, buffer: ReplayBuffer, steps: int) -> torch.Tensor:
+        """(steps, batch_size) indices of one phase, from that phase's generator."""
+        return torch.randint(0, len(buffer), (steps, self.config.batch_size), generator=gen)
 
     def train_unit(self, buffer: ReplayBuffer) -> dict[str, float]:
         """One AWR iteration (see the module docstring)."""
+        from oprl_cli.rl.batched import AWREngine, supports
+
+        if self.use_engine and supports(self):
+            if self._engine is None:
+                self._engine = AWREngine([self], [buffer])
+            return self._engine.train_unit(self.total_units)[0]
+        return self.train_unit_reference(buffer)
+
+    def train_unit_reference(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """One AWR iteration with autograd and torch's SGD, the phases in sequence."""
         c = self.config
-        if self._targets is None:
-            _, g = self.returns(buffer)
-            self._targets = torch.from_numpy(g.astype(np.float32))
-        closs = 0.0
-        for _ in range(c.critic_steps):
-            idx = buffer.sample_indices(c.batch_size)
-            obs = buffer.obs.index_select(0, idx)
-            v = self.critic(obs).squeeze(-1)
-            loss = critic_loss(v, self._targets.index_select(0, idx), c.discount)
-            self.critic_opt.zero_grad(set_to_none=True)
-            loss.backward()
-            self.critic_opt.step()
-            closs += loss.item()
-        v, g = self.returns(buffer)
+        if self._vg is None:
+            self._vg = self.returns(buffer)
+        cnt = self.counters
+        if cnt["critic_iters"] == cnt["actor_iters"]:  # else a checkpoint's critic is ahead
+            targets = torch.from_numpy(self._vg[1].astype(np.float32))
+            closs = 0.0
+            for idx in self._draw(self.critic_gen, buffer, c.critic_steps):
+                obs = buffer.obs.index_select(0, idx)
+                v = self.critic(obs).squeeze(-1)
+                loss = critic_loss(v, targets.index_select(0, idx), c.discount)
+                self.critic_opt.zero_grad(set_to_none=True)
+                loss.backward()
+                self.critic_opt.step()
+                closs += loss.item()
+            cnt["critic_loss_ahead"] = closs / max(c.critic_steps, 1)
+            cnt["critic_iters"] += 1
+            self._vg = self.returns(buffer)
+        v, g = self._vg
         adv = g - v
         w = advantage_weights(adv, c.temperature, c.weight_clip, c.normalize_advantages)
         weights = torch.from_numpy(w)
-        self._targets = torch.from_numpy(g.astype(np.float32))  # reused by the next iteration
         aloss = 0.0
-        for _ in range(c.actor_steps):
-            idx = buffer.sample_indices(c.batch_size)
+        for idx in self._draw(self.actor_gen, buffer, c.actor_steps):
             batch = Batch(buffer.obs.index_select(0, idx), buffer.act.index_select(0, idx),
                           None, None, None,  # type: ignore[arg-type]  (the actor needs no more)
                           weight=weights.index_select(0, idx))
             aloss += self.update_actor(batch)
-        self.counters["updates"] += c.actor_steps
-        return {"critic_loss": closs / max(c.critic_steps, 1),
+        cnt["actor_iters"] += 1
+        cnt["updates"] += c.critic_steps + c.actor_steps
+        return {"critic_loss": float(cnt.pop("critic_loss_ahead", 0.0)),
                 "actor_loss": aloss / max(c.actor_steps, 1),
                 "value": float(v.mean()), "adv_std": float(adv.std()),
                 "w_mean": float(w.mean()), "w_max": float(w.max())}

@@ -192,6 +192,7 @@ def _train(ds, name: str, *, config=None, total: int | None = None, seed: int = 
     res = TrainResult(algo, name, config, spaces, seed, done, total, wall_before, n_threads,
                       resumed_from=resumed, dataset=dataset_ref, dataset_sha256=dataset_sha256,
                       dataset_meta=dict(ds.meta))
+    algo.total_units = total  # AWR: no look-ahead critic phase past the last iteration
     algo.prepare(buffer)
     t0 = time.perf_counter()
     last_report = 0.0

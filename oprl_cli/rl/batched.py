@@ -1,0 +1,639 @@
+"""AWR's fast path: K independent trainings as one set of stacked kernels, actor and critic
+phases side by side.
+
+The networks of AWR are small (128-64 units, batch 256): a gradient step is some twenty short
+kernels whose cost is per-operation overhead (Python, dispatch, autograd bookkeeping) rather
+than arithmetic. :class:`AWREngine` removes most of it:
+
+* **stacked runs**: the actor and critic MLPs of K runs are held as weight stacks ``(K, in,
+  out)`` and evaluated with one ``baddbmm`` per layer (the trick of
+  :class:`~oprl_cli.rl.common.EnsembleMLP`), so K runs cost about as many kernel launches as
+  one. Each run keeps its own initialisation, seed, data order (its own
+  :class:`torch.Generator` per phase, the same ones :class:`~oprl_cli.rl.awr.AWR` uses alone),
+  normaliser, optimiser state, rewards and outputs;
+* **no autograd**: the forward pass keeps its activations and the backward pass of the ReLU
+  MLP and of AWR's two losses is written out (a few ``bmm`` per layer), with SGD with momentum
+  applied to the stacks by ``torch._foreach`` calls (the same arithmetic as
+  ``torch.optim.SGD(foreach=True)``);
+* **overlapped phases**: the actor phase of iteration k and the critic phase of iteration k+1
+  both depend only on the critic of iteration k (its TD(lambda) returns are the critic's
+  targets, its advantages the actor's weights), so with ``overlap`` they run in two threads
+  (torch releases the GIL inside each operation); each phase draws its batches from its own
+  generator, so the result is bit-for-bit the sequential order's.
+
+The engine writes its stacks back into each run's ``actor`` / ``critic`` modules after every
+iteration and their momentum buffers into the runs' ``torch.optim.SGD`` states when a state
+dict is taken, so policy files and checkpoints are exactly those of a single run.
+:func:`train_awr_batch` is the driver of a batch (``oprl degradation --batch-runs``); a single
+``oprl train-policy --algo awr`` runs through the same engine with K = 1.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from oprl_cli.errors import OprlError
+
+
+# ---- TD(lambda) by episode columns ---------------------------------------------------------
+
+def td_lambda_returns(rewards: np.ndarray, next_values: np.ndarray, ends: np.ndarray,
+                      terminals: np.ndarray, discount: float, lam: float,
+                      breaks: np.ndarray | None = None) -> np.ndarray:
+    """The TD(lambda) returns of :func:`oprl_cli.rl.common.td_lambda_returns` (same recursion,
+    float64), computed as one backward loop over the time steps of an episode, vectorised over
+    the episodes laid side by side (a (longest episode, episodes) array, zero past each
+    episode's end): O(T) work in L vector operations instead of the scan's O(T log L). Falls
+    back to the scan when padding would more than double the work (very uneven episodes).
+
+    ``breaks``: indices after which the array is cut as if the data ended there (several runs'
+    datasets one after the other, each computed as alone)."""
+    from oprl_cli.rl.common import td_lambda_returns as scan
+
+    r = np.asarray(rewards, np.float64)
+    v = np.asarray(next_values, np.float64)
+    ends = np.asarray(ends, bool)
+    T = r.shape[0]
+    if T == 0:
+        return np.zeros(0)
+    term = np.asarray(terminals, bool)
+    boot = np.where(term, 0.0, v)
+    b = np.where(ends, r + discount * boot, r + discount * (1.0 - lam) * v)
+    cut = ends.copy()
+    cut[-1] = True  # an open episode at the end: G past it is 0
+    if breaks is not None:
+        cut[np.asarray(breaks, np.int64)] = True
+    last = np.flatnonzero(cut)
+    starts = np.concatenate(([0], last[:-1] + 1))
+    lens = last - starts + 1
+    L = int(lens.max())
+    if L * len(lens) > 2 * T + 4096:
+        if breaks is None:
+            return scan(rewards, next_values, ends, terminals, discount, lam)
+        bounds = np.concatenate(([0], np.asarray(breaks, np.int64) + 1, [T]))
+        return np.concatenate([scan(r[i:j], v[i:j], ends[i:j], term[i:j], discount, lam)
+                               for i, j in zip(bounds[:-1], bounds[1:]) if j > i])
+    n_ep = len(lens)
+    ep = np.repeat(np.arange(n_ep), lens)
+    cell = (np.arange(T) - starts[ep]) * n_ep + ep  # transition t -> (step in episode, episode)
+    B = np.zeros((L, n_ep))
+    B.ravel()[cell] = b
+    dl = discount * lam
+    tmp = np.empty(len(lens))
+    for j in range(L - 2, -1, -1):  # G_t = b_t + discount * lam * G_{t+1}; 0 past an end
+        np.multiply(B[j + 1], dl, out=tmp)
+        B[j] += tmp
+    return B.ravel()[cell]
+
+
+# ---- stacked MLPs with a hand-written backward pass -------------------------------------------
+
+def _linears(net: nn.Module) -> list[nn.Linear]:
+    return [m for m in net.modules() if isinstance(m, nn.Linear)]
+
+
+class StackedMLP:
+    """K ReLU MLPs of one shape as weight stacks ``W_i`` (K, in, out) and ``b_i`` (K, 1, out).
+
+    ``params`` lists them in the order of ``nn.Module.parameters()`` of one MLP (weight, bias
+    per layer), which is also the order of the momentum buffers.
+    """
+
+    def __init__(self, nets: list[nn.Module]):
+        lins = [_linears(n) for n in nets]
+        self.n_layers = len(lins[0])
+        with torch.no_grad():
+            self.W = [torch.stack([ls[i].weight.t() for ls in lins]).contiguous()
+                      for i in range(self.n_layers)]
+            self.b = [torch.stack([ls[i].bias for ls in lins]).unsqueeze(1).contiguous()
+                      for i in range(self.n_layers)]
+        self.params = [t for i in range(self.n_layers) for t in (self.W[i], self.b[i])]
+
+    def forward(self, x: torch.Tensor, keep: bool = True):
+        """x: (K, B, in), or (B, in) shared by every run. Returns (output (K, B, out), the
+        inputs of every layer for :meth:`backward`)."""
+        K = self.W[0].shape[0]
+        if x.dim() == 2:
+            x = x.expand(K, *x.shape)
+        hs = []
+        last = self.n_layers - 1
+        for i in range(self.n_layers):
+            if keep:
+                hs.append(x)
+            x = torch.baddbmm(self.b[i], x, self.W[i])
+            if i < last:
+                x = torch.relu_(x)
+        return x, hs
+
+    @torch.no_grad()
+    def evaluate_into(self, x: torch.Tensor, out: torch.Tensor, bufs: list) -> None:
+        """Forward pass without autograd into preallocated buffers (no allocation per chunk:
+        the dataset-wide value pass). x: (n, in) shared or (K, n, in); out: (K, n, out_dim);
+        bufs: a list this method fills with one (K, n, width) buffer per hidden layer."""
+        K = self.W[0].shape[0]
+        n = x.shape[-2]
+        if x.dim() == 2:
+            x = x.expand(K, *x.shape)
+        if not bufs:
+            bufs.extend(torch.empty(K, n, w.shape[2]) for w in self.W[:-1])
+        last = self.n_layers - 1
+        for i in range(self.n_layers):
+            o = out if i == last else bufs[i][:, :n]
+            torch.baddbmm(self.b[i], x, self.W[i], out=o)
+            if i < last:
+                torch.relu_(o)
+            x = o
+
+    def backward(self, hs: list[torch.Tensor], g: torch.Tensor) -> list[torch.Tensor]:
+        """Gradients of ``params`` given d loss / d output ``g`` (K, B, out)."""
+        grads: list[torch.Tensor] = [None] * (2 * self.n_layers)  # type: ignore[list-item]
+        for i in range(self.n_layers - 1, -1, -1):
+            x = hs[i]
+            grads[2 * i] = torch.bmm(x.transpose(1, 2), g)
+            grads[2 * i + 1] = g.sum(1, keepdim=True)
+            if i > 0:
+                g = torch.ops.aten.threshold_backward(torch.bmm(g, self.W[i].transpose(1, 2)),
+                                                      x, 0.0)
+        return grads
+
+    @torch.no_grad()
+    def write_back(self, nets: list[nn.Module]) -> None:
+        for k, n in enumerate(nets):
+            for i, lin in enumerate(_linears(n)):
+                lin.weight.copy_(self.W[i][k].t())
+                lin.bias.copy_(self.b[i][k, 0])
+
+
+class StackedSGD:
+    """SGD with momentum (no dampening, weight decay or Nesterov) on weight stacks: the
+    arithmetic of ``torch.optim.SGD(foreach=True)``, whose state it reads and writes."""
+
+    def __init__(self, params: list[torch.Tensor], lr: float, momentum: float):
+        self.params = params
+        self.lr = float(lr)
+        self.momentum = float(momentum)
+        self.bufs: list[torch.Tensor] | None = None
+
+    @torch.no_grad()
+    def step(self, grads: list[torch.Tensor]) -> None:
+        if self.momentum != 0.0:
+            if self.bufs is None:
+                self.bufs = [g.clone() for g in grads]
+            else:
+                torch._foreach_mul_(self.bufs, self.momentum)
+                torch._foreach_add_(self.bufs, grads)
+            grads = self.bufs
+        torch._foreach_add_(self.params, grads, alpha=-self.lr)
+
+    # torch.optim.SGD states of the K runs <-> the stacks
+    def load(self, opts: list[torch.optim.Optimizer], nets: list[nn.Module]) -> None:
+        bufs = []
+        for opt, net in zip(opts, nets):
+            ps = [t for lin in _linears(net) for t in (lin.weight, lin.bias)]
+            b = [opt.state.get(p, {}).get("momentum_buffer") for p in ps]
+            bufs.append(b)
+        have = [all(x is not None for x in b) for b in bufs]
+        if not any(have):
+            self.bufs = None
+            return
+        if not all(have):
+            raise OprlError("the runs of a batch are at different optimiser steps; train them "
+                            "in separate batches")
+        self.bufs = [torch.stack([(b[j].t() if b[j].dim() == 2 else b[j].unsqueeze(0))
+                                  for b in bufs]).contiguous() for j in range(len(bufs[0]))]
+
+    @torch.no_grad()
+    def store(self, opts: list[torch.optim.Optimizer], nets: list[nn.Module]) -> None:
+        if self.bufs is None:
+            return
+        for k, (opt, net) in enumerate(zip(opts, nets)):
+            ps = [t for lin in _linears(net) for t in (lin.weight, lin.bias)]
+            for j, p in enumerate(ps):
+                buf = self.bufs[j][k]
+                buf = buf.t().contiguous() if p.dim() == 2 else buf[0].clone()
+                opt.state[p]["momentum_buffer"] = buf
+
+
+# ---- the engine --------------------------------------------------------------------------------
+
+def default_overlap() -> bool:
+    """Run the actor and critic phases in two threads when the machine has two cores or more."""
+    env = os.environ.get("OPRL_AWR_OVERLAP")
+    if env is not None:
+        return env.strip().lower() not in ("0", "false", "no", "off", "")
+    return (os.cpu_count() or 1) >= 2
+
+
+def supports(algo) -> bool:
+    """Whether :class:`AWREngine` can train this AWR (a fixed-std Gaussian or a categorical
+    policy; a learned std takes AWR's autograd path)."""
+    cfg = algo.actor.cfg
+    return cfg.kind == "categorical" or (cfg.kind == "gaussian" and cfg.std is not None
+                                         and not cfg.tanh_mean)
+
+
+def _same(tensors: list[torch.Tensor]) -> bool:
+    t0 = tensors[0]
+    return all(t is t0 or (t.shape == t0.shape and torch.equal(t, t0)) for t in tensors[1:])
+
+
+class AWREngine:
+    """K AWR runs (:class:`~oprl_cli.rl.awr.AWR` objects of one config, on buffers of one size)
+    trained in lockstep; see the module docstring. ``train_unit(total)`` runs one iteration of
+    every run and returns K metric dicts."""
+
+    def __init__(self, algos: list, buffers: list, overlap: bool | None = None,
+                 value_chunk: int | None = None):
+        from oprl_cli.rl.common import config_to_dict
+
+        if not algos or len(algos) != len(buffers):
+            raise OprlError("a batch needs one buffer per run")
+        a0 = algos[0]
+        c0 = config_to_dict(a0.config)
+        for a in algos[1:]:
+            if config_to_dict(a.config) != c0:
+                raise OprlError("the runs of a batch must share one AWR config")
+            if a.spaces != a0.spaces:
+                raise OprlError("the runs of a batch must have the same observation and action "
+                                "spaces")
+        if any(not supports(a) for a in algos):
+            raise OprlError("the batched AWR engine needs a fixed action_std")
+        sizes = {len(b) for b in buffers}
+        if len(sizes) != 1:
+            raise OprlError(f"the runs of a batch must have datasets of one size, got "
+                            f"{sorted(sizes)}")
+        cnt = {(a.counters.get("critic_iters", 0), a.counters.get("actor_iters", 0))
+               for a in algos}
+        if len(cnt) != 1:
+            raise OprlError("the runs of a batch are at different iterations; train them in "
+                            "separate batches")
+        self.algos = algos
+        self.K = K = len(algos)
+        self.N = N = sizes.pop()
+        self.cfg = c = a0.config
+        self.discrete = a0.spaces.discrete
+        self.overlap = default_overlap() if overlap is None else bool(overlap)
+        # batches per step to gather: shared arrays when every run has the same (relabelled
+        # datasets), otherwise the K arrays one after the other (flat index k * N + i)
+        self.obs_shared = _same([b.obs for b in buffers])
+        self.obs = buffers[0].obs if self.obs_shared else torch.cat([b.obs for b in buffers])
+        self.act_shared = _same([b.act for b in buffers])
+        self.act = buffers[0].act if self.act_shared else torch.cat([b.act for b in buffers])
+        self.offsets = (torch.arange(K) * N).view(K, 1)
+        self._val_obs = (self.obs if self.obs_shared else self.obs.view(K, N, -1))
+        # rows of next_obs whose value is not that of the next row (per run)
+        self._next_rows = []
+        for b in buffers:
+            if b.next_is_shift:
+                e = torch.from_numpy(np.flatnonzero(b.ends.numpy()))
+                self._next_rows.append((e, b.next_obs.index_select(0, e)))
+            else:
+                self._next_rows.append((None, b.next_obs))
+        # the K runs' rewards and episode ends one after the other, for one TD(lambda) call
+        self._rew = np.concatenate([b.rew.numpy() for b in buffers])
+        self._ends = np.concatenate([b.ends.numpy() for b in buffers])
+        self._done = np.concatenate([b.done.numpy().astype(bool) for b in buffers])
+        self._breaks = np.arange(1, K) * N - 1
+        self.value_chunk = int(value_chunk or c.value_chunk)
+        self.critic = StackedMLP([a.critic for a in algos])
+        self.actor = StackedMLP([a.actor.net for a in algos])
+        self.critic_opt = StackedSGD(self.critic.params, c.critic_lr, c.critic_momentum)
+        self.actor_opt = StackedSGD(self.actor.params, c.actor_lr, c.actor_momentum)
+        self.critic_opt.load([a.critic_opt for a in algos], [a.critic for a in algos])
+        self.actor_opt.load([a.actor_opt for a in algos], [a.actor.net for a in algos])
+        self.c_it, self.a_it = cnt.pop()
+        self._vals: dict | None = None  # value pass of the current critic
+        self._closs: dict[int, torch.Tensor] = {}  # critic phase -> (K,) mean loss
+        if self.c_it > self.a_it:  # resumed with the critic ahead: its phase's loss
+            self._closs[self.a_it] = torch.tensor(
+                [float(a.counters.get("critic_loss_ahead", 0.0)) for a in algos])
+        self._pool: ThreadPoolExecutor | None = None
+        self.timing = {"critic": 0.0, "values": 0.0, "actor": 0.0, "unit": 0.0}
+
+    # ---- dataset-wide quantities ----
+    @torch.no_grad()
+    def _stacked_values(self, x: torch.Tensor) -> torch.Tensor:
+        """(K, n) critic values in reward units of x (n, d) shared or (K, n, d)."""
+        scale = 1.0 / (1.0 - self.cfg.discount)
+        n = x.shape[-2]
+        out = torch.empty(self.K, n, 1)
+        ch = self.value_chunk
+        bufs: list = []
+        for i in range(0, n, ch):
+            self.critic.evaluate_into(x[..., i:i + ch, :], out[:, i:i + ch], bufs)
+        return out.squeeze_(-1).mul_(scale)
+
+    def value_pass(self) -> dict:
+        """Values, TD(lambda) returns and advantage weights of every run under the current
+        critic (AWR steps 1 and 3)."""
+        from oprl_cli.rl.awr import advantage_weights
+        t0 = time.perf_counter()
+        c = self.cfg
+        v_all = self._stacked_values(self._val_obs).numpy()
+        shift = [r for r in self._next_rows if r[0] is not None]
+        if shift:
+            m = max(len(r[1]) for r in shift)
+            x = torch.zeros(self.K, m, self.obs.shape[-1])
+            for k, (e, nx) in enumerate(self._next_rows):
+                if e is not None:
+                    x[k, :len(nx)] = nx
+            v_end = self._stacked_values(x).numpy()
+        full = [k for k, r in enumerate(self._next_rows) if r[0] is None]
+        if full:
+            v_full = self._stacked_values(torch.stack([self._next_rows[k][1] for k in range(
+                self.K)])).numpy()
+        K, N = self.K, self.N
+        v_next = np.empty((K, N), np.float32)
+        for k in range(K):
+            e, _ = self._next_rows[k]
+            if e is not None:
+                v_next[k, :-1] = v_all[k, 1:]
+                v_next[k, e.numpy()] = v_end[k, :len(e)]
+            else:
+                v_next[k] = v_full[k]
+        g = td_lambda_returns(self._rew, v_next.reshape(-1), self._ends, self._done, c.discount,
+                              c.td_lambda, breaks=self._breaks).reshape(K, N)
+        adv = g - v_all
+        a = adv
+        if c.normalize_advantages:
+            a = (adv - adv.mean(1, keepdims=True)) / (adv.std(1, keepdims=True) + 1e-5)
+        w = np.minimum(np.exp(np.minimum(a / c.temperature, 50.0)), c.weight_clip)
+        w = w.astype(np.float32)
+        stats = [{"value": float(v_all[k].mean()), "adv_std": float(adv[k].std()),
+                  "w_mean": float(w[k].mean()), "w_max": float(w[k].max())} for k in range(K)]
+        targets = g.astype(np.float32)
+        weights = w
+        self.timing["values"] += time.perf_counter() - t0
+        return {"targets": torch.from_numpy(targets).view(-1),
+                "weights": torch.from_numpy(weights).view(-1), "stats": stats}
+
+    # ---- phases ----
+    def _indices(self, gens: list[torch.Generator], steps: int) -> torch.Tensor:
+        """(steps, K, B) row indices, run k's drawn from its own generator."""
+        B = self.cfg.batch_size
+        return torch.stack([torch.randint(0, self.N, (steps, B), generator=g) for g in gens], 1)
+
+    @torch.no_grad()
+    def critic_phase(self, targets: torch.Tensor) -> torch.Tensor:
+        """``critic_steps`` SGD steps of every run on V(s) -> G; returns the (K,) mean loss."""
+        t0 = time.perf_counter()
+        c = self.cfg
+        K, B = self.K, c.batch_size
+        steps = c.critic_steps
+        acc = torch.zeros(K)
+        if steps <= 0:
+            return acc
+        idx = self._indices([a.critic_gen for a in self.algos], steps)
+        flat = idx + self.offsets
+        obs_idx = idx if self.obs_shared else flat
+        tgt = targets * (1.0 - c.discount)  # the critic's units
+        d = self.obs.shape[-1]
+        inv_b = 1.0 / B
+        for s in range(steps):
+            x = self.obs.index_select(0, obs_idx[s].view(-1)).view(K, B, d)
+            t = tgt.index_select(0, flat[s].view(-1)).view(K, B, 1)
+            v, hs = self.critic.forward(x)
+            diff = v.sub_(t)
+            acc.add_(diff.square().sum((1, 2)))
+            self.critic_opt.step(self.critic.backward(hs, diff.mul_(inv_b)))
+        self.timing["critic"] += time.perf_counter() - t0
+        return acc.mul_(0.5 / (B * steps))
+
+    @torch.no_grad()
+    def actor_phase(self, weights: torch.Tensor) -> torch.Tensor:
+        """``actor_steps`` SGD steps of every run on -w log pi(a|s) (+ the bound penalty);
+        returns the (K,) mean loss."""
+        t0 = time.perf_counter()
+        c = self.cfg
+        K, B = self.K, c.batch_size
+        steps = c.actor_steps
+        acc = torch.zeros(K)
+        if steps <= 0:
+            return acc
+        idx = self._indices([a.actor_gen for a in self.algos], steps)
+        flat = idx + self.offsets
+        obs_idx = idx if self.obs_shared else flat
+        act_idx = idx if self.act_shared else flat
+        d = self.obs.shape[-1]
+        inv_b = 1.0 / B
+        pol = self.algos[0].actor.cfg
+        A = pol.act_dim
+        if not self.discrete:
+            log_std = math.log(pol.std)
+            inv_var = math.exp(-2.0 * log_std)
+            const = A * (log_std + 0.5 * math.log(2 * math.pi))
+            lam = float(c.bound_loss_weight)
+        for s in range(steps):
+            x = self.obs.index_select(0, obs_idx[s].view(-1)).view(K, B, d)
+            w = weights.index_select(0, flat[s].view(-1)).view(K, B, 1)
+            out, hs = self.actor.forward(x)
+            if self.discrete:
+                a = self.act.index_select(0, act_idx[s].view(-1)).view(K, B, 1)
+                logp_all = torch.log_softmax(out, -1)
+                logp = logp_all.gather(2, a)
+                acc.sub_((w * logp).sum((1, 2)), alpha=inv_b)
+                g = logp_all.exp_()
+                g.scatter_add_(2, a, torch.full_like(logp, -1.0))
+                g.mul_(w * inv_b)
+            else:
+                a = self.act.index_select(0, act_idx[s].view(-1)).view(K, B, A)
+                r = a - out  # (K, B, A)
+                sq = r.square().sum(2, keepdim=True)  # (K, B, 1)
+                # -mean(w * logp) with logp = -0.5 * inv_var * |a - mu|^2 - const
+                acc.add_((w * (sq.mul_(0.5 * inv_var).add_(const))).sum((1, 2)), alpha=inv_b)
+                g = r.mul_(w * (-inv_var * inv_b))
+                if lam:
+                    lo = torch.clamp(out + 1.0, max=0.0)
+                    hi = torch.clamp(out - 1.0, min=0.0)
+                    acc.add_((lo.square() + hi.square()).sum((1, 2)), alpha=0.5 * lam * inv_b)
+                    g.add_(lo.add_(hi), alpha=lam * inv_b)
+            self.actor_opt.step(self.actor.backward(hs, g))
+        self.timing["actor"] += time.perf_counter() - t0
+        return acc.mul_(1.0 / steps)
+
+    # ---- one iteration ----
+    def train_unit(self, total: int | None = None) -> list[dict[str, float]]:
+        """One AWR iteration of every run: the actor phase of iteration ``a_it`` and, side by
+        side with it, the critic phase (and value pass) of the next iteration unless ``total``
+        iterations are reached. Returns the iteration's metrics of each run."""
+        t0 = time.perf_counter()
+        if self._vals is None:
+            self._vals = self.value_pass()
+        if self.c_it == self.a_it:  # the critic is not ahead: its phase of this iteration
+            self._closs[self.c_it] = self.critic_phase(self._vals["targets"])
+            self.c_it += 1
+            self._vals = self.value_pass()
+        it = self.a_it
+        vals = self._vals
+        ahead = total is None or self.c_it < total
+
+        def critic_next():
+            loss = self.critic_phase(vals["targets"])
+            return loss, self.value_pass()
+
+        if ahead and self.overlap:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="oprl-awr-actor")
+            fut = self._pool.submit(self.actor_phase, vals["weights"])
+            try:
+                nxt = critic_next()
+            finally:
+                aloss = fut.result()
+        else:
+            aloss = self.actor_phase(vals["weights"])
+            nxt = critic_next() if ahead else None
+        self.a_it += 1
+        closs = self._closs.pop(it)
+        if nxt is not None:
+            self._closs[self.c_it] = nxt[0]
+            self.c_it += 1
+            self._vals = nxt[1]
+        c = self.cfg
+        out = []
+        for k, a in enumerate(self.algos):
+            a.counters["critic_iters"] = self.c_it
+            a.counters["actor_iters"] = self.a_it
+            a.counters["updates"] = a.counters.get("updates", 0) + c.critic_steps + c.actor_steps
+            if self.c_it > self.a_it:
+                a.counters["critic_loss_ahead"] = float(self._closs[self.a_it][k])
+            else:
+                a.counters.pop("critic_loss_ahead", None)
+            out.append({"critic_loss": float(closs[k]), "actor_loss": float(aloss[k]),
+                        **vals["stats"][k]})
+        self.write_back()
+        self.timing["unit"] += time.perf_counter() - t0
+        return out
+
+    def write_back(self) -> None:
+        """Copy the stacks into each run's actor and critic modules."""
+        self.critic.write_back([a.critic for a in self.algos])
+        self.actor.write_back([a.actor.net for a in self.algos])
+
+    def sync_optimizers(self) -> None:
+        """Copy the momentum buffers into each run's ``torch.optim.SGD`` state."""
+        self.critic_opt.store([a.critic_opt for a in self.algos], [a.critic for a in self.algos])
+        self.actor_opt.store([a.actor_opt for a in self.algos],
+                             [a.actor.net for a in self.algos])
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+
+# ---- the driver of a batch ---------------------------------------------------------------------
+
+def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int | None = None,
+                    threads: int | None = None, checkpoints: list | None = None,
+                    checkpoint_every: int | None = None, resume: bool = True,
+                    dataset_refs: list[str] | None = None,
+                    dataset_sha256s: list[str] | None = None,
+                    progress: Callable[[int, int, int, dict], None] | None = None,
+                    report_every_s: float = 1.0, overlap: bool | None = None,
+                    on_unit: Callable[[int, list], None] | None = None) -> list:
+    """Train K AWR runs (dataset k with seed k) in one batch; returns K
+    :class:`~oprl_cli.rl.train.TrainResult` -- each the result that
+    :func:`~oprl_cli.rl.train.train` gives that run alone, up to float rounding.
+
+    ``checkpoints``: one path per run (or None); every ``checkpoint_every`` iterations (and at
+    least every 5 minutes) each run's checkpoint is written, in the format of a single run's,
+    and an interrupted batch started again resumes from them (all runs must be at the same
+    iteration). ``progress(k, done, total, metrics)`` reports run k.
+    """
+    from oprl_cli.rl.common import ReplayBuffer, set_threads, tune_allocator
+    from oprl_cli.rl.train import (CHECKPOINT_MAX_AGE_S, DEFAULT_CHECKPOINT_EVERY, DEFAULT_UNITS,
+                                   TrainResult, _resume, build, make_config, write_checkpoint)
+
+    K = len(datasets)
+    if K == 0 or len(seeds) != K:
+        raise OprlError("a batch needs one seed per dataset")
+    if config is None or isinstance(config, dict):
+        config = make_config("awr", config)
+    total = DEFAULT_UNITS["awr"] if total is None else int(total)
+    if total <= 0:
+        raise OprlError(f"the number of training iterations must be positive, got {total}")
+    every = DEFAULT_CHECKPOINT_EVERY["awr"] if checkpoint_every is None else int(checkpoint_every)
+    refs = dataset_refs or [""] * K
+    shas = dataset_sha256s or [""] * K
+    ckpts = [None if p is None else Path(p) for p in (checkpoints or [None] * K)]
+    n_threads = set_threads(1 if threads is None else threads)
+    tune_allocator()
+    algos, buffers, results = [], [], []
+    for k in range(K):
+        torch.manual_seed(seeds[k])
+        np.random.seed(seeds[k] % (2 ** 32))
+        algo, spaces, norm = build("awr", datasets[k], config)
+        buffers.append(ReplayBuffer(datasets[k], norm, spaces, config.recent_transitions))
+        done, wall_before, resumed = 0, 0.0, None
+        if ckpts[k] is not None and ckpts[k].exists() and resume:
+            done, wall_before = _resume(ckpts[k], algo, "awr", config, seeds[k], shas[k])
+            resumed = done
+        algo.total_units = total
+        algos.append(algo)
+        results.append(TrainResult(algo, "awr", config, spaces, seeds[k], done, total,
+                                   wall_before, n_threads, resumed_from=resumed, dataset=refs[k],
+                                   dataset_sha256=shas[k], dataset_meta=dict(datasets[k].meta)))
+    if len({r.units for r in results}) != 1:
+        raise OprlError("the checkpoints of a batch are at different iterations; run them in "
+                        "separate batches")
+    done = results[0].units
+    walls = [r.wall_s for r in results]
+    engine = AWREngine(algos, buffers, overlap=overlap)
+    for a in algos:
+        a._engine = engine
+    t0 = time.perf_counter()
+    last_report, last_ckpt = 0.0, t0
+    acc: list[dict[str, float]] = [{} for _ in range(K)]
+    n_acc = 0
+    if progress is not None:
+        for k in range(K):
+            progress(k, done, total, {})
+    try:
+        while done < total:
+            ms = engine.train_unit(total)
+            done += 1
+            for k, m in enumerate(ms):
+                for key, v in m.items():
+                    acc[k][key] = acc[k].get(key, 0.0) + v
+            n_acc += 1
+            if on_unit is not None:
+                on_unit(done, ms)
+            now = time.perf_counter()
+            if (done % every == 0 or now - last_ckpt > CHECKPOINT_MAX_AGE_S) and done < total \
+                    and any(p is not None for p in ckpts):
+                engine.sync_optimizers()
+                for r, p, wb in zip(results, ckpts, walls):
+                    r.units = done
+                    r.wall_s = wb + now - t0
+                    if p is not None:
+                        write_checkpoint(r, p)
+                last_ckpt = time.perf_counter()
+            if progress is not None and (now - last_report >= report_every_s or done == total):
+                for k in range(K):
+                    results[k].metrics = {key: v / n_acc for key, v in acc[k].items()}
+                    progress(k, done, total, results[k].metrics)
+                acc = [{} for _ in range(K)]
+                n_acc = 0
+                last_report = now
+    finally:
+        engine.close()
+    wall = time.perf_counter() - t0
+    for k, r in enumerate(results):
+        if n_acc:
+            r.metrics = {key: v / n_acc for key, v in acc[k].items()}
+        r.units = done
+        r.wall_s = walls[k] + wall
+        bad = [key for key, v in r.metrics.items() if not np.isfinite(v)]
+        if bad:
+            raise OprlError(f"awr diverged (non-finite {', '.join(bad)}) in run {k} of the "
+                            "batch; lower the learning rates or normalise the rewards")
+    return results
