@@ -13,13 +13,14 @@ than arithmetic. :class:`AWREngine` removes most of it:
   normaliser, optimiser state, rewards and outputs;
 * **no autograd**: the forward pass keeps its activations and the backward pass of the ReLU
   MLP and of AWR's two losses is written out (a few ``bmm`` per layer), with SGD with momentum
-  applied to the stacks by ``torch._foreach`` calls (the same arithmetic as
-  ``torch.optim.SGD(foreach=True)``);
+  applied to the stacks by one fused kernel (``torch._fused_sgd_``: the arithmetic of
+  ``torch.optim.SGD``, up to rounding);
 * **overlapped phases**: the actor phase of iteration k and the critic phase of iteration k+1
   both depend only on the critic of iteration k (its TD(lambda) returns are the critic's
   targets, its advantages the actor's weights), so with ``overlap`` they run in two threads
-  (torch releases the GIL inside each operation); each phase draws its batches from its own
-  generator, so the result is bit-for-bit the sequential order's.
+  (torch releases the GIL inside each operation), and the thread done first helps with the
+  value pass over the dataset that follows, chunk by chunk; each phase draws its batches from
+  its own generator, so the result is bit-for-bit the sequential order's.
 
 The engine writes its stacks back into each run's ``actor`` / ``critic`` modules after every
 iteration and their momentum buffers into the runs' ``torch.optim.SGD`` states when a state
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -173,6 +175,9 @@ class StackedMLP:
                 lin.bias.copy_(self.b[i][k, 0])
 
 
+_FUSED_SGD = hasattr(torch, "_fused_sgd_")
+
+
 class StackedSGD:
     """SGD with momentum (no dampening, weight decay or Nesterov) on weight stacks: the
     arithmetic of ``torch.optim.SGD(foreach=True)``, whose state it reads and writes."""
@@ -188,6 +193,11 @@ class StackedSGD:
         if self.momentum != 0.0:
             if self.bufs is None:
                 self.bufs = [g.clone() for g in grads]
+            elif _FUSED_SGD:  # one kernel: buf = momentum * buf + grad; p -= lr * buf
+                torch._fused_sgd_(self.params, grads, self.bufs, weight_decay=0.0,
+                                  momentum=self.momentum, lr=self.lr, dampening=0.0,
+                                  nesterov=False, maximize=False, is_first_step=False)
+                return
             else:
                 torch._foreach_mul_(self.bufs, self.momentum)
                 torch._foreach_add_(self.bufs, grads)
@@ -332,13 +342,20 @@ class AWREngine:
             self.critic.evaluate_into(x[..., i:i + ch, :], out[:, i:i + ch], bufs)
         return out.squeeze_(-1).mul_(scale)
 
-    def value_pass(self) -> dict:
+    def value_rows(self) -> "_Chunks":
+        """The main part of a value pass (every state of every run), to be computed by calling
+        ``work()`` from one thread or several."""
+        return _Chunks(self.critic, self._val_obs, self.K, self.value_chunk)
+
+    def value_pass(self, rows: "_Chunks | None" = None) -> dict:
         """Values, TD(lambda) returns and advantage weights of every run under the current
-        critic (AWR steps 1 and 3)."""
-        from oprl_cli.rl.awr import advantage_weights
+        critic (AWR steps 1 and 3); ``rows``: its main part, already computed."""
         t0 = time.perf_counter()
         c = self.cfg
-        v_all = self._stacked_values(self._val_obs).numpy()
+        if rows is None:
+            rows = self.value_rows()
+            rows.work()
+        v_all = rows.out.squeeze(-1).mul_(1.0 / (1.0 - c.discount)).numpy()
         shift = [r for r in self._next_rows if r[0] is not None]
         if shift:
             m = max(len(r[1]) for r in shift)
@@ -451,11 +468,10 @@ class AWREngine:
                 # -mean(w * logp) with logp = -0.5 * inv_var * |a - mu|^2 - const
                 acc.add_((w * (sq.mul_(0.5 * inv_var).add_(const))).sum((1, 2)), alpha=inv_b)
                 g = r.mul_(w * (-inv_var * inv_b))
-                if lam:
-                    lo = torch.clamp(out + 1.0, max=0.0)
-                    hi = torch.clamp(out - 1.0, min=0.0)
-                    acc.add_((lo.square() + hi.square()).sum((1, 2)), alpha=0.5 * lam * inv_b)
-                    g.add_(lo.add_(hi), alpha=lam * inv_b)
+                if lam:  # violation of [-1, 1]: mu - clamp(mu, -1, 1)
+                    viol = out - out.clamp(-1.0, 1.0)
+                    acc.add_(viol.square().sum((1, 2)), alpha=0.5 * lam * inv_b)
+                    g.add_(viol, alpha=lam * inv_b)
             self.actor_opt.step(self.actor.backward(hs, g))
         self.timing["actor"] += time.perf_counter() - t0
         return acc.mul_(1.0 / steps)
@@ -476,21 +492,36 @@ class AWREngine:
         vals = self._vals
         ahead = total is None or self.c_it < total
 
-        def critic_next():
-            loss = self.critic_phase(vals["targets"])
-            return loss, self.value_pass()
-
         if ahead and self.overlap:
+            # thread 2: the actor phase, then it helps with the next value pass's rows;
+            # this thread: the next critic phase, then the value pass. Each chunk of rows is
+            # computed by the same kernel whichever thread takes it: the same numbers.
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(1, thread_name_prefix="oprl-awr-actor")
-            fut = self._pool.submit(self.actor_phase, vals["weights"])
+            box: dict = {}
+            ready = threading.Event()
+
+            def actor_then_help():
+                loss = self.actor_phase(vals["weights"])
+                ready.wait()
+                if "rows" in box:
+                    box["rows"].work()
+                return loss
+
+            fut = self._pool.submit(actor_then_help)
             try:
-                nxt = critic_next()
+                try:
+                    closs_next = self.critic_phase(vals["targets"])
+                    box["rows"] = rows = self.value_rows()
+                finally:
+                    ready.set()
+                rows.work()
             finally:
                 aloss = fut.result()
+            nxt = (closs_next, self.value_pass(rows))
         else:
             aloss = self.actor_phase(vals["weights"])
-            nxt = critic_next() if ahead else None
+            nxt = (self.critic_phase(vals["targets"]), self.value_pass()) if ahead else None
         self.a_it += 1
         closs = self._closs.pop(it)
         if nxt is not None:
@@ -528,6 +559,30 @@ class AWREngine:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+
+
+class _Chunks:
+    """A dataset-wide critic evaluation handed out chunk by chunk to whichever thread calls
+    :meth:`work` (each chunk's output has its own slice of ``out``)."""
+
+    def __init__(self, net: StackedMLP, x: torch.Tensor, K: int, chunk: int):
+        self.net, self.x, self.chunk = net, x, chunk
+        self.n = x.shape[-2]
+        self.out = torch.empty(K, self.n, 1)
+        self._next = 0
+        self._lock = threading.Lock()
+
+    @torch.no_grad()
+    def work(self) -> None:
+        bufs: list = []
+        ch = self.chunk
+        while True:
+            with self._lock:
+                i = self._next
+                self._next += ch
+            if i >= self.n:
+                return
+            self.net.evaluate_into(self.x[..., i:i + ch, :], self.out[:, i:i + ch], bufs)
 
 
 # ---- the driver of a batch ---------------------------------------------------------------------
