@@ -57,6 +57,9 @@ def report_table(rep) -> Table:
         t.add_column("score (rand=0, GT=100)", justify="right")
     if has_su:
         t.add_column("success", justify="right")
+    beh = s.get("behaviour") or {}
+    for name in beh:
+        t.add_column(name, justify="right")
     n_units = rep.returns.shape[0]
     for u in range(n_units):
         pol = rep.policies[int(rep.unit_policy[u])]
@@ -68,6 +71,7 @@ def report_table(rep) -> Table:
             row.append(_fmt(s["score"]["units"][u], 1))
         if has_su:
             row.append(f"{100 * s['success_rate']['units'][u]:.0f}%")
+        row += [_fmt(beh[name]["units"][u]) for name in beh]
         t.add_row(*row, end_section=u == n_units - 1)
     for stat in ("mean", "iqm"):
         row = [f"[bold]{stat}[/bold]", "", _pm(s["return"], stat)]
@@ -78,6 +82,7 @@ def report_table(rep) -> Table:
         if has_su:
             v = s["success_rate"][stat]
             row.append("-" if v is None else f"{100 * v:.0f}%")
+        row += [_pm(beh[name], stat) for name in beh]
         t.add_row(*row)
     return t
 

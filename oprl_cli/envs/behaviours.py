@@ -215,7 +215,7 @@ def steps_metric(reward_fn):
     """For an indicator reward: the number of steps in which it is 1 (the paper's unit)."""
 
     def metric(states, meta) -> dict[str, float]:
-        s = np.asarray(states)
+        s = np.asarray(states)[1:]  # the state after each step, as the reward scores it
         if len(s) == 0:
             return {"steps": 0.0}
         return {"steps": float(np.asarray(reward_fn(s, None, s, meta)).sum())}

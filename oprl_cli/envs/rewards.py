@@ -40,9 +40,13 @@ RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray, dict], np.ndarray]
 
 @dataclass(frozen=True)
 class TaskReward:
+    """A named task: its reward and, optionally, the behaviour metric ``oprl eval --task`` reports
+    beside the task return (``metric(states (T + 1, d), meta) -> {name: float}`` per episode)."""
+
     name: str
     description: str
     fn: RewardFn
+    metric: Callable[[np.ndarray, dict], dict] | None = None
 
     def __call__(self, obs, actions, next_obs, meta=None) -> np.ndarray:
         return self.fn(np.asarray(obs), np.asarray(actions), np.asarray(next_obs), meta or {})
@@ -127,12 +131,64 @@ TASK_REWARDS: dict[str, TaskReward] = {
 }
 
 
+def _behaviour_tasks() -> list[TaskReward]:
+    """The named preference tasks of :mod:`oprl_cli.envs.behaviours`, and the metrics of the
+    tasks above."""
+    from oprl_cli.envs import behaviours as b
+
+    x0, x1, y0, y1 = b.MEDIUM_CONSTRAINT_REGION
+    shape = {n: " -> ".join(f"({x:g}, {y:g})" for x, y in b.SHAPE_PATHS[n])
+             for n in ("z-shape", "digit-2")}
+    return [
+        TaskReward("medium-constrained", "maze2d-medium: exp(-distance to the goal) - "
+                   f"{b.CONSTRAINT_PENALTY:g} while inside the middle region {x0:g} <= x <= "
+                   f"{x1:g}, {y0:g} <= y <= {y1:g}; metric: success, share of steps in the region",
+                   b.medium_constrained, b.constrained_metrics),
+        TaskReward("orbit-ccw", "maze2d-open: tangential speed around the centre (x vy - y vx) / r "
+                   f"(counter-clockwise +), 0 where r < {b.ORBIT_MIN_RADIUS:g}, clipped to "
+                   f"+-{b.ORBIT_SPEED_CLIP:g}; metric: signed revolutions per episode (and in its "
+                   "last 100 steps)", b.orbit_ccw, b.orbit_metrics),
+        TaskReward("orbit-cw", "maze2d-open: minus orbit-ccw's tangential speed (clockwise +); "
+                   "metric: signed revolutions per episode (clockwise negative)", b.orbit_cw,
+                   b.orbit_metrics),
+        TaskReward("stay-top", "maze2d-open: 1 while the ball is in the top row (y >= 0.5); "
+                   "metric: share of steps near the top row's centre line, its coverage, share "
+                   "of steps in the top row", b.stay_top, b.shape_metrics("stay-top")),
+        TaskReward("z-shape", "maze2d-open: exp(-(d / "
+                   f"{b.SHAPE_SIGMA:g})^2) (1 + tanh(v . t)) / 2, d = distance to the path "
+                   f"{shape['z-shape']}, t its tangent; metric: share of steps within "
+                   f"{b.SHAPE_NEAR:g} of the path and the share of the path covered",
+                   b.z_shape, b.shape_metrics("z-shape")),
+        TaskReward("digit-2", "maze2d-open: like z-shape along a drawn 2, "
+                   f"{shape['digit-2']}; metric: share of steps near the path, path coverage",
+                   b.digit_2, b.shape_metrics("digit-2")),
+    ]
+
+
+def _with_metrics() -> None:
+    from dataclasses import replace
+
+    from oprl_cli.envs import behaviours as b
+
+    for name in ("maze-dense", "maze-sparse"):
+        TASK_REWARDS[name] = replace(TASK_REWARDS[name], metric=b.goal_metrics)
+    for name in ("cartpole-balance", "cartpole-alive", "cartpole-windmill-cw",
+                 "cartpole-windmill-ccw"):
+        TASK_REWARDS[name] = replace(TASK_REWARDS[name],
+                                     metric=b.steps_metric(TASK_REWARDS[name].fn))
+    for t in _behaviour_tasks():
+        TASK_REWARDS[t.name] = t
+
+
+_with_metrics()
+
+
 def _adapt(name: str, obj) -> TaskReward:
     """A plugin's ``oprl.tasks`` entry: a :class:`TaskReward`, or a plain function
     ``fn(obs, actions, next_obs, meta) -> (T,) float32`` (its docstring's first line
     describes it)."""
     if isinstance(obj, TaskReward):
-        return obj if obj.name == name else TaskReward(name, obj.description, obj.fn)
+        return obj if obj.name == name else TaskReward(name, obj.description, obj.fn, obj.metric)
     if callable(obj):
         doc = (getattr(obj, "__doc__", None) or "").strip().splitlines()
         return TaskReward(name, doc[0] if doc else name, obj)

@@ -46,7 +46,9 @@ SCHEMA = Schema(
              "where unknown"),
         Attr("summary", "json", "per metric (`return`, `d4rl_score`, `score`, `success_rate`): "
              "`mean`, `se` (standard error over units; null for one unit), `iqm` "
-             "(interquartile mean over units), `episode_se`, `units` (per-unit means)"),
+             "(interquartile mean over units), `episode_se`, `units` (per-unit means); "
+             "`behaviour` (when the summed task has a behaviour metric): the same statistics "
+             "per metric name, e.g. `revolutions`, `region_share`, `steps`"),
     ),
 )
 

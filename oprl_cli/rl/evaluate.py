@@ -205,14 +205,19 @@ def action_space_of(env) -> ActionSpace:
 def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: ActionSpace,
             reward_fn=None, meta: dict | None = None, goal=None,
             success_radius: float = SUCCESS_RADIUS, parallel: int = 16, uniform: bool = False,
-            on_episode=None) -> dict:
+            on_episode=None, metric_fn=None) -> dict:
     """Run ``episodes`` episodes; returns per-episode ``returns``, ``lengths``, ``success``.
 
     ``act_fn(obs (P, d)) -> actions`` for the active environments; with ``uniform`` the actions
     are drawn uniformly from the action space instead (one seeded generator per episode).
     ``reward_fn(obs, acts, next_obs, meta) -> (T,)`` replaces the env reward when given.
+    ``metric_fn(states (T + 1, d), meta) -> {name: float}`` (a task's behaviour metric, see
+    :mod:`oprl_cli.envs.behaviours`) is applied to each episode's visited states (the first
+    observation, then the state after every step); the result's ``metrics`` maps each name to
+    a per-episode array.
     """
     returns = np.zeros(episodes)
+    metrics: dict[str, np.ndarray] = {}
     lengths = np.zeros(episodes, np.int64)
     success = np.zeros(episodes, bool) if goal is not None else None
     goal_a = None if goal is None else np.asarray(goal, np.float64).ravel()[:2]
@@ -244,11 +249,11 @@ def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: Acti
                     o2, r, term, trunc, _ = envs[k].step(acts[j])
                     o2 = flat_obs(o2)
                     tr = traj[k]
-                    if reward_fn is not None:
+                    if reward_fn is not None or metric_fn is not None:
                         tr["o"].append(obs[k])
                         tr["a"].append(acts[j])
                         tr["n"].append(o2)
-                    else:
+                    if reward_fn is None:
                         returns[i] += float(r)
                     lengths[i] += 1
                     if goal_a is not None and np.linalg.norm(o2[:2] - goal_a) <= success_radius:
@@ -258,19 +263,24 @@ def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: Acti
                         still.append(k)
                 active = still
                 t += 1
-            if reward_fn is not None:
+            if reward_fn is not None or metric_fn is not None:
                 for k, i in enumerate(idx):
                     tr = traj[k]
-                    if tr["o"]:
+                    if reward_fn is not None and tr["o"]:
                         rew = reward_fn(np.stack(tr["o"]), np.asarray(tr["a"]), np.stack(tr["n"]),
                                         meta or {})
                         returns[i] = float(np.asarray(rew, np.float64).sum())
+                    if metric_fn is not None:
+                        states = np.stack(tr["o"][:1] + tr["n"]) if tr["o"] else \
+                            np.zeros((0, 0), np.float32)
+                        for name, v in metric_fn(states, meta or {}).items():
+                            metrics.setdefault(name, np.full(episodes, np.nan))[i] = float(v)
             if on_episode is not None:
                 on_episode(len(idx))
     finally:
         for e in envs:
             e.close()
-    return {"returns": returns, "lengths": lengths, "success": success}
+    return {"returns": returns, "lengths": lengths, "success": success, "metrics": metrics}
 
 
 def _clip(aspace: ActionSpace, a):
@@ -363,7 +373,9 @@ def uniform_policy(env_spec: dict | None, meta: dict, label: str = "uniform-rand
 
 
 def resolve_reward(task: str | None, meta: dict):
-    """(label, reward_fn or None) for --task, defaulting to the dataset's gt_reward."""
+    """(label, reward_fn or None) for --task, defaulting to the dataset's gt_reward.
+
+    The task's behaviour metric, where it has one, is :func:`resolve_metric`'s."""
     if task in ("env", "environment"):
         return "env", None
     name = task
@@ -380,6 +392,15 @@ def resolve_reward(task: str | None, meta: dict):
                         "(oprl_cli.envs.rewards is missing)") from e
     tr = get_task_reward(name)
     return f"task:{name}", tr.fn
+
+
+def resolve_metric(reward_label: str):
+    """The behaviour metric of the task a report sums (``task:<name>``), or None."""
+    if not reward_label.startswith("task:"):
+        return None
+    from oprl_cli.envs.rewards import get_task_reward
+
+    return getattr(get_task_reward(reward_label[5:]), "metric", None)
 
 
 def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id: str | None = None,
@@ -438,6 +459,7 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
         or (spec or {}).get("max_episode_steps") or env_max or 1000
     steps = int(steps)
     reward_label, reward_fn = resolve_reward(task, meta)
+    metric_fn = resolve_metric(reward_label)
     goal = meta.get("goal") if env_id is None and _reports_success(meta) else None
     refs = {"d4rl_min": meta.get("ref_min_score"), "d4rl_max": meta.get("ref_max_score"),
             "random_return": reference_value(random_return, "random-return"),
@@ -448,11 +470,15 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
         # (a dataset that records none, such as a D4RL flat file, keeps its references)
         refs["d4rl_min"] = refs["d4rl_max"] = None
     rows_r, rows_l, rows_s, up, us = [], [], [], [], []
+    rows_m: dict[str, list[np.ndarray]] = {}
     for pi, t in enumerate(targets):
         for s in seeds:
             out = rollout(t.act_fn, make, episodes, s, steps, aspace, reward_fn, meta, goal,
-                          success_radius, uniform=t.act_fn is None, on_episode=progress)
+                          success_radius, uniform=t.act_fn is None, on_episode=progress,
+                          metric_fn=metric_fn)
             rows_r.append(out["returns"])
+            for name, v in out["metrics"].items():
+                rows_m.setdefault(name, []).append(v)
             rows_l.append(out["lengths"])
             if out["success"] is not None:
                 rows_s.append(out["success"])
@@ -464,6 +490,9 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
                      episode_steps=steps, references=refs,
                      success=np.stack(rows_s) if rows_s else None)
     rep.summary = summarize(rep.returns, rep.success, refs)
+    if rows_m:
+        rep.summary["behaviour"] = {name: stats(np.stack(v).mean(axis=1), np.stack(v))
+                                    for name, v in rows_m.items()}
     return rep
 
 
