@@ -92,11 +92,11 @@ def test_iqm_is_the_papers_formula():
 
 def test_summary_scores():
     ret = np.array([[10.0, 20.0], [30.0, 40.0]])
-    s = summarize(ret, None, {"d4rl_min": 0.0, "d4rl_max": 100.0, "random_return": 10.0,
+    s = summarize(ret, None, {"d4rl_min": 5.0, "d4rl_max": 105.0, "random_return": 10.0,
                               "gt_return": 35.0})
     assert s["return"]["mean"] == pytest.approx(25.0)
     assert s["return"]["se"] == pytest.approx(np.std([15, 35], ddof=1) / np.sqrt(2))
-    assert s["d4rl_score"]["mean"] == pytest.approx(25.0)
+    assert s["d4rl_score"]["mean"] == pytest.approx(20.0)  # 100 (25 - 5) / (105 - 5)
     assert s["score"]["units"] == pytest.approx([20.0, 100.0])
 
 
