@@ -728,6 +728,10 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
     wd = Path(work_dir) if work_dir is not None else \
         out.with_name(out.name[:-5] + ".runs" if out.name.endswith(".json")
                       else out.name + ".runs")
+    if getattr(executor, "name", None) == "ray":
+        # Ray workers need paths that do not depend on this process's working folder
+        wd = wd.resolve()
+        src = str(Path(src).resolve()) if Path(src).exists() else src
     res = run_degradation(src, algo=algo, seeds=seeds, workers=workers, config=config,
                           total=length, eval_episodes=eval_episodes, max_steps=max_steps,
                           work_dir=wd, progress=progress,
@@ -736,6 +740,8 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
     data["command"] = current_command()
     data["work_dir"] = str(wd)
     data["workers"] = workers
+    if executor is not None:
+        data["executor"] = executor.describe()
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(data, indent=1))
     return DegradationRun(res, out, wd, workers, data)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Annotated, Optional
@@ -87,9 +86,8 @@ def degradation_cmd(
     results file."""
     use_device(device)
     from oprl_cli.cli.train_policy import format_metrics, parse_sets
-    from oprl_cli.formats.common import atomic_path, current_command
+    from oprl_cli import api
     from oprl_cli.executors import make_executor
-    from oprl_cli.rl.degradation import run_degradation
 
     total = training_length(algo, iterations, steps)
     if workers is None:
@@ -98,12 +96,6 @@ def degradation_cmd(
         workers = max(1, os.cpu_count() or 1)
     ex = make_executor(executor, workers=workers, ray_address=ray_address)
     src = read_input_path(dataset, "dataset")
-    out = derive_output(output, src, "degradation", ".json", force)
-    wd = work_dir or out.with_name(out.name[:-5] + ".runs" if out.name.endswith(".json")
-                                   else out.name + ".runs")
-    if executor == "ray":  # Ray workers need paths that do not depend on this process's cwd
-        wd = Path(wd).resolve()
-        src = str(Path(src).resolve()) if Path(src).exists() else src
     t0 = time.perf_counter()
     with progress(transient=False) as p:
         tasks: dict[str, int] = {}
@@ -120,16 +112,11 @@ def degradation_cmd(
                     log(f"{key}: {done}/{tot} {format_metrics(metrics)}")
                     last_log[key] = now
 
-        res = run_degradation(src, algo=algo, seeds=seeds, workers=workers,
-                              config=parse_sets(sets), total=total, eval_episodes=eval_episodes,
-                              max_steps=max_steps, work_dir=wd, progress=cb, executor=ex)
-    data = res.to_json()
-    data["command"] = current_command()
-    data["work_dir"] = str(wd)
-    data["workers"] = workers
-    data["executor"] = ex.describe()
-    with atomic_path(out) as tmp:
-        tmp.write_text(json.dumps(data, indent=1))
+        run = api.degradation(src, algo, output, seeds=seeds, workers=workers,
+                              config=parse_sets(sets), length=total,
+                              eval_episodes=eval_episodes, max_steps=max_steps,
+                              work_dir=work_dir, force=force, progress=cb, executor=ex)
+    res, out = run.result, run.path
     console.print(degradation_table(res))
     log(f"{len(res.jobs)} trainings in {time.perf_counter() - t0:.0f}s with {ex.describe()} "
         f"-> {out}")
