@@ -56,8 +56,8 @@ def test_constrained_reward_and_region_share():
     traj = np.concatenate([inside, outside, [[2.5, -2.4, 0, 0]]])
     m = b.constrained_metrics(traj, meta)
     assert m["region_share"] == pytest.approx(2 / 5)
-    assert m["success"] == 1.0
-    assert b.constrained_metrics(outside, meta)["success"] == 0.0
+    assert m["final_distance"] == pytest.approx(0.1)
+    assert b.constrained_metrics(outside, meta)["region_share"] == 0.0
 
 
 @pytest.mark.parametrize("name", ["z-shape", "digit-2", "stay-top"])

@@ -15,7 +15,8 @@ that the state-only reward model can represent them.
   corridor of the medium maze (cells (3, 3) and (3, 4): ``-1 <= x <= 1``, ``0 <= y <= 1``). Every
   route from the left half to the goal either crosses it or takes the long way round by the
   bottom-left corridor (the paper's "more round-about, but more preferred, path"). Metric:
-  success (came within 0.5 of the goal) and share of steps inside the region.
+  share of steps inside the region and final distance to the goal, beside the eval report's
+  own success rate (came within 0.5 of the goal).
 * ``orbit-ccw`` / ``orbit-cw`` (maze2d-open): the tangential speed around the arena's centre,
   ``(x vy - y vx) / r`` (positive counter-clockwise; negated for ``cw``), counted only at
   ``r >= ORBIT_MIN_RADIUS`` so that circling on the spot earns nothing, clipped to
@@ -33,7 +34,8 @@ that the state-only reward model can represent them.
 * CartPole tasks (``cartpole-balance``, ``-alive``, ``-windmill-cw``, ``-ccw``): their rewards
   are indicators, so the metric is the number of steps (of 200) in which the behaviour is shown,
   the paper's table unit.
-* ``maze-dense`` / ``maze-sparse``: success and final distance to the goal.
+* ``maze-dense`` / ``maze-sparse``: final distance to the goal (success is the eval report's
+  own ``success_rate``).
 """
 
 from __future__ import annotations
@@ -89,9 +91,11 @@ def medium_constrained(obs, actions, next_obs, meta) -> np.ndarray:
 
 
 def goal_metrics(states, meta) -> dict[str, float]:
+    """Distance to the goal at the episode's end. (Success -- the ball within
+    ``SUCCESS_RADIUS`` of the goal at some step -- is the eval report's own ``success_rate``,
+    reported for every maze.)"""
     d = np.sqrt(((_xy(states) - _goal(meta)) ** 2).sum(axis=1))
-    return {"success": float(d.min() <= SUCCESS_RADIUS) if d.size else 0.0,
-            "final_distance": float(d[-1]) if d.size else float("nan")}
+    return {"final_distance": float(d[-1]) if d.size else float("nan")}
 
 
 def constrained_metrics(states, meta) -> dict[str, float]:
