@@ -709,20 +709,24 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
                 seeds: int = 3, workers: int | None = None, config: dict | None = None,
                 length: int | None = None, eval_episodes: int = 10,
                 max_steps: int | None = None, work_dir: PathLike | None = None,
-                force: bool = False, progress=None, executor=None) -> DegradationRun:
+                force: bool = False, progress=None, executor=None,
+                batch_runs: int = 0) -> DegradationRun:
     """The paper's GT / Avg / Zero / Random experiment on a dataset file (see
-    :mod:`oprl_cli.rl.degradation`); writes the JSON results file."""
+    :mod:`oprl_cli.rl.degradation`); writes the JSON results file.
+
+    ``batch_runs`` (AWR): trainings per batched model, 0 = all of a worker's jobs, 1 = one
+    training per job. ``workers`` None: one for batched AWR, else one per CPU core."""
     import json
 
     from oprl_cli.formats.common import atomic_path, current_command
     from oprl_cli.rl import get_algorithm
-    from oprl_cli.rl.degradation import run_degradation
+    from oprl_cli.rl.degradation import default_workers, run_degradation
 
     cls = get_algorithm(algo)
     if length is not None and length <= 0:
         raise OprlError(f"--{cls.unit}s must be positive, got {length}")
     if workers is None:
-        workers = max(1, os.cpu_count() or 1)
+        workers = default_workers(algo, batch_runs)
     src = str(dataset)
     out = derive_output(output, src, "degradation", ".json", force)
     wd = Path(work_dir) if work_dir is not None else \
@@ -734,7 +738,7 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
         src = str(Path(src).resolve()) if Path(src).exists() else src
     res = run_degradation(src, algo=algo, seeds=seeds, workers=workers, config=config,
                           total=length, eval_episodes=eval_episodes, max_steps=max_steps,
-                          work_dir=wd, progress=progress,
+                          work_dir=wd, progress=progress, batch_runs=batch_runs,
                           **({"executor": executor} if executor is not None else {}))
     data = res.to_json()
     data["command"] = current_command()

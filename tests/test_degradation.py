@@ -68,10 +68,10 @@ def test_degradation_bad_input_exits_2(cli, tmp_path, pend):
 
 KILL_BUDGET = ["--iterations", "30", "--set", "actor_steps=5", "--set", "critic_steps=3",
                "--set", "actor_hidden=[8]", "--set", "critic_hidden=[8]", "--eval-episodes", "1",
-               "--seeds", "1", "--workers", "1", "--algo", "awr"]
+               "--seeds", "1", "--workers", "1", "--algo", "awr", "--batch-runs", "1"]
 
 
-def _kill_at_first_checkpoint(pend, work, out):
+def _kill_at_first_checkpoint(pend, work, out, budget=None):
     """Start `oprl degradation` as a process and SIGKILL it as soon as a job has written a
     checkpoint (mid-training: its policy is not written yet)."""
     import os
@@ -79,7 +79,7 @@ def _kill_at_first_checkpoint(pend, work, out):
     import sys
     import time
 
-    cmd = [sys.executable, "-m", "oprl_cli", "degradation", str(pend), *KILL_BUDGET,
+    cmd = [sys.executable, "-m", "oprl_cli", "degradation", str(pend), *(budget or KILL_BUDGET),
            "--work-dir", str(work), "-o", str(out)]
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                          env=dict(os.environ, OMP_NUM_THREADS="1"))
@@ -159,3 +159,63 @@ def test_killed_job_resumes_from_its_checkpoint_and_a_changed_config_retrains(cl
     assert not any(j.get("reused") for j in _jobs(out3).values())
     assert all(read_policy(j["policy"]).config["critic_steps"] == 4
                for j in _jobs(out3).values())
+
+
+def test_batched_degradation_equals_separate_runs(cli, tmp_path, pend):
+    """The default (AWR's jobs as one batched model) gives each job the policy and return that
+    it gets trained alone (--batch-runs 1)."""
+    outs = {}
+    for name, extra in (("batched", []), ("separate", ["--batch-runs", "1", "--workers", "1"])):
+        out = tmp_path / f"{name}.json"
+        r = cli("degradation", str(pend), "--algo", "awr", "--seeds", "2", *BUDGET, *extra,
+                "-o", str(out))
+        assert r.code == 0, r.err
+        outs[name] = json.loads(out.read_text())
+    b, s = outs["batched"], outs["separate"]
+    assert {j["batch_runs"] for j in b["jobs"]} == {6} and b["workers"] == 1
+    assert {j["batch_runs"] for j in s["jobs"]} == {1}
+    for jb, js in zip(b["jobs"], s["jobs"]):
+        assert jb["key"] == js["key"]
+        wb, ws = read_policy(jb["policy"]).actor_state, read_policy(js["policy"]).actor_state
+        for k in ws:
+            np.testing.assert_allclose(wb[k], ws[k], rtol=0, atol=1e-5, err_msg=k)
+        assert jb["return"] == pytest.approx(js["return"], rel=1e-3, abs=1e-3)
+    assert b["degradation_pct"] == pytest.approx(s["degradation_pct"], abs=0.5)
+    # batches of 4: two batches (4 + 2), the same policies again
+    out = tmp_path / "by4.json"
+    r = cli("degradation", str(pend), "--algo", "awr", "--seeds", "2", *BUDGET,
+            "--batch-runs", "4", "-o", str(out))
+    assert r.code == 0, r.err
+    j4 = json.loads(out.read_text())["jobs"]
+    assert sorted(j["batch_runs"] for j in j4) == [2, 2, 4, 4, 4, 4]
+    for ja, js in zip(j4, s["jobs"]):
+        wa, ws = read_policy(ja["policy"]).actor_state, read_policy(js["policy"]).actor_state
+        for k in ws:
+            np.testing.assert_allclose(wa[k], ws[k], rtol=0, atol=1e-5, err_msg=k)
+    r = cli("degradation", str(pend), "--batch-runs", "-1", "-o", str(tmp_path / "bad.json"))
+    assert r.code == 2 and "--batch-runs" in r.err and len(r.err.strip().splitlines()) == 1
+
+
+def test_killed_batch_resumes_from_its_checkpoints(cli, tmp_path, pend):
+    """A batched degradation killed mid-training resumes its jobs from their checkpoints and
+    ends where an uninterrupted batched run ends."""
+    budget = [*KILL_BUDGET[:-2], "--batch-runs", "0"]
+    work = tmp_path / "work"
+    ckpts = _kill_at_first_checkpoint(pend, work, tmp_path / "killed.json", budget)
+    assert ckpts
+    out = tmp_path / "resumed.json"
+    r = cli("degradation", str(pend), *budget, "--work-dir", str(work), "-o", str(out))
+    assert r.code == 0, r.err
+    jobs = _jobs(out)
+    assert sum(1 for j in jobs.values() if j.get("resumed_from")) == len(ckpts)
+    assert all(j["units"] == 30 for j in jobs.values())
+    ref = tmp_path / "ref.json"
+    r = cli("degradation", str(pend), *budget, "--work-dir", str(tmp_path / "fresh"),
+            "-o", str(ref))
+    assert r.code == 0, r.err
+    refs = _jobs(ref)
+    for k, j in jobs.items():
+        a, b = read_policy(j["policy"]), read_policy(refs[k]["policy"])
+        for name in a.actor_state:
+            np.testing.assert_allclose(a.actor_state[name], b.actor_state[name], rtol=0,
+                                       atol=1e-5, err_msg=f"{k} {name}")

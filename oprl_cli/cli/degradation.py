@@ -55,7 +55,13 @@ def degradation_cmd(
                                        "seed s is evaluated with evaluation seed s.")] = 3,
     workers: Annotated[Optional[int], typer.Option(
         "--workers", "-j", help="Parallel worker processes, one torch thread each (default: "
-        "one per CPU core; 1 trains in this process).")] = None,
+        "1 for batched AWR, whose actor and critic phases use two threads; else one per CPU "
+        "core; 1 trains in this process).")] = None,
+    batch_runs: Annotated[int, typer.Option(
+        "--batch-runs", help="AWR: trainings run as one batched model in one process, each "
+        "with its own seed, data order, normaliser, optimiser, outputs and checkpoint (0 = "
+        "all of a worker's jobs; 1 = one training per job). Other algorithms train one run "
+        "per job.")] = 0,
     iterations: Annotated[Optional[int], typer.Option(
         "--iterations", help="Training length per training, for an algorithm whose unit is "
         "the iteration (awr; default: its default_length, 400, the paper's).")] = None,
@@ -91,9 +97,9 @@ def degradation_cmd(
 
     total = training_length(algo, iterations, steps)
     if workers is None:
-        import os
+        from oprl_cli.rl.degradation import default_workers
 
-        workers = max(1, os.cpu_count() or 1)
+        workers = default_workers(algo, batch_runs)
     ex = make_executor(executor, workers=workers, ray_address=ray_address)
     src = read_input_path(dataset, "dataset")
     t0 = time.perf_counter()
@@ -115,7 +121,8 @@ def degradation_cmd(
         run = api.degradation(src, algo, output, seeds=seeds, workers=workers,
                               config=parse_sets(sets), length=total,
                               eval_episodes=eval_episodes, max_steps=max_steps,
-                              work_dir=work_dir, force=force, progress=cb, executor=ex)
+                              work_dir=work_dir, force=force, progress=cb, executor=ex,
+                              batch_runs=batch_runs)
     res, out = run.result, run.path
     console.print(degradation_table(res))
     log(f"{len(res.jobs)} trainings in {time.perf_counter() - t0:.0f}s with {ex.describe()} "

@@ -14,6 +14,12 @@ The 3 x seeds trainings are independent: they run through an executor
 each; or Ray tasks). Each job keeps its policy file, checkpoint and result in the work
 folder, so an interrupted experiment started again skips finished jobs and resumes unfinished
 ones from their checkpoints.
+
+AWR jobs train ``batch_runs`` at a time as one batched model
+(:func:`oprl_cli.rl.batched.train_awr_batch`; default: all of a worker's jobs in one batch, one
+worker, whose actor and critic phases use two threads), each with the policy file, checkpoint
+and result it would have alone. Only jobs whose checkpoints are at the same iteration share a
+batch, so an interrupted batch resumes as one.
 """
 
 from __future__ import annotations
@@ -71,42 +77,123 @@ def _report(key: str, done: int, total: int, metrics: dict) -> None:
     report(key, done, total, metrics)
 
 
-def run_job(job: Job, threads: int | None = 1) -> dict:
-    """Train and evaluate one (condition, seed); reuses a finished result in the work folder."""
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.relabel import relabel
-    from oprl_cli.rl.evaluate import evaluate, load_policy
-    from oprl_cli.rl.train import checkpoint_path_for, save_policy, train
-
+def _paths(job: Job) -> tuple[Path, Path]:
+    """The job's result and policy files in the work folder."""
     wd = Path(job.work_dir)
-    wd.mkdir(parents=True, exist_ok=True)
-    res_path = wd / f"{job.key}.json"
-    pol_path = wd / f"{job.key}.policy.h5"
-    ident = job.identity()
+    return wd / f"{job.key}.json", wd / f"{job.key}.policy.h5"
+
+
+def finished(job: Job) -> dict | None:
+    """The job's result in the work folder when it is there for this very job, else None."""
+    res_path, pol_path = _paths(job)
     if res_path.exists():
         try:
             old = json.loads(res_path.read_text())
-            if old.get("identity") == ident and pol_path.exists():
+            if old.get("identity") == job.identity() and pol_path.exists():
                 old["reused"] = True
                 return old
         except ValueError:
             pass
+    return None
+
+
+def _prepare(job: Job) -> Path:
+    """Make the work folder, drop a stale checkpoint; the job's checkpoint path."""
+    from oprl_cli.rl.train import checkpoint_path_for
+
+    wd = Path(job.work_dir)
+    wd.mkdir(parents=True, exist_ok=True)
+    ck = checkpoint_path_for(_paths(job)[1])
+    _drop_stale_checkpoint(ck, wd / f"{job.key}.started.json", job.identity())
+    return ck
+
+
+def resume_point(job: Job) -> int:
+    """The iteration / step of the job's (current) checkpoint; 0 without one."""
+    from oprl_cli.formats.policy import read_policy
+
+    ck = _prepare(job)
+    if not ck.exists():
+        return 0
+    try:
+        return int((read_policy(ck).checkpoint or {}).get("units", 0))
+    except Exception:  # noqa: BLE001 - an unreadable checkpoint fails (clearly) when resumed
+        return -1
+
+
+def run_job(job: Job, threads: int | None = 1) -> dict:
+    """Train and evaluate one (condition, seed); reuses a finished result in the work folder."""
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.relabel import relabel
+    from oprl_cli.rl.train import train
+
+    old = finished(job)
+    if old is not None:
+        return old
     t0 = time.perf_counter()
-    ck = checkpoint_path_for(pol_path)
-    _drop_stale_checkpoint(ck, wd / f"{job.key}.started.json", ident)
+    ck = _prepare(job)
     ds = read_dataset(job.dataset)
     ds = relabel(ds, job.condition)
     res = train(ds, job.algo, config=job.config, total=job.total, seed=job.seed, threads=threads,
                 checkpoint=ck, dataset_ref=job.dataset,
                 dataset_sha256=job.dataset_sha256,
                 progress=lambda d, t, m: _report(job.key, d, t, m), report_every_s=1.0)
+    return _finish(job, res, time.perf_counter() - t0)
+
+
+def run_batch(jobs: list[Job], threads: int | None = 1) -> list[dict]:
+    """Train AWR jobs (one config and length, datasets of one size) as one batched model
+    (:func:`oprl_cli.rl.batched.train_awr_batch`: each run with its own seed, data order,
+    normaliser, optimiser state, checkpoint), then save and evaluate each as :func:`run_job`
+    does. Finished jobs are reused."""
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.relabel import relabel
+    from oprl_cli.rl.batched import train_awr_batch
+
+    out: dict[str, dict] = {}
+    todo = []
+    for j in jobs:
+        old = finished(j)
+        if old is not None:
+            out[j.key] = old
+        else:
+            todo.append(j)
+    if todo:
+        t0 = time.perf_counter()
+        cks = [_prepare(j) for j in todo]
+        base: dict[str, object] = {}
+        dss = []
+        for j in todo:
+            if j.dataset not in base:
+                base[j.dataset] = read_dataset(j.dataset)
+            dss.append(relabel(base[j.dataset], j.condition))
+        res = train_awr_batch(
+            dss, [j.seed for j in todo], config=todo[0].config, total=todo[0].total,
+            threads=threads, checkpoints=cks, dataset_refs=[j.dataset for j in todo],
+            dataset_sha256s=[j.dataset_sha256 for j in todo],
+            progress=lambda k, d, t, m: _report(todo[k].key, d, t, m), report_every_s=1.0)
+        train_s = time.perf_counter() - t0
+        del dss, base
+        for j, r in zip(todo, res):
+            out[j.key] = _finish(j, r, train_s, batch=len(todo))
+    return [out[j.key] for j in jobs]
+
+
+def _finish(job: Job, res, train_s: float, batch: int = 1) -> dict:
+    """Save a trained job's policy, drop its checkpoint, evaluate it, write its result."""
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.rl.evaluate import evaluate, load_policy
+    from oprl_cli.rl.train import checkpoint_path_for, save_policy
+
+    res_path, pol_path = _paths(job)
+    ident = job.identity()
     prov = Provenance(inputs={job.dataset: job.dataset_sha256}, seed=job.seed,
                       command=f"oprl degradation ({job.key})")
     save_policy(res, pol_path, prov)
+    ck = checkpoint_path_for(pol_path)
     if ck.exists():
         ck.unlink()
-    train_s = time.perf_counter() - t0
+    t_eval = time.perf_counter()
     rep = evaluate([load_policy(pol_path)], episodes=job.eval_episodes, seeds=[job.eval_seed],
                    max_steps=job.max_steps)
     out = {"identity": ident, "key": job.key, "condition": job.condition, "seed": job.seed,
@@ -114,7 +201,8 @@ def run_job(job: Job, threads: int | None = 1) -> dict:
            "episode_returns": [float(x) for x in rep.returns[0]],
            "success_rate": None if rep.success is None else float(rep.success.mean()),
            "reward": rep.reward, "train_wall_s": round(res.wall_s, 2),
-           "wall_s": round(time.perf_counter() - t0, 2), "train_s": round(train_s, 2),
+           "wall_s": round(train_s + time.perf_counter() - t_eval, 2),
+           "train_s": round(train_s, 2), "batch_runs": batch,
            "units": res.units, "resumed_from": res.resumed_from, "metrics": res.metrics}
     tmp = res_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(out, indent=1))
@@ -138,8 +226,39 @@ def _drop_stale_checkpoint(ck: Path, started: Path, ident: dict) -> None:
         os.replace(tmp, started)
 
 
-def _job_entry(job: Job) -> dict:
-    return run_job(job, threads=1)
+def _job_entry(group: list[Job]) -> list[dict]:
+    """One executor item: a single job, or a batch of AWR jobs trained together."""
+    if len(group) == 1:
+        return [run_job(group[0], threads=1)]
+    return run_batch(group, threads=1)
+
+
+def batches(jobs: list[Job], batch_runs: int, workers: int) -> list[list[Job]]:
+    """The executor's items. AWR jobs (the batched engine trains AWR only) still to train are
+    grouped by checkpoint iteration (an interrupted batch resumes as one), ``batch_runs`` at a
+    time (0: as few batches as there are workers); finished jobs and other algorithms' jobs
+    are one item each."""
+    if not jobs or jobs[0].algo != "awr" or batch_runs == 1:
+        return [[j] for j in jobs]
+    out = [[j] for j in jobs if finished(j) is not None]
+    todo = [j for j in jobs if finished(j) is None]
+    if not todo:
+        return out
+    k = batch_runs if batch_runs > 0 else -(-len(todo) // max(1, workers))
+    by: dict[int, list[Job]] = {}
+    for j in todo:
+        by.setdefault(resume_point(j), []).append(j)
+    for group in by.values():
+        out += [group[i:i + k] for i in range(0, len(group), k)]
+    return out
+
+
+def default_workers(algo: str, batch_runs: int = 0) -> int:
+    """Worker processes when none are asked for: one for batched AWR (its actor and critic
+    phases already use two threads), else one per CPU core."""
+    if algo == "awr" and batch_runs != 1:
+        return 1
+    return max(1, os.cpu_count() or 1)
 
 
 @dataclass
@@ -161,12 +280,16 @@ class DegradationResult:
                 "jobs": self.jobs, "wall_s": self.wall_s}
 
 
-def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers: int = 1,
-                    config: dict | None = None, total: int | None = None,
-                    eval_episodes: int = 10, max_steps: int | None = None,
-                    work_dir: str | Path, progress: Callable | None = None,
-                    executor=None) -> DegradationResult:
+def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3,
+                    workers: int | None = 1, config: dict | None = None,
+                    total: int | None = None, eval_episodes: int = 10,
+                    max_steps: int | None = None, work_dir: str | Path,
+                    progress: Callable | None = None, executor=None,
+                    batch_runs: int = 0) -> DegradationResult:
     """Run the experiment; ``progress(key, done, total, metrics)`` reports each job.
+
+    ``batch_runs`` (AWR): trainings per batched model (0: all of a worker's jobs; 1: one
+    training per job, as before the batched engine). ``workers`` None: :func:`default_workers`.
 
     ``executor`` (an :class:`oprl_cli.executors.Executor`; default: the local one with
     ``workers``) runs the independent trainings; each result is in the work folder as soon as
@@ -179,6 +302,11 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
 
     if seeds <= 0:
         raise OprlError(f"--seeds must be positive, got {seeds}")
+    if batch_runs < 0:
+        raise OprlError(f"--batch-runs must be 0 (all of a worker's jobs) or positive, got "
+                        f"{batch_runs}")
+    if workers is None:
+        workers = default_workers(algo, batch_runs)
     if workers <= 0:
         raise OprlError(f"--workers must be positive, got {workers}")
     t0 = time.perf_counter()
@@ -201,10 +329,12 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
 
     ex = executor if executor is not None else LocalExecutor(workers)
     results: list[dict] = []
-    for r in ex.map(_job_entry, jobs, progress=progress, inline_fn=_job_inline):
-        results.append(r)
-        if progress is not None:
-            progress(r["key"], 1, 1, {"return": r["return"]})
+    groups = batches(jobs, batch_runs, getattr(ex, "workers", workers))
+    for rs in ex.map(_job_entry, groups, progress=progress, inline_fn=_job_inline):
+        for r in rs:
+            results.append(r)
+            if progress is not None:
+                progress(r["key"], 1, 1, {"return": r["return"]})
     by = {c: [r for r in results if r["condition"] == c] for c in CONDITIONS}
     table = {}
     for c in CONDITIONS:
@@ -227,5 +357,8 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3, workers:
                              round(time.perf_counter() - t0, 1))
 
 
-def _job_inline(job: Job) -> dict:
-    return run_job(job, threads=None)  # in this process, with the training default
+def _job_inline(group: list[Job]) -> list[dict]:
+    # in this process, with the training default threads
+    if len(group) == 1:
+        return [run_job(group[0], threads=None)]
+    return run_batch(group, threads=None)
