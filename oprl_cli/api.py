@@ -352,18 +352,19 @@ def reward_config(init=None, *, kind: str | None = None, members: int | None = N
                   dropout: float | None = None, mc_samples: int | None = None,
                   lr: float | None = None, epochs: int | None = None,
                   batch_size: int | None = None, bootstrap: bool | None = None,
-                  init_ref: str | None = None):
+                  normalize: bool | None = None, init_ref: str | None = None):
     """A :class:`~oprl_cli.reward.model.RewardConfig` from options, defaults and a warm start.
 
     With ``init`` (a RewardModel) its architecture is kept: an option that contradicts it is an
-    error; ``epochs`` defaults to 1 when warm-starting, else 5.
+    error; ``epochs`` defaults to 1 when warm-starting, else 5. ``normalize``: standardised
+    inputs (default) or raw ones (the paper's); a warm start keeps the model's.
     """
     from oprl_cli.reward.model import RewardConfig
 
     if init is not None:
         where = init_ref or "the --init model"
         given = {"hidden": tuple(hidden) if hidden else None, "use_actions": use_actions,
-                 "dropout": dropout}
+                 "dropout": dropout, "normalize": normalize}
         if kind is not None and kind != init.config.kind:
             raise OprlError(f"--kind {kind} contradicts --init {where} (a "
                             f"{init.config.kind} model); drop --kind or --init")
@@ -371,7 +372,7 @@ def reward_config(init=None, *, kind: str | None = None, members: int | None = N
                 members != init.config.members:
             raise OprlError(f"--members {members} contradicts --init {where} "
                             f"({init.config.members} members); drop one of them")
-        for k in ("hidden", "use_actions", "dropout"):
+        for k in ("hidden", "use_actions", "dropout", "normalize"):
             v = given[k]
             if v is not None and v != getattr(init.config, k):
                 raise OprlError(f"--{k.replace('_', '-')} {v} contradicts --init {where} "
@@ -391,7 +392,7 @@ def reward_config(init=None, *, kind: str | None = None, members: int | None = N
         epochs=epochs if epochs is not None else (1 if init is not None else 5),
         batch_size=batch_size if batch_size is not None else d.batch_size,
         beta=base.beta, bootstrap=bool(bootstrap) if bootstrap is not None else d.bootstrap,
-        normalize=base.normalize,
+        normalize=normalize if normalize is not None and init is None else base.normalize,
     ).validate()
 
 
@@ -587,6 +588,24 @@ def algorithm_config(algo: str, overrides: dict | None = None, *,
     return make_config(algo, ov)
 
 
+def preset_training(preset: str | None, algo: str, dataset: PathLike,
+                    overrides: dict | None = None,
+                    length: int | None = None) -> tuple[dict, int | None]:
+    """``(config overrides, length)`` for training ``algo`` on ``dataset`` under ``preset``
+    (:mod:`oprl_cli.presets`): the preset's fields for the dataset's task under the user's
+    ``overrides`` (which win), and the preset's length where ``length`` is None."""
+    from oprl_cli import presets
+    from oprl_cli.formats.dataset import open_dataset
+
+    if not preset:
+        return dict(overrides or {}), length
+    presets.get(preset)  # an unknown name fails before the dataset is opened
+    with open_dataset(dataset) as rd:
+        meta = dict(rd.meta)
+    cfg, n = presets.training(preset, algo, meta)
+    return {**cfg, **(overrides or {})}, (length if length is not None else n)
+
+
 def train_policy(dataset: PathLike, algo: str = "awr", output: PathLike | None = None, *,
                  length: int | None = None, config=None, seed: int = 0,
                  threads: int | None = None, checkpoint_every: int | None = None,
@@ -710,7 +729,7 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
                 length: int | None = None, eval_episodes: int = 10,
                 max_steps: int | None = None, work_dir: PathLike | None = None,
                 force: bool = False, progress=None, executor=None,
-                batch_runs: int = 0) -> DegradationRun:
+                batch_runs: int = 0, pct_denominator: str = "range") -> DegradationRun:
     """The paper's GT / Avg / Zero / Random experiment on a dataset file (see
     :mod:`oprl_cli.rl.degradation`); writes the JSON results file.
 
@@ -739,6 +758,7 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
     res = run_degradation(src, algo=algo, seeds=seeds, workers=workers, config=config,
                           total=length, eval_episodes=eval_episodes, max_steps=max_steps,
                           work_dir=wd, progress=progress, batch_runs=batch_runs,
+                          pct_denominator=pct_denominator,
                           **({"executor": executor} if executor is not None else {}))
     data = res.to_json()
     data["command"] = current_command()

@@ -56,6 +56,28 @@ PrecisionOpt = Annotated[str, typer.Option(
     "agreement with float32 is measured by benchmarks/bench_reward_forward.py --agreement); auto "
     "(bfloat16 where the hardware multiplies it natively -- AMX or AVX512-BF16 CPUs, CUDA GPUs "
     "-- else float32).")]
+def _apply_preset(ctx: typer.Context, value: Optional[str]) -> Optional[str]:
+    """``--preset NAME`` (eager: parsed before the other options): the preset's values for this
+    command become the defaults of its options, so an option given on the command line still
+    wins (click's ``default_map``)."""
+    if value:
+        from oprl_cli import presets
+
+        vals = presets.option_defaults(value, ctx.info_name or "")
+        ctx.default_map = {**(ctx.default_map or {}), **vals}
+    return value
+
+
+def preset_opt(command: str):
+    """The ``--preset`` option of ``command``; its help lists what each preset sets there."""
+    from oprl_cli import presets
+
+    return Annotated[Optional[str], typer.Option(
+        "--preset", callback=_apply_preset, is_eager=True,
+        help="Named choices applied where no option (or --set field) is given; an option given "
+        "wins. " + presets.help_text(command) + " See PAPER_DIFFERENCES.md.")]
+
+
 InputArg = Annotated[Optional[str], typer.Argument(
     help="Input path; omitted or '-' reads the path from stdin (the previous pipeline step).",
     show_default=False)]

@@ -14,7 +14,7 @@ from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (training_length, ExecutorOpt, ForceOpt, InputArg, JsonOpt, OutputOpt,
                                  RayAddressOpt, console, derive_output, emit, log, progress,
                                  read_input_path)
-from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.cli.common import DeviceOpt, preset_opt
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 
@@ -30,8 +30,9 @@ def degradation_table(res) -> Table:
     name = Path(res.dataset).name
     t = Table(title=f"{res.algo.upper()}: mean±SE return over {res.seeds} seeds "
               f"(reward: {res.references.get('reward')})", title_justify="left",
-              caption="Degr. % = max(GT - max(Avg, Zero, Random), 0) / (GT - min(Avg, Zero, "
-              "Random)) x 100", caption_justify="left")
+              caption="Degr. % = max(GT - max(Avg, Zero, Random), 0) / " + (
+                  "|GT|" if getattr(res, "pct_denominator", "range") == "abs-gt" else
+                  "(GT - min(Avg, Zero, Random))") + " x 100", caption_justify="left")
     for col in ("task", "GT", "Avg", "Zero", "Random", "Degr. %"):
         t.add_column(col, justify="left" if col == "task" else "right", no_wrap=col != "task")
     t.add_row(name, _cell(res.table["gt"]), _cell(res.table["avg"]), _cell(res.table["zero"]),
@@ -85,6 +86,11 @@ def degradation_cmd(
     force: ForceOpt = False,
     as_json: JsonOpt = False,
     device: DeviceOpt = "auto",
+    pct_denominator: Annotated[str, typer.Option(
+        "--pct-denominator", help="Denominator of the degradation %: range (GT - min(Avg, "
+        "Zero, Random), the paper's AWR table), abs-gt (|GT|, the paper's BCQ / BEAR / CQL "
+        "tables) or paper (range for awr, abs-gt otherwise).")] = "range",
+    preset: preset_opt("degradation") = None,
 ) -> None:
     """Train on the GT, Avg and Zero rewards (SEEDS each, in parallel workers), evaluate each
     and a uniform random policy, and print the paper's table with the degradation %
@@ -96,12 +102,14 @@ def degradation_cmd(
     from oprl_cli.executors import make_executor
 
     total = training_length(algo, iterations, steps)
+    src0 = read_input_path(dataset, "dataset")
+    overrides, total = api.preset_training(preset, algo, src0, parse_sets(sets), total)
     if workers is None:
         from oprl_cli.rl.degradation import default_workers
 
         workers = default_workers(algo, batch_runs)
     ex = make_executor(executor, workers=workers, ray_address=ray_address)
-    src = read_input_path(dataset, "dataset")
+    src = src0
     t0 = time.perf_counter()
     with progress(transient=False) as p:
         tasks: dict[str, int] = {}
@@ -119,7 +127,7 @@ def degradation_cmd(
                     last_log[key] = now
 
         run = api.degradation(src, algo, output, seeds=seeds, workers=workers,
-                              config=parse_sets(sets), length=total,
+                              config=overrides, length=total, pct_denominator=pct_denominator,
                               eval_episodes=eval_episodes, max_steps=max_steps,
                               work_dir=work_dir, force=force, progress=cb, executor=ex,
                               batch_runs=batch_runs)

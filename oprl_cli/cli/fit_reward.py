@@ -11,7 +11,7 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, emit, log,
                                  progress, read_input_path)
-from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.cli.common import DeviceOpt, preset_opt
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 from oprl_cli.reward.model import RewardConfig
@@ -30,6 +30,7 @@ def parse_hidden(text: str) -> tuple[int, ...]:
 
 @app.command("fit-reward")
 def fit_reward_cmd(
+    ctx: typer.Context,
     labels: InputArg = None,
     output: OutputOpt = None,
     dataset: Annotated[Optional[str], typer.Option(
@@ -61,6 +62,11 @@ def fit_reward_cmd(
     batch_size: Annotated[int, typer.Option(
         "--batch-size", help="Labelled pairs per Adam step (each member draws its own); 1 is "
         "the paper's one step per pair.")] = RewardConfig.batch_size,
+    normalize_inputs: Annotated[Optional[bool], typer.Option(
+        "--normalize-inputs/--raw-inputs", help="Standardise the network's inputs with the "
+        "dataset's per-feature mean and std (stored in the model), or feed them raw as the "
+        "paper's code does. Default: standardised, or the --init model's.",
+        show_default=False)] = None,
     bootstrap: Annotated[bool, typer.Option(
         "--bootstrap", help="Each ensemble member trains on its own bootstrap resample of the "
         "labelled pairs.")] = False,
@@ -74,6 +80,7 @@ def fit_reward_cmd(
     force: ForceOpt = False,
     json_: JsonOpt = False,
     device: DeviceOpt = "auto",
+    preset: preset_opt("fit-reward") = None,
 ) -> None:
     """Fit a Bradley-Terry reward model to preference labels.
 
@@ -91,11 +98,16 @@ def fit_reward_cmd(
 
     labels_path = read_input_path(labels, "labels file")
     init_model = load_reward_model(init) if init is not None else None
+    if init_model is not None and preset and \
+            ctx.get_parameter_source("normalize_inputs").name != \
+            "COMMANDLINE":
+        normalize_inputs = None  # a preset's choice never contradicts the --init model's
     cfg = api.reward_config(init_model, init_ref=None if init is None else str(init),
                             kind=kind, members=members,
                             hidden=parse_hidden(hidden) if hidden else None,
                             use_actions=use_actions, dropout=dropout, mc_samples=mc_samples,
-                            lr=lr, epochs=epochs, batch_size=batch_size, bootstrap=bootstrap)
+                            lr=lr, epochs=epochs, batch_size=batch_size, bootstrap=bootstrap,
+                            normalize=normalize_inputs)
     with progress() as p:
         task = p.add_task("fit-reward", total=cfg.epochs, info="")
 

@@ -12,7 +12,7 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit,
                                  log, read_input_path)
-from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
+from oprl_cli.cli.common import DeviceOpt, PrecisionOpt, preset_opt
 from oprl_cli.device import use_device
 from oprl_cli.reward.model import use_precision
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
@@ -73,6 +73,10 @@ def learn_reward_cmd(
                                           "is made).")] = DEFAULT_SNIPPETS,
     pairs: Annotated[int, typer.Option("--pairs", help="Candidate pairs (when a pool is "
                                        "made).")] = DEFAULT_PAIRS,
+    normalize_inputs: Annotated[bool, typer.Option(
+        "--normalize-inputs/--raw-inputs", help="Standardise the reward network's inputs with "
+        "the dataset's per-feature mean and std, or feed them raw as the paper's code "
+        "does.")] = True,
     heldout: Annotated[int, typer.Option("--heldout", help="Held-out pairs (when a pool is "
                                          "made).")] = DEFAULT_HELDOUT,
     keep_models: Annotated[bool, typer.Option("--keep-models", help="Also write every "
@@ -86,6 +90,7 @@ def learn_reward_cmd(
     json_: JsonOpt = False,
     device: DeviceOpt = "auto",
     precision: PrecisionOpt = "auto",
+    preset: preset_opt("learn-reward") = None,
 ) -> None:
     """Active reward learning in one process: ask --initial random pairs, fit, then for each of
     --rounds rounds pick --per-round queries with --acq, have the teacher answer, and refit.
@@ -114,7 +119,7 @@ def learn_reward_cmd(
     except ValueError:
         raise OprlError(f"--hidden must be comma-separated integers, got '{hidden}'") from None
     r_cfg = RewardConfig(kind=kind, members=members, hidden=widths, mc_samples=mc_samples,
-                         lr=lr, batch_size=batch_size).validate()
+                         lr=lr, batch_size=batch_size, normalize=normalize_inputs).validate()
     cfg = LoopConfig(acq=acq, initial=initial, per_round=per_round, rounds=rounds,
                      epochs_initial=epochs_initial, epochs_round=epochs_round,
                      warm_start=warm_start, reward=r_cfg, teacher=t_cfg, acq_beta=acq_beta,

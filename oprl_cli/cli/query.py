@@ -11,7 +11,7 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console, emit,
                                  log, read_input_path)
-from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
+from oprl_cli.cli.common import DeviceOpt, PrecisionOpt, preset_opt
 from oprl_cli.device import use_device
 from oprl_cli.reward.model import use_precision
 
@@ -62,6 +62,7 @@ def query_cmd(
     json_: JsonOpt = False,
     device: DeviceOpt = "auto",
     precision: PrecisionOpt = "auto",
+    preset: preset_opt("query") = None,
 ) -> None:
     """Choose the N most informative candidate pairs of a pool and write them as queries.
 

@@ -12,7 +12,7 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
                                  derive_output, emit, log, progress, read_input_path)
-from oprl_cli.cli.common import DeviceOpt
+from oprl_cli.cli.common import DeviceOpt, preset_opt
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 
@@ -83,6 +83,7 @@ def train_policy_cmd(
     force: ForceOpt = False,
     as_json: JsonOpt = False,
     device: DeviceOpt = "auto",
+    preset: preset_opt("train-policy") = None,
 ) -> None:
     """Train a policy offline on DATASET's rewards and write it as a policy file (weights +
     JSON config + shapes + dataset SHA-256 + evaluation env, HDF5)."""
@@ -102,7 +103,8 @@ def train_policy_cmd(
             raise OprlError(f"--hidden {hidden}: expected sizes like 256,256") from e
         if not h or min(h) <= 0:
             raise OprlError(f"--hidden {hidden}: expected positive sizes like 256,256")
-    config = api.algorithm_config(algo, parse_sets(sets), hidden=h, batch_size=batch_size)
+    overrides, total = api.preset_training(preset, algo, src, parse_sets(sets), total)
+    config = api.algorithm_config(algo, overrides, hidden=h, batch_size=batch_size)
     total_units = algo_cls.default_length if total is None else total
     unit = algo_cls.unit
     out = derive_output(output, src, "policy", ".h5", force)

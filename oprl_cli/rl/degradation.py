@@ -6,7 +6,8 @@ with the ground-truth return, evaluate a uniform random policy, and compute
 
     degradation % = max(GT - max(Avg, Zero, Random), 0) / (GT - min(Avg, Zero, Random)) x 100
 
-from the mean returns. A high value means that the trivial rewards do much worse than the true
+from the mean returns (the paper's AWR table; its BCQ, BEAR and CQL tables divide by |GT|
+instead: ``denominator="abs-gt"``). A high value means that the trivial rewards do much worse than the true
 one, so the task can tell good reward learning from bad.
 
 The 3 x seeds trainings are independent: they run through an executor
@@ -38,8 +39,29 @@ from oprl_cli.errors import OprlError
 CONDITIONS = ("gt", "avg", "zero")
 
 
-def degradation_pct(gt: float, avg: float, zero: float, rand: float) -> float:
-    """The paper's degradation percentage (0 when GT is not better than every baseline)."""
+DENOMINATORS = ("range", "abs-gt", "paper")
+
+
+def resolve_denominator(denominator: str, algo: str) -> str:
+    """``range`` or ``abs-gt``; ``paper`` is the paper's per-table choice (AWR: range; its
+    BCQ, BEAR and CQL tables: abs-gt)."""
+    if denominator not in DENOMINATORS:
+        raise OprlError(f"unknown --pct-denominator '{denominator}'; use one of "
+                        f"{', '.join(DENOMINATORS)}")
+    if denominator == "paper":
+        return "range" if algo == "awr" else "abs-gt"
+    return denominator
+
+
+def degradation_pct(gt: float, avg: float, zero: float, rand: float,
+                    denominator: str = "range") -> float:
+    """The paper's degradation percentage (0 when GT is not better than every baseline):
+    ``max(GT - max(others), 0)`` over ``GT - min(others)`` (``range``) or ``|GT|``
+    (``abs-gt``)."""
+    if denominator == "abs-gt":
+        if gt == 0:
+            return 0.0
+        return max(gt - max(avg, zero, rand), 0.0) / abs(gt) * 100.0
     lo = min(avg, zero, rand)
     if gt - lo <= 0:
         return 0.0
@@ -272,11 +294,16 @@ class DegradationResult:
     references: dict
     jobs: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
+    pct_denominator: str = "range"
+    #: the degradation % under each denominator (the chosen one is ``degradation_pct``)
+    degradation_pct_by: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return {"dataset": self.dataset, "algo": self.algo, "seeds": self.seeds,
                 "table": self.table, "random": self.random,
-                "degradation_pct": self.degradation_pct, "references": self.references,
+                "degradation_pct": self.degradation_pct,
+                "pct_denominator": self.pct_denominator,
+                "degradation_pct_by": self.degradation_pct_by, "references": self.references,
                 "jobs": self.jobs, "wall_s": self.wall_s}
 
 
@@ -285,7 +312,7 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3,
                     total: int | None = None, eval_episodes: int = 10,
                     max_steps: int | None = None, work_dir: str | Path,
                     progress: Callable | None = None, executor=None,
-                    batch_runs: int = 0) -> DegradationResult:
+                    batch_runs: int = 0, pct_denominator: str = "range") -> DegradationResult:
     """Run the experiment; ``progress(key, done, total, metrics)`` reports each job.
 
     ``batch_runs`` (AWR): trainings per batched model (0: all of a worker's jobs; 1: one
@@ -302,6 +329,7 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3,
 
     if seeds <= 0:
         raise OprlError(f"--seeds must be positive, got {seeds}")
+    denom = resolve_denominator(pct_denominator, algo)
     if batch_runs < 0:
         raise OprlError(f"--batch-runs must be 0 (all of a worker's jobs) or positive, got "
                         f"{batch_runs}")
@@ -348,13 +376,15 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3,
     r_units = rand.returns.mean(axis=1)
     random_st = stats(r_units)
     random_st["success_rate"] = None if rand.success is None else float(rand.success.mean())
-    deg = degradation_pct(table["gt"]["mean"], table["avg"]["mean"], table["zero"]["mean"],
-                          random_st["mean"])
+    means = (table["gt"]["mean"], table["avg"]["mean"], table["zero"]["mean"],
+             random_st["mean"])
+    pct_by = {d: degradation_pct(*means, denominator=d) for d in ("range", "abs-gt")}
+    deg = pct_by[denom]
     refs = {"d4rl_min": rand.references.get("d4rl_min"), "d4rl_max": rand.references.get("d4rl_max"),
             "reward": rand.reward, "episode_steps": rand.episode_steps}
     return DegradationResult(str(dataset), algo, seeds, table, random_st, deg, refs,
                              sorted(results, key=lambda r: r["key"]),
-                             round(time.perf_counter() - t0, 1))
+                             round(time.perf_counter() - t0, 1), denom, pct_by)
 
 
 def _job_inline(group: list[Job]) -> list[dict]:
