@@ -117,3 +117,24 @@ def test_unknown_preset_is_one_line_exit_2(cli, data, tmp_path):
     r = cli("learn-reward", data, "--preset", "nope", "-o", tmp_path / "x")
     assert r.code == 2 and "unknown preset 'nope'" in r.err and "paper" in r.err
     assert len(r.err.strip().splitlines()) == 1
+
+
+def test_paper_differences_document_covers_every_preset_entry():
+    """PAPER_DIFFERENCES.md names every option and config field the paper preset sets."""
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "PAPER_DIFFERENCES.md").read_text()
+    p = presets.get("paper")
+    for command, opts in p.options.items():
+        assert f"`{command}`" in doc or command in doc, command
+        for k, v in opts.items():
+            assert presets._flag(k, v).split()[0] in doc, (command, k)
+    for algo, cfg in p.training_all.items():
+        for k, v in cfg.items():
+            assert f"{k}={v}" in doc, k
+    for algo, tasks in p.training_by_task.items():
+        for t in tasks:
+            for k, v in t.config.items():
+                assert k in doc and f"{v:,}" in doc, (t.prefix, k, v)
+            if t.length:
+                assert f"{t.length:,} iterations" in doc, t.prefix
