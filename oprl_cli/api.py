@@ -42,7 +42,7 @@ from oprl_cli.paths import derive_output
 PathLike = str | os.PathLike
 
 __all__ = ["collect", "pool", "choose_queries", "label", "fit_reward", "relabel",
-           "train_policy", "evaluate", "degradation", "reward_config",
+           "train_policy", "evaluate", "degradation", "reward_config", "reward_map",
            "CollectResult", "PoolResult", "QueriesResult", "LabelResult", "FitResult",
            "RelabelResult", "TrainPolicyResult", "EvalResult", "DegradationRun"]
 
@@ -711,6 +711,109 @@ def evaluate(policies: Sequence[PathLike] | PathLike, output: PathLike | None = 
                 inputs.append(str(ref))
         path = write_eval_report(rep, out, Provenance.make(inputs=inputs, seed=seeds[0]))
     return EvalResult(rep, None if path is None else Path(path))
+
+
+# ---- reward map -----------------------------------------------------------------------------
+
+@dataclass
+class RewardMapResult:
+    map: Any  # render.reward_map.RewardMap
+    path: Path | None
+
+    @property
+    def image(self):
+        return self.map.image
+
+
+def reward_map(dataset: PathLike, output: PathLike | None = None, *, model=None,
+               task: str | None = None, policies: Sequence[PathLike] = (), episodes: int = 1,
+               max_steps: int | None = None, seed: int = 0, velocity: str = "data",
+               samples: int = 16, bins_per_cell: int = 8, size: int = 320,
+               force: bool = False, write: bool = True) -> RewardMapResult:
+    """A PNG of a maze dataset's plane: the learned reward ``model`` (a reward-model file or
+    :class:`~oprl_cli.reward.model.RewardModel`) as a heatmap beside the true ``task`` reward
+    (default: the dataset's ``gt_reward``; ``task="none"`` draws no true panel), walls drawn,
+    and ``episodes`` rollouts of each policy file drawn on both panels (episode ``i`` is
+    episode ``i`` of ``oprl eval --seeds SEED``). Velocity convention and colours:
+    :mod:`oprl_cli.render.reward_map`. Writes ``output`` (default beside the dataset,
+    ``<stem>.reward-map.png``) unless ``write=False``."""
+    import numpy as np
+
+    from oprl_cli.checks import check_model_fits
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.render.maze import maze_map_for
+    from oprl_cli.render.reward_map import (PATH_COLORS, Panel, Path_, RewardMap, bin_means,
+                                            draw_map, map_grid, map_layout, map_states)
+
+    src = str(dataset)
+    if model is None and task == "none":
+        raise OprlError("nothing to draw: give a reward model (--model) or a task (--task)")
+    if episodes <= 0:
+        raise OprlError(f"--episodes must be positive, got {episodes}")
+    out = derive_output(output, src, "reward-map", ".png", force) if write else None
+    ds = read_dataset(src)
+    layout = maze_map_for(ds.meta)
+    if layout is None:
+        raise OprlError(f"{src}: is not a maze dataset (no maze_map in its metadata and no known "
+                        "maze in its name); reward maps are drawn for maze2d / PointMaze data")
+    grid = map_grid(layout, bins_per_cell, float(ds.meta.get("maze_size_scaling", 1.0) or 1.0))
+    map_layout(grid, 1, size)  # validates size before any work
+    st = map_states(grid, ds.observations, ds.actions, velocity, samples, seed)
+    panels = []
+    if model is not None:
+        m, ref = model, getattr(model, "source", None)
+        if _is_path(model):
+            from oprl_cli.reward.model import load_reward_model
+
+            ref = str(model)
+            m = load_reward_model(model)
+        check_model_fits(m, ds, ref, f"dataset {src}")
+        acts = st.actions if m.config.use_actions else None
+        r = m.mean_rewards(st.observations, acts)
+        name = Path(ref).name if ref else "model"
+        panels.append(Panel(f"learned reward ({name})", bin_means(grid, r, st.bins)))
+    task_name = task or (ds.meta.get("gt_reward") if ds.meta.get("gt_reward") not in
+                         (None, "env", "environment") else None)
+    if task_name and task_name != "none":
+        from oprl_cli.envs.rewards import get_task_reward
+
+        tr = get_task_reward(task_name)
+        o = st.observations
+        a = st.actions if st.actions is not None else np.zeros((len(o), 0), np.float32)
+        r = np.asarray(tr(o, a, o, ds.meta), np.float64)
+        panels.append(Panel(f"true reward: {task_name}", bin_means(grid, r, st.bins)))
+    if not panels:
+        raise OprlError(f"{src}: records no gt_reward to draw; pass --task NAME or --model")
+    paths, rollouts = [], []
+    if policies:
+        from oprl_cli.rl.evaluate import load_policy, trajectories
+
+        for k, pol in enumerate(policies):
+            t = load_policy(pol)
+            if t.obs_dim != ds.obs_dim:
+                raise OprlError(f"{pol}: policy takes {t.obs_dim}-dimensional observations, "
+                                f"the dataset {src} has {ds.obs_dim}; pass a policy of this maze")
+            res = trajectories(t, episodes=episodes, seed=seed, max_steps=max_steps,
+                               task=task_name if task_name and task_name != "none" else None)
+            label = Path(str(pol)).name
+            for i, xs in enumerate(res["states"]):
+                paths.append(Path_(np.asarray(xs)[:, :2], label, PATH_COLORS[k % len(PATH_COLORS)]))
+                row = {"policy": str(pol), "episode": i, "steps": int(res["lengths"][i]),
+                       "return": float(res["returns"][i]), "reward": res["reward"],
+                       "start": [float(v) for v in xs[0, :2]],
+                       "end": [float(v) for v in xs[-1, :2]]}
+                if res["success"] is not None:
+                    row["success"] = bool(res["success"][i])
+                row.update({n: float(v[i]) for n, v in res["metrics"].items()})
+                rollouts.append(row)
+    goal = ds.meta.get("goal")
+    img = draw_map(grid, panels, paths, goal=goal, size=size)
+    rm = RewardMap(img, grid, panels, velocity, len(st.observations), st.empty, rollouts)
+    if out is not None:
+        from oprl_cli.render.compose import write_png
+
+        write_png(img, out)
+    return RewardMapResult(rm, out)
 
 
 # ---- degradation ----------------------------------------------------------------------------

@@ -34,6 +34,7 @@ COMMAND_MODULES = [
     "oprl_cli.cli.eval",
     "oprl_cli.cli.degradation",
     "oprl_cli.cli.render",
+    "oprl_cli.cli.reward_map",
     "oprl_cli.cli.man",
     "oprl_cli.cli.labels",
     "oprl_cli.cli.export",

@@ -53,6 +53,13 @@ EXAMPLES: dict[str, list[tuple[str, str]]] = {
         ("A side-by-side GIF (and a PNG summary) of each queried pair",
          "oprl render q1.h5 -o gifs --png"),
     ],
+    "reward-map": [
+        ("The learned reward beside the true one, a policy's rollouts drawn on both",
+         "oprl reward-map medium --model reward.h5 --task medium-constrained --policy "
+         "policy.h5 --episodes 3 -o map.png"),
+        ("The true task reward alone, each point scored at velocity 0",
+         "oprl reward-map open --task orbit-ccw --velocity zero -o orbit.png"),
+    ],
     "relabel": [
         ("Replace the rewards by the learnt model's",
          "oprl relabel umaze --reward reward.h5 -o umaze-learned"),

@@ -205,7 +205,7 @@ def action_space_of(env) -> ActionSpace:
 def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: ActionSpace,
             reward_fn=None, meta: dict | None = None, goal=None,
             success_radius: float = SUCCESS_RADIUS, parallel: int = 16, uniform: bool = False,
-            on_episode=None, metric_fn=None) -> dict:
+            on_episode=None, metric_fn=None, keep_states: bool = False) -> dict:
     """Run ``episodes`` episodes; returns per-episode ``returns``, ``lengths``, ``success``.
 
     ``act_fn(obs (P, d)) -> actions`` for the active environments; with ``uniform`` the actions
@@ -214,12 +214,15 @@ def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: Acti
     ``metric_fn(states (T + 1, d), meta) -> {name: float}`` (a task's behaviour metric, see
     :mod:`oprl_cli.envs.behaviours`) is applied to each episode's visited states (the first
     observation, then the state after every step); the result's ``metrics`` maps each name to
-    a per-episode array.
+    a per-episode array. With ``keep_states`` the result's ``states`` lists each episode's
+    visited states ``(T + 1, d)`` (for drawing rollouts).
     """
     returns = np.zeros(episodes)
     metrics: dict[str, np.ndarray] = {}
     lengths = np.zeros(episodes, np.int64)
     success = np.zeros(episodes, bool) if goal is not None else None
+    states_out: list = [None] * episodes
+    record = reward_fn is not None or metric_fn is not None or keep_states
     goal_a = None if goal is None else np.asarray(goal, np.float64).ravel()[:2]
     envs = [make() for _ in range(min(parallel, episodes))]
     try:
@@ -249,7 +252,7 @@ def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: Acti
                     o2, r, term, trunc, _ = envs[k].step(acts[j])
                     o2 = flat_obs(o2)
                     tr = traj[k]
-                    if reward_fn is not None or metric_fn is not None:
+                    if record:
                         tr["o"].append(obs[k])
                         tr["a"].append(acts[j])
                         tr["n"].append(o2)
@@ -263,9 +266,12 @@ def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: Acti
                         still.append(k)
                 active = still
                 t += 1
-            if reward_fn is not None or metric_fn is not None:
+            if record:
                 for k, i in enumerate(idx):
                     tr = traj[k]
+                    if keep_states:
+                        states_out[i] = np.stack(tr["o"][:1] + tr["n"]) if tr["o"] else \
+                            np.asarray(obs[k])[None]
                     if reward_fn is not None and tr["o"]:
                         rew = reward_fn(np.stack(tr["o"]), np.asarray(tr["a"]), np.stack(tr["n"]),
                                         meta or {})
@@ -280,7 +286,10 @@ def rollout(act_fn, make, episodes: int, seed: int, max_steps: int, aspace: Acti
     finally:
         for e in envs:
             e.close()
-    return {"returns": returns, "lengths": lengths, "success": success, "metrics": metrics}
+    out = {"returns": returns, "lengths": lengths, "success": success, "metrics": metrics}
+    if keep_states:
+        out["states"] = states_out
+    return out
 
 
 def _clip(aspace: ActionSpace, a):
@@ -494,6 +503,44 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
         rep.summary["behaviour"] = {name: stats(np.stack(v).mean(axis=1), np.stack(v))
                                     for name, v in rows_m.items()}
     return rep
+
+
+def trajectories(target: Evaluated, *, episodes: int = 1, seed: int = 0,
+                 max_steps: int | None = None, task: str | None = None) -> dict:
+    """Roll one target out as :func:`evaluate` does (the same env, episode length, episode
+    seeds and deterministic actions: episode ``i`` is episode ``i`` of ``oprl eval --seeds
+    SEED``) and keep the visited states: :func:`rollout`'s result with ``states``."""
+    if episodes <= 0:
+        raise OprlError(f"--episodes must be positive, got {episodes}")
+    spec, meta = target.env_spec, dict(target.meta or {})
+    if not spec:
+        raise OprlError(f"{target.info.get('path')}: its dataset records no evaluation "
+                        "environment; re-create the dataset with `oprl collect`")
+
+    def make():
+        return make_env(spec)
+
+    probe = make()
+    try:
+        aspace = action_space_of(probe)
+        o, _ = probe.reset(seed=0)
+        obs_dim = flat_obs(o).size
+        env_max = getattr(getattr(probe, "spec", None), "max_episode_steps", None)
+    finally:
+        probe.close()
+    if target.act_fn is not None and target.obs_dim != obs_dim:
+        raise OprlError(f"{target.info.get('path')}: policy takes {target.obs_dim}-dimensional "
+                        f"observations, its env gives {obs_dim}; re-train it")
+    steps = int(max_steps or meta.get("eval_episode_steps") or spec.get("max_episode_steps")
+                or env_max or 1000)
+    reward_label, reward_fn = resolve_reward(task, meta)
+    goal = meta.get("goal") if _reports_success(meta) else None
+    out = rollout(target.act_fn, make, episodes, seed, steps, aspace, reward_fn, meta, goal,
+                  uniform=target.act_fn is None, metric_fn=resolve_metric(reward_label),
+                  keep_states=True)
+    out["reward"] = reward_label
+    out["episode_steps"] = steps
+    return out
 
 
 def _spec_json(env, spec: dict | None, env_id: str | None) -> dict:
