@@ -42,7 +42,7 @@ from oprl_cli.paths import derive_output
 PathLike = str | os.PathLike
 
 __all__ = ["collect", "pool", "choose_queries", "label", "fit_reward", "relabel",
-           "train_policy", "evaluate", "degradation", "reward_config", "reward_map",
+           "train_policy", "evaluate", "degradation", "tables", "reward_config", "reward_map",
            "CollectResult", "PoolResult", "QueriesResult", "LabelResult", "FitResult",
            "RelabelResult", "TrainPolicyResult", "EvalResult", "DegradationRun"]
 
@@ -872,3 +872,19 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(data, indent=1))
     return DegradationRun(res, out, wd, workers, data)
+
+
+# ---- tables ---------------------------------------------------------------------------------
+
+def tables(inputs: Sequence[PathLike] | PathLike, output: PathLike = "tables", *,
+           plots: bool = True, force: bool = False,
+           warn: Callable[[str], None] | None = None):
+    """The paper's tables from result files or folders of them (``oprl degradation`` JSON,
+    learn-reward ``summary.json``, eval reports): markdown, JSON and CSV files and PNG learning
+    curves in the folder ``output`` (see :mod:`oprl_cli.tables`). Returns a
+    :class:`~oprl_cli.tables.TablesResult` (its ``path``: ``tables.md``)."""
+    from oprl_cli.tables import write_tables
+
+    paths = [inputs] if _is_path(inputs) else list(inputs)
+    return write_tables(paths, output, make_plots=plots, force=force,
+                        warn=warn or (lambda s: None))

@@ -33,6 +33,7 @@ COMMAND_MODULES = [
     "oprl_cli.cli.train_policy",
     "oprl_cli.cli.eval",
     "oprl_cli.cli.degradation",
+    "oprl_cli.cli.table",
     "oprl_cli.cli.render",
     "oprl_cli.cli.reward_map",
     "oprl_cli.cli.man",

@@ -84,6 +84,12 @@ EXAMPLES: dict[str, list[tuple[str, str]]] = {
         ("The same trainings as Ray tasks on an existing cluster",
          "oprl degradation umaze --seeds 3 --executor ray --ray-address auto"),
     ],
+    "table": [
+        ("The paper's tables (markdown, JSON, CSV) and learning curves from a results folder",
+         "oprl table examples-out/oprl_table -o tables"),
+        ("Degradation results of several datasets and algorithms in one table",
+         "oprl table umaze.degradation.json medium.degradation.json -o tables --no-plots"),
+    ],
     "export": [
         ("A dataset as a flat D4RL-style HDF5 file for code written for D4RL",
          "oprl export umaze --format d4rl -o umaze.hdf5"),

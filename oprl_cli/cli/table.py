@@ -1,0 +1,49 @@
+"""`oprl table`: the paper's tables (markdown, JSON, CSV) and learning curves (PNG) from result
+files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from oprl_cli.cli.app import app
+from oprl_cli.cli.common import ForceOpt, JsonOpt, console, emit, log
+
+
+@app.command("table")
+def table_cmd(
+    inputs: Annotated[Optional[list[str]], typer.Argument(
+        help="Result files or folders (searched recursively): `oprl degradation` JSON "
+        "results, learn-reward summary.json files, eval reports.", show_default=False)] = None,
+    output: Annotated[Path, typer.Option(
+        "-o", "--output", help="Folder for tables.md (every table), degradation / oprl / "
+        "accuracy .md .json .csv and the PNG learning curves.")] = Path("tables"),
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Draw the learning curves "
+                                        "(held-out accuracy vs labels; normalised return vs "
+                                        "labels where earlier rounds' models were "
+                                        "evaluated).")] = True,
+    force: ForceOpt = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Aggregate results into the paper's tables: the reward-degradation table (GT / Avg /
+    Zero / Random mean ± SE, degradation %) per dataset and algorithm; the OPRL table (mean ±
+    SE over seeds of the score 100 (R - R_random) / (R_GT - R_random) that `oprl eval
+    --random-return --gt-return` computed, per dataset and acquisition); the held-out accuracy
+    after each round. An eval report is matched to its learn-reward run by the SHA-256 of the
+    reward model its policy's data was relabelled with. Prints the path of tables.md."""
+    from oprl_cli import api
+
+    if not inputs:
+        from oprl_cli.errors import OprlError
+
+        raise OprlError("no inputs: pass degradation JSON results, learn-reward summary.json "
+                        "files, eval reports, or folders holding them")
+    res = api.tables(inputs, output, plots=plots, force=force,
+                     warn=lambda s: log(f"[yellow]note:[/] {s}"))
+    console.print(res.markdown, markup=False, highlight=False)
+    log(f"wrote {len(res.files)} files into {output}")
+    emit(res.path, as_json, files=[str(f) for f in res.files],
+         degradation_rows=len(res.degradation), oprl_rows=len(res.oprl["rows"]),
+         accuracy_rows=len(res.accuracy))

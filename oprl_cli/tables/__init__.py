@@ -1,0 +1,675 @@
+"""The paper's tables from the files the pipeline writes (``oprl table``).
+
+Inputs are recognised by content, not by name:
+
+* ``oprl degradation`` results (JSON with ``degradation_pct`` and ``table``) -> the
+  degradation table: GT / Avg / Zero / Random mean ± SE and the degradation %, one row per
+  (dataset, algorithm);
+* ``oprl learn-reward`` summaries (``summary.json``: acquisition, seed, schedule, held-out
+  accuracy after every round) -> the held-out accuracy table and its learning curves;
+* ``oprl eval`` reports of policies trained on a learned reward, evaluated with
+  ``--random-return`` and ``--gt-return`` (the paper's score: uniform random policy 0, the
+  GT-reward policy 100) -> the OPRL table: mean ± SE over seeds of that score per dataset and
+  acquisition.
+
+An evaluated policy is matched to its learn-reward run through the SHA-256 of the reward model
+its training data was relabelled with (``meta.reward.model_sha256`` of the relabelled dataset,
+which the policy file and so the eval report record): the run's final ``reward.h5`` gives the
+OPRL table's cell, a ``reward-RR.h5`` (``learn-reward --keep-models``) the point of round RR on
+the normalised-return learning curve.
+
+:func:`load_inputs` reads and classifies; :func:`degradation_table`, :func:`oprl_table` and
+:func:`accuracy_table` are pure functions of what was read; :func:`markdown` and :func:`csv_rows`
+format them; :func:`write_tables` writes every file (and the PNG learning curves,
+:mod:`oprl_cli.tables.plot`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+from oprl_cli.errors import FormatError, OprlError
+
+#: the paper's acquisitions in its column order, with its column names
+ACQ_NAMES = {"random": "Random", "ensem-dis": "EnsemDis", "ensem-info": "EnsemInfo",
+             "drop-dis": "DropDis", "drop-info": "DropInfo"}
+#: the paper's dataset order (others follow alphabetically)
+DATASET_ORDER = ["maze2d-umaze", "maze2d-medium", "maze2d-large", "maze2d-open",
+                 "halfcheetah-random", "hopper-random", "cartpole-free"]
+ALGO_ORDER = ["awr", "iql", "cql", "bcq", "bear", "bc"]
+
+
+# ---- reading ---------------------------------------------------------------------------------
+
+@dataclass
+class LearnRun:
+    """One ``oprl learn-reward`` run (its ``summary.json``)."""
+    path: str
+    dataset: str  # display name
+    acquisition: str
+    seed: int
+    initial: int
+    per_round: int
+    rounds: int
+    history: list[dict]  # per round: round, labels, heldout_accuracy
+    models: dict[str, int]  # reward-model SHA-256 -> round it is the model of
+
+    @property
+    def schedule(self) -> tuple[int, int, int]:
+        return (self.initial, self.per_round, self.rounds)
+
+    def labels_after(self, r: int) -> int:
+        for h in self.history:
+            if int(h["round"]) == r:
+                return int(h["labels"])
+        return self.initial + r * self.per_round
+
+
+@dataclass
+class EvalUnit:
+    """One evaluated policy of an eval report: its per-unit scores and returns."""
+    report: str
+    policy: str
+    model_sha256: str | None
+    reward_source: str | None
+    score: list[float] | None  # the paper's score per unit (None: no references in the report)
+    returns: list[float]
+    random_return: float | None
+    gt_return: float | None
+
+
+@dataclass
+class Inputs:
+    degradation: list[tuple[str, dict]] = field(default_factory=list)  # (path, results)
+    runs: list[LearnRun] = field(default_factory=list)
+    evals: list[EvalUnit] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)  # files in folders that are none of these
+
+
+def _kind_of_json(obj) -> str | None:
+    if not isinstance(obj, dict):
+        return None
+    if "degradation_pct" in obj and isinstance(obj.get("table"), dict):
+        return "degradation"
+    if isinstance(obj.get("history"), list) and "acquisition" in obj:
+        return "learn-summary"
+    return None
+
+
+def _dataset_name(path: str | None, cache: dict) -> str:
+    """The dataset's recorded name (``meta.name``, e.g. maze2d-umaze), else its file stem."""
+    if not path:
+        return "?"
+    if path in cache:
+        return cache[path]
+    name = None
+    try:
+        from oprl_cli.formats.dataset import open_dataset
+
+        with open_dataset(path) as rd:
+            name = (rd.meta or {}).get("name")
+    except Exception:  # noqa: BLE001 - a moved or foreign dataset: fall back to the file name
+        name = None
+    if not name:
+        p = Path(path)
+        name = p.name[:-3] if p.name.endswith(".h5") else p.name
+    cache[path] = str(name)
+    return cache[path]
+
+
+def _sha(path: Path) -> str:
+    from oprl_cli.formats.common import sha256_file
+
+    return sha256_file(path)
+
+
+def _learn_run(path: Path, obj: dict, names: dict) -> LearnRun:
+    folder = path.parent
+    try:
+        hist = [{"round": int(h["round"]), "labels": int(h["labels"]),
+                 "heldout_accuracy": _num(h.get("heldout_accuracy"))} for h in obj["history"]]
+        rounds = int(obj["rounds"])
+        run = LearnRun(str(path), _dataset_name(obj.get("dataset"), names), str(obj["acquisition"]),
+                       int(obj["seed"]), int(obj["initial"]), int(obj["per_round"]), rounds,
+                       hist, {})
+    except (KeyError, TypeError, ValueError) as e:
+        raise FormatError(path, f"is not a complete learn-reward summary ({e})",
+                          "re-run `oprl learn-reward`") from e
+    final = folder / Path(str(obj.get("reward", "reward.h5"))).name
+    if final.exists():
+        run.models[_sha(final)] = rounds
+    for p in sorted(folder.glob("reward-[0-9]*.h5")):
+        try:
+            r = int(p.stem.split("-")[-1])
+        except ValueError:
+            continue
+        run.models.setdefault(_sha(p), r)
+    return run
+
+
+def _num(v) -> float | None:
+    if v is None:
+        return None
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return None  # summaries write non-finite numbers as strings ("nan")
+    return x if math.isfinite(x) else None
+
+
+def _eval_units(path: Path) -> list[EvalUnit]:
+    from oprl_cli.formats.eval_report import read_eval_report
+
+    rep = read_eval_report(path)
+    s = rep.summary or {}
+    score_units = (s.get("score") or {}).get("units")
+    ret_units = (s.get("return") or {}).get("units")
+    if ret_units is None:
+        ret_units = [float(sum(r) / len(r)) for r in rep.returns.tolist()]
+    refs = rep.references or {}
+    out = []
+    for i, pol in enumerate(rep.policies):
+        idx = [u for u in range(len(rep.unit_policy)) if int(rep.unit_policy[u]) == i]
+        rec = pol.get("reward") if isinstance(pol.get("reward"), dict) else {}
+        out.append(EvalUnit(
+            str(path), str(pol.get("path") or pol.get("algo") or "?"), rec.get("model_sha256"),
+            rec.get("source"), None if score_units is None else [float(score_units[u])
+                                                                  for u in idx],
+            [float(ret_units[u]) for u in idx], _num(refs.get("random_return")),
+            _num(refs.get("gt_return"))))
+    return out
+
+
+def _files_under(p: Path) -> list[Path]:
+    out = []
+    for root, dirs, files in os.walk(p):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        for f in sorted(files):
+            if f.endswith((".json", ".h5")) and not f.startswith("."):
+                out.append(Path(root) / f)
+    return out
+
+
+def load_inputs(paths: Iterable[str | os.PathLike]) -> Inputs:
+    """Read and classify the given files and every file under the given folders.
+
+    A file named explicitly must be one of the three kinds (else :class:`OprlError`); files
+    found in folders that are something else (datasets, policies, pools...) are skipped."""
+    from oprl_cli.formats.common import peek_kind
+
+    inp = Inputs()
+    names: dict = {}
+    todo: list[tuple[Path, bool]] = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            todo += [(f, False) for f in _files_under(p)]
+        elif p.exists():
+            todo.append((p, True))
+        else:
+            raise OprlError(f"{p}: no such file or folder; pass result files (degradation "
+                            "JSON, learn-reward summary.json, eval reports) or folders of them")
+    seen = set()
+    for f, explicit in todo:
+        key = f.resolve()
+        if key in seen:
+            continue
+        seen.add(key)
+        what = _classify(f)
+        if what is None:
+            if explicit:
+                raise FormatError(f, "is none of: an `oprl degradation` results file, a "
+                                  "learn-reward summary.json, an eval report",
+                                  "pass those files or the folders that hold them")
+            inp.skipped.append(str(f))
+            continue
+        if what == "eval-report":
+            inp.evals += _eval_units(f)
+        else:
+            obj = json.loads(f.read_text())
+            if what == "degradation":
+                inp.degradation.append((str(f), obj))
+            else:
+                inp.runs.append(_learn_run(f, obj, names))
+    for path, obj in inp.degradation:
+        obj["_name"] = _dataset_name(obj.get("dataset"), names)
+    return inp
+
+
+def _classify(f: Path) -> str | None:
+    if f.suffix == ".json":
+        try:
+            return _kind_of_json(json.loads(f.read_text()))
+        except (ValueError, UnicodeDecodeError, OSError):
+            return None
+    try:
+        from oprl_cli.formats.common import peek_kind
+
+        return "eval-report" if peek_kind(f) == "eval-report" else None
+    except Exception:  # noqa: BLE001 - not an HDF5 file at all
+        return None
+
+
+# ---- statistics ------------------------------------------------------------------------------
+
+def mean_se(values: Iterable[float]) -> dict:
+    """``mean``, ``se`` (standard error; None for one value), ``iqm``, ``n``, ``values``."""
+    from oprl_cli.rl.evaluate import iqm, standard_error
+
+    v = [float(x) for x in values if x is not None and math.isfinite(float(x))]
+    if not v:
+        return {"mean": None, "se": None, "iqm": None, "n": 0, "values": []}
+    return {"mean": sum(v) / len(v), "se": standard_error(v), "iqm": iqm(v), "n": len(v),
+            "values": v}
+
+
+def _order(keys, order):
+    return sorted(keys, key=lambda k: (order.index(k) if k in order else len(order), k))
+
+
+# ---- the tables (pure functions of Inputs) ---------------------------------------------------
+
+def degradation_table(inp: Inputs) -> list[dict]:
+    """One row per (dataset, algorithm): GT / Avg / Zero / Random statistics and degradation %."""
+    by: dict[tuple, tuple[str, dict]] = {}
+    for path, obj in inp.degradation:
+        key = (obj["_name"], str(obj.get("algo", "?")))
+        if key in by:
+            raise OprlError(f"{path}: a second degradation result for {key[0]} / {key[1]} "
+                            f"(the first: {by[key][0]}); pass one of them")
+        by[key] = (path, obj)
+    rows = []
+    for name in _order({k[0] for k in by}, DATASET_ORDER):
+        for algo in _order({k[1] for k in by if k[0] == name}, ALGO_ORDER):
+            path, obj = by[(name, algo)]
+            t = obj["table"]
+            row = {"dataset": name, "algo": algo, "seeds": obj.get("seeds"), "file": path}
+            for c in ("gt", "avg", "zero"):
+                row[c] = _cond(t.get(c) or {})
+            row["random"] = _cond(obj.get("random") or {})
+            row["degradation_pct"] = _num(obj.get("degradation_pct"))
+            for k, v in obj.items():  # other degradation measures a results file may carry
+                if k.startswith("degradation_pct_") and _num(v) is not None:
+                    row[k] = _num(v)
+            rows.append(row)
+    return rows
+
+
+def _cond(st: dict) -> dict:
+    return {"mean": _num(st.get("mean")), "se": _num(st.get("se")),
+            "iqm": _num(st.get("iqm")), "success_rate": _num(st.get("success_rate")),
+            "returns": st.get("returns") or st.get("units")}
+
+
+def _index(inp: Inputs) -> dict[str, tuple[LearnRun, int]]:
+    idx: dict[str, tuple[LearnRun, int]] = {}
+    for run in inp.runs:
+        for sha, r in run.models.items():
+            if sha in idx and idx[sha][0].path != run.path:
+                raise OprlError(f"{run.path}: its reward model is also the model of "
+                                f"{idx[sha][0].path}; pass one copy of the run")
+            idx[sha] = (run, r)
+    return idx
+
+
+def linked_evals(inp: Inputs, warn: Callable[[str], None] = lambda s: None
+                 ) -> dict[tuple[str, int], EvalUnit]:
+    """(learn-reward run path, round) -> its evaluated policy. Policies trained on a model of
+    no given run are left out (with a ``warn``); so are policies of trivial rewards (the GT
+    policy that sets the score's 100, say)."""
+    idx = _index(inp)
+    out: dict[tuple[str, int], EvalUnit] = {}
+    for ev in inp.evals:
+        if ev.model_sha256 is None:
+            continue  # a policy trained on the GT or a trivial reward: a reference
+        hit = idx.get(ev.model_sha256)
+        if hit is None:
+            warn(f"{ev.report}: {Path(ev.policy).name} was trained on a reward model of none of "
+                 "the learn-reward runs given; left out")
+            continue
+        run, r = hit
+        key = (run.path, r)
+        if key in out:
+            raise OprlError(f"{ev.report}: evaluates the same policy's reward model as "
+                            f"{out[key].report} ({Path(run.path).parent}, round {r}); pass one "
+                            "of the two reports")
+        if ev.score is None:
+            raise FormatError(ev.report, "was evaluated without --random-return and "
+                              "--gt-return, so it has no normalised score",
+                              "re-run `oprl eval` with both (the uniform random policy's and "
+                              "the GT-reward policy's eval reports)")
+        out[key] = ev
+    return out
+
+
+def _group_key(run: LearnRun) -> tuple:
+    return (run.dataset, run.schedule)
+
+
+def _schedule_text(s: tuple[int, int, int]) -> str:
+    i, p, r = s
+    return f"{i} + {r}x{p} = {i + r * p} labels"
+
+
+def oprl_table(inp: Inputs, warn: Callable[[str], None] = lambda s: None) -> dict:
+    """The OPRL table: per (dataset, schedule) row and acquisition column, mean ± SE over seeds
+    of the paper's score of the policy trained on the final reward; plus the normalised-return
+    curve per round where intermediate models were evaluated."""
+    links = linked_evals(inp, warn)
+    groups: dict[tuple, list[LearnRun]] = {}
+    for run in inp.runs:
+        groups.setdefault(_group_key(run), []).append(run)
+    rows, curves = [], []
+    acqs_all = _order({r.acquisition for r in inp.runs}, list(ACQ_NAMES))
+    for key in sorted(groups, key=lambda k: (DATASET_ORDER.index(k[0]) if k[0] in DATASET_ORDER
+                                             else len(DATASET_ORDER), k)):
+        runs = groups[key]
+        row = {"dataset": key[0], "initial": key[1][0], "per_round": key[1][1],
+               "rounds": key[1][2], "labels": key[1][0] + key[1][1] * key[1][2],
+               "cells": {}, "random_return": None, "gt_return": None}
+        rr, gr = [], []
+        for acq in acqs_all:
+            mine = sorted([r for r in runs if r.acquisition == acq], key=lambda r: r.seed)
+            if not mine:
+                continue
+            per_seed, seeds, rets, reports = [], [], [], []
+            for run in mine:
+                ev = links.get((run.path, run.rounds))
+                if ev is None:
+                    continue
+                per_seed.append(sum(ev.score) / len(ev.score))
+                rets.append(sum(ev.returns) / len(ev.returns))
+                seeds.append(run.seed)
+                reports.append(ev.report)
+                rr.append(ev.random_return)
+                gr.append(ev.gt_return)
+            cell = mean_se(per_seed)
+            cell.update(seeds=seeds, runs=len(mine), returns=rets, reports=reports)
+            row["cells"][acq] = cell
+            # normalised return vs labels, where models of earlier rounds were evaluated too
+            pts = []
+            for r in range(key[1][2] + 1):
+                vals = [links[(run.path, r)] for run in mine if (run.path, r) in links]
+                if vals:
+                    st = mean_se(sum(v.score) / len(v.score) for v in vals)
+                    st["labels"] = mine[0].labels_after(r)
+                    st["round"] = r
+                    pts.append(st)
+            if len(pts) >= 2:
+                curves.append({"dataset": key[0], "acquisition": acq, "schedule": list(key[1]),
+                               "points": pts})
+        rr = [x for x in rr if x is not None]
+        gr = [x for x in gr if x is not None]
+        row["random_return"] = mean_se(rr)["mean"] if rr else None
+        row["gt_return"] = mean_se(gr)["mean"] if gr else None
+        rows.append(row)
+    return {"acquisitions": acqs_all, "rows": rows, "return_curves": curves}
+
+
+def accuracy_table(inp: Inputs) -> list[dict]:
+    """Held-out accuracy after each round: per (dataset, schedule, acquisition), mean ± SE over
+    seeds, indexed by the number of labels."""
+    groups: dict[tuple, list[LearnRun]] = {}
+    for run in inp.runs:
+        groups.setdefault(_group_key(run) + (run.acquisition,), []).append(run)
+    acq_order = list(ACQ_NAMES)
+    keys = sorted(groups, key=lambda k: (
+        DATASET_ORDER.index(k[0]) if k[0] in DATASET_ORDER else len(DATASET_ORDER), k[0], k[1],
+        acq_order.index(k[2]) if k[2] in acq_order else len(acq_order), k[2]))
+    out = []
+    for key in keys:
+        runs = sorted(groups[key], key=lambda r: r.seed)
+        pts = []
+        for r in range(key[1][2] + 1):
+            vals = [h["heldout_accuracy"] for run in runs for h in run.history
+                    if h["round"] == r]
+            st = mean_se(vals)
+            st.update(round=r, labels=runs[0].labels_after(r))
+            pts.append(st)
+        out.append({"dataset": key[0], "initial": key[1][0], "per_round": key[1][1],
+                    "rounds": key[1][2], "acquisition": key[2],
+                    "seeds": [r.seed for r in runs], "points": pts})
+    return out
+
+
+# ---- formatting ------------------------------------------------------------------------------
+
+def pm(st: dict | None, digits: int = 1) -> str:
+    """``mean ± se`` (just the mean for one value; ``-`` for none)."""
+    if not st or st.get("mean") is None:
+        return "-"
+    m, se = st["mean"], st.get("se")
+    return f"{m:.{digits}f} ± {se:.{digits}f}" if se is not None else f"{m:.{digits}f}"
+
+
+def acq_name(a: str) -> str:
+    return ACQ_NAMES.get(a, a)
+
+
+def _md_table(header: list[str], rows: list[list[str]], align: list[str] | None = None) -> str:
+    align = align or ["l"] + ["r"] * (len(header) - 1)
+    sep = ["---:" if a == "r" else ":---" for a in align]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(sep) + " |"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def markdown_degradation(rows: list[dict]) -> str:
+    extra = sorted({k for r in rows for k in r if k.startswith("degradation_pct_")})
+    header = ["Task", "Algo", "GT", "Avg", "Zero", "Random", "Degr. %"] + \
+        [f"Degr. % ({k[len('degradation_pct_'):]})" for k in extra]
+    body = []
+    for r in rows:
+        body.append([r["dataset"], r["algo"].upper(), pm(r["gt"]), pm(r["avg"]), pm(r["zero"]),
+                     pm(r["random"]), _f(r["degradation_pct"])] + [_f(r.get(k)) for k in extra])
+    seeds = sorted({r["seeds"] for r in rows if r.get("seeds") is not None})
+    note = ("Mean ± SE of the ground-truth return over " +
+            (", ".join(str(s) for s in seeds) if seeds else "?") + " training seeds per "
+            "reward (Random: over evaluation seeds). Degr. % = max(GT - max(Avg, Zero, Random), "
+            "0) / (GT - min(Avg, Zero, Random)) x 100.")
+    return "## Reward degradation\n\n" + _md_table(header, body) + "\n\n" + note + "\n"
+
+
+def _f(x, digits=1) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def markdown_oprl(t: dict) -> str:
+    acqs = t["acquisitions"]
+    header = ["Dataset", "Labels"] + [acq_name(a) for a in acqs] + ["Random policy return",
+                                                                   "GT-policy return"]
+    body, iqm_body = [], []
+    for r in t["rows"]:
+        lab = f"{r['initial']} + {r['rounds']}x{r['per_round']} = {r['labels']}"
+        cells = [r["cells"].get(a) for a in acqs]
+        body.append([r["dataset"], lab] + [pm(c) + (f" (n={c['n']})" if c and c["n"] else "")
+                                           for c in cells] +
+                    [_f(r["random_return"], 2), _f(r["gt_return"], 2)])
+        iqm_body.append([r["dataset"], lab] + [_f(c.get("iqm") if c else None) for c in cells])
+    return ("## OPRL: normalised return of the policy trained on the learned reward\n\n" +
+            _md_table(header, body) + "\n\nMean ± SE over training seeds (n) of the paper's "
+            "score 100 (R - R_random) / (R_GT - R_random): the uniform random policy is 0, the "
+            "policy trained on the ground-truth reward with the same algorithm and budget is "
+            "100. The last two columns are those references' raw returns (mean over seeds).\n\n"
+            "### Interquartile mean over seeds\n\n" +
+            _md_table(["Dataset", "Labels"] + [acq_name(a) for a in acqs], iqm_body) + "\n")
+
+
+def markdown_accuracy(rows: list[dict]) -> str:
+    parts = ["## Held-out preference accuracy after each round\n"]
+    by: dict[tuple, list[dict]] = {}
+    for r in rows:
+        by.setdefault((r["dataset"], r["initial"], r["per_round"], r["rounds"]), []).append(r)
+    for (ds, i, p, n), rs in by.items():
+        labels = [pt["labels"] for pt in rs[0]["points"]]
+        header = ["Acquisition"] + [str(x) for x in labels]
+        body = [[acq_name(r["acquisition"]) + f" (n={len(r['seeds'])})"] +
+                [pm(pt, 3) for pt in r["points"]] for r in rs]
+        parts.append(f"### {ds}: {i} initial + {n} rounds of {p} (columns: labels)\n\n" +
+                     _md_table(header, body) + "\n")
+    parts.append("Mean ± SE over seeds of the reward model's accuracy on the pool's held-out "
+                 "pairs (against the teacher's reward).\n")
+    return "\n".join(parts)
+
+
+def csv_rows(kind: str, data) -> tuple[list[str], list[list]]:
+    """Long-format rows of a table: header and rows (numbers unformatted)."""
+    if kind == "degradation":
+        h = ["dataset", "algo", "seeds", "gt_mean", "gt_se", "avg_mean", "avg_se", "zero_mean",
+             "zero_se", "random_mean", "random_se", "degradation_pct"]
+        return h, [[r["dataset"], r["algo"], r["seeds"]] +
+                   [r[c][s] for c in ("gt", "avg", "zero", "random") for s in ("mean", "se")] +
+                   [r["degradation_pct"]] for r in data]
+    if kind == "oprl":
+        h = ["dataset", "initial", "per_round", "rounds", "labels", "acquisition", "n", "mean",
+             "se", "iqm", "seeds", "scores", "random_return", "gt_return"]
+        out = []
+        for r in data["rows"]:
+            for a in data["acquisitions"]:
+                c = r["cells"].get(a)
+                if c is None:
+                    continue
+                out.append([r["dataset"], r["initial"], r["per_round"], r["rounds"],
+                            r["labels"], a, c["n"], c["mean"], c["se"], c["iqm"],
+                            " ".join(str(s) for s in c["seeds"]),
+                            " ".join(f"{v:.6g}" for v in c["values"]), r["random_return"],
+                            r["gt_return"]])
+        return h, out
+    h = ["dataset", "initial", "per_round", "rounds", "acquisition", "round", "labels", "n",
+         "mean", "se"]
+    return h, [[r["dataset"], r["initial"], r["per_round"], r["rounds"], r["acquisition"],
+                pt["round"], pt["labels"], pt["n"], pt["mean"], pt["se"]]
+               for r in data for pt in r["points"]]
+
+
+# ---- writing ---------------------------------------------------------------------------------
+
+@dataclass
+class TablesResult:
+    degradation: list[dict]
+    oprl: dict
+    accuracy: list[dict]
+    files: list[Path]
+    markdown: str
+    path: Path | None  # the combined markdown file
+
+
+def _slug(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in s)
+
+
+def plots(t_oprl: dict, acc: list[dict], out: Path) -> list[Path]:
+    """Learning curves as PNGs: held-out accuracy vs labels per dataset (and schedule), and
+    normalised return vs labels where earlier rounds' models were evaluated."""
+    from oprl_cli.tables.plot import Series, line_plot
+
+    files = []
+    by: dict[tuple, list[dict]] = {}
+    for r in acc:
+        by.setdefault((r["dataset"], r["initial"], r["per_round"], r["rounds"]), []).append(r)
+    multi = {k[0] for k in by if sum(1 for j in by if j[0] == k[0]) > 1}
+    for (ds, i, p, n), rs in by.items():
+        ser = [Series(f"{acq_name(r['acquisition'])} (n={len(r['seeds'])})",
+                      [pt["labels"] for pt in r["points"]], [pt["mean"] for pt in r["points"]],
+                      [pt["se"] for pt in r["points"]]) for r in rs]
+        if not any(pt["mean"] is not None for r in rs for pt in r["points"]):
+            continue
+        name = f"accuracy-{_slug(ds)}" + (f"-{i}-{p}x{n}" if ds in multi else "") + ".png"
+        files.append(line_plot(ser, out / name, title=f"{ds}: held-out accuracy",
+                               xlabel="labels", ylabel="held-out accuracy (mean ± SE)"))
+    cby: dict[tuple, list[dict]] = {}
+    for c in t_oprl["return_curves"]:
+        cby.setdefault((c["dataset"], tuple(c["schedule"])), []).append(c)
+    cmulti = {k[0] for k in cby if sum(1 for j in cby if j[0] == k[0]) > 1}
+    for (ds, sch), cs in cby.items():
+        ser = [Series(acq_name(c["acquisition"]), [pt["labels"] for pt in c["points"]],
+                      [pt["mean"] for pt in c["points"]], [pt["se"] for pt in c["points"]])
+               for c in cs]
+        name = f"return-{_slug(ds)}" + (f"-{sch[0]}-{sch[1]}x{sch[2]}" if ds in cmulti
+                                        else "") + ".png"
+        files.append(line_plot(ser, out / name, title=f"{ds}: normalised return",
+                               xlabel="labels", ylabel="score (random 0, GT policy 100)",
+                               hlines=[(100.0, "GT-reward policy"), (0.0, "random policy")]))
+    return files
+
+
+def build_tables(inp: Inputs, warn: Callable[[str], None] = lambda s: None
+                 ) -> tuple[list[dict], dict, list[dict], str]:
+    deg = degradation_table(inp)
+    opr = oprl_table(inp, warn)
+    acc = accuracy_table(inp)
+    md = []
+    if deg:
+        md.append(markdown_degradation(deg))
+    if opr["rows"]:
+        md.append(markdown_oprl(opr))
+    if acc:
+        md.append(markdown_accuracy(acc))
+    return deg, opr, acc, "\n".join(md)
+
+
+def write_tables(inputs: Iterable[str | os.PathLike], out_dir: str | os.PathLike, *,
+                 make_plots: bool = True, force: bool = False,
+                 warn: Callable[[str], None] = lambda s: None) -> TablesResult:
+    """Read ``inputs`` and write into ``out_dir``: ``tables.md`` (every table), and per table
+    ``degradation``, ``oprl``, ``accuracy`` ``.md`` / ``.json`` / ``.csv``; PNG learning curves
+    unless ``make_plots`` is False."""
+    import csv
+    import io
+
+    from oprl_cli.checks import json_safe
+    from oprl_cli.formats.common import atomic_path
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OprlError(f"{out}: exists and is not a folder; pass another -o")
+    main = out / "tables.md"
+    if main.exists() and not force:
+        raise OprlError(f"{main}: already exists; pass --force to overwrite it or choose "
+                        "another -o")
+    inp = load_inputs(inputs)
+    deg, opr, acc, md = build_tables(inp, warn)
+    if not (deg or opr["rows"] or acc):
+        raise OprlError("no results found in the inputs (degradation JSON, learn-reward "
+                        "summary.json, eval reports); pass those files or their folders")
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+
+    def put(name: str, text: str) -> None:
+        with atomic_path(out / name) as tmp:
+            tmp.write_text(text)
+        files.append(out / name)
+
+    def put_csv(name: str, kind: str, data) -> None:
+        h, rows = csv_rows(kind, data)
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(h)
+        for r in rows:
+            w.writerow(["" if v is None else v for v in r])
+        put(name, buf.getvalue())
+
+    def put_json(name: str, obj) -> None:
+        put(name, json.dumps(json_safe(obj, nonfinite="null"), indent=1) + "\n")
+
+    if deg:
+        put("degradation.md", markdown_degradation(deg))
+        put_json("degradation.json", {"rows": deg})
+        put_csv("degradation.csv", "degradation", deg)
+    if opr["rows"]:
+        put("oprl.md", markdown_oprl(opr))
+        put_json("oprl.json", opr)
+        put_csv("oprl.csv", "oprl", opr)
+    if acc:
+        put("accuracy.md", markdown_accuracy(acc))
+        put_json("accuracy.json", {"rows": acc})
+        put_csv("accuracy.csv", "accuracy", acc)
+    if make_plots:
+        files += plots(opr, acc, out)
+    put("tables.md", md)
+    return TablesResult(deg, opr, acc, files, md, main)
