@@ -151,7 +151,9 @@ def test_degradation_rows(tmp_path, cli):
                         "returns": list(v), "success_rate": None}
         obj = {"dataset": str(tmp_path / f"{name}.h5"), "algo": algo, "seeds": 3,
                "table": {"gt": st(gt), "avg": st(avg), "zero": st(zero)}, "random": st(rnd),
-               "degradation_pct": pct, "references": {}, "jobs": []}
+               "degradation_pct": pct, "pct_denominator": "range",
+               "degradation_pct_by": {"range": pct, "abs-gt": 70.0}, "references": {},
+               "jobs": []}
         p = tmp_path / "deg" / (file or f"{name}-{algo}.degradation.json")
         p.parent.mkdir(exist_ok=True)
         p.write_text(json.dumps(obj))
@@ -169,6 +171,10 @@ def test_degradation_rows(tmp_path, cli):
     assert rows[0]["gt"]["mean"] == pytest.approx(105) and rows[0]["degradation_pct"] == 87.3
     md = (tmp_path / "t" / "degradation.md").read_text()
     assert f"| maze2d-medium | AWR | 135.0 ± {_se([130, 135, 140]):.1f} |" in md
+    # both denominators where the results file carries both (oprl degradation writes them)
+    assert "| Degr. % (range) | Degr. % (|GT|) |" in md
+    assert rows[2]["degradation_pct_by"] == {"range": 86.3, "abs-gt": 70.0}
+    assert "| 86.3 | 70.0 |" in md
     assert not (tmp_path / "t" / "oprl.md").exists()
     # a second result for the same dataset and algorithm is ambiguous
     deg("maze2d-umaze", "awr", [1, 2, 3], [1, 2, 3], [1, 2, 3], [1, 2, 3], 0.0, "again.json")

@@ -293,9 +293,10 @@ def degradation_table(inp: Inputs) -> list[dict]:
                 row[c] = _cond(t.get(c) or {})
             row["random"] = _cond(obj.get("random") or {})
             row["degradation_pct"] = _num(obj.get("degradation_pct"))
-            for k, v in obj.items():  # other degradation measures a results file may carry
-                if k.startswith("degradation_pct_") and _num(v) is not None:
-                    row[k] = _num(v)
+            row["pct_denominator"] = obj.get("pct_denominator", "range")
+            by_d = obj.get("degradation_pct_by") or {}
+            row["degradation_pct_by"] = {str(k): _num(v) for k, v in by_d.items()} or \
+                {row["pct_denominator"]: row["degradation_pct"]}
             rows.append(row)
     return rows
 
@@ -459,19 +460,23 @@ def _md_table(header: list[str], rows: list[list[str]], align: list[str] | None 
     return "\n".join(lines)
 
 
+DENOM_TEXT = {"range": "GT - min(Avg, Zero, Random)", "abs-gt": "|GT|"}
+
+
 def markdown_degradation(rows: list[dict]) -> str:
-    extra = sorted({k for r in rows for k in r if k.startswith("degradation_pct_")})
-    header = ["Task", "Algo", "GT", "Avg", "Zero", "Random", "Degr. %"] + \
-        [f"Degr. % ({k[len('degradation_pct_'):]})" for k in extra]
+    denoms = _order({d for r in rows for d in r["degradation_pct_by"]}, list(DENOM_TEXT))
+    header = ["Task", "Algo", "GT", "Avg", "Zero", "Random"] + \
+        [f"Degr. % ({'|GT|' if d == 'abs-gt' else d})" for d in denoms]
     body = []
     for r in rows:
         body.append([r["dataset"], r["algo"].upper(), pm(r["gt"]), pm(r["avg"]), pm(r["zero"]),
-                     pm(r["random"]), _f(r["degradation_pct"])] + [_f(r.get(k)) for k in extra])
+                     pm(r["random"])] + [_f(r["degradation_pct_by"].get(d)) for d in denoms])
     seeds = sorted({r["seeds"] for r in rows if r.get("seeds") is not None})
     note = ("Mean ± SE of the ground-truth return over " +
             (", ".join(str(s) for s in seeds) if seeds else "?") + " training seeds per "
             "reward (Random: over evaluation seeds). Degr. % = max(GT - max(Avg, Zero, Random), "
-            "0) / (GT - min(Avg, Zero, Random)) x 100.")
+            "0) / D x 100 with D = " + "; ".join(f"{DENOM_TEXT.get(d, d)} ({d})"
+                                                for d in denoms) + ".")
     return "## Reward degradation\n\n" + _md_table(header, body) + "\n\n" + note + "\n"
 
 
@@ -521,10 +526,13 @@ def csv_rows(kind: str, data) -> tuple[list[str], list[list]]:
     """Long-format rows of a table: header and rows (numbers unformatted)."""
     if kind == "degradation":
         h = ["dataset", "algo", "seeds", "gt_mean", "gt_se", "avg_mean", "avg_se", "zero_mean",
-             "zero_se", "random_mean", "random_se", "degradation_pct"]
+             "zero_se", "random_mean", "random_se", "degradation_pct", "pct_denominator",
+             "degradation_pct_range", "degradation_pct_abs_gt"]
         return h, [[r["dataset"], r["algo"], r["seeds"]] +
                    [r[c][s] for c in ("gt", "avg", "zero", "random") for s in ("mean", "se")] +
-                   [r["degradation_pct"]] for r in data]
+                   [r["degradation_pct"], r["pct_denominator"],
+                    r["degradation_pct_by"].get("range"), r["degradation_pct_by"].get("abs-gt")]
+                   for r in data]
     if kind == "oprl":
         h = ["dataset", "initial", "per_round", "rounds", "labels", "acquisition", "n", "mean",
              "se", "iqm", "seeds", "scores", "random_return", "gt_return"]
