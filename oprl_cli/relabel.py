@@ -9,7 +9,10 @@ Reward sources (``reward`` argument of :func:`relabel`):
 * ``avg``: the dataset mean of the ground-truth reward everywhere (the paper's "Avg");
 * ``random``: a randomly initialised reward network (seeded), the no-information baseline;
 * ``gt``: the ground truth: the stored rewards, or -- when the dataset was relabelled before --
-  recomputed with the TASK_REWARDS function named by ``meta.gt_reward``.
+  recomputed with the TASK_REWARDS function named by ``meta.gt_reward``;
+* ``task:NAME``: a named task reward (``oprl_cli.envs.rewards``, e.g. ``task:orbit-ccw``)
+  computed from every transition: the reward a policy trained on the task itself sees (the
+  ceiling a learned reward for that task is compared with).
 
 Normalisation (``normalize``), applied after computing the rewards, over the whole dataset:
 
@@ -44,6 +47,7 @@ from oprl_cli.formats.dataset import (Dataset, DatasetReader, dataset_hash_path,
                                       write_dataset, write_with_rewards)
 
 TRIVIAL = ("zero", "avg", "random", "gt")
+TASK_PREFIX = "task:"
 NORMALIZATIONS = ("none", "standard", "minmax")
 CHUNK = 32768
 
@@ -87,9 +91,16 @@ def ground_truth_rewards(ds: Dataset | DatasetReader,
         raise OprlError(f"{ds.source or 'dataset'}: its rewards were relabelled "
                         f"({reward_record(ds.meta).get('source')}) and it records no gt_reward "
                         "to recompute the ground truth from; relabel the original dataset")
+    r = task_rewards(ds, name, chunk)
+    return r, f"task:{name}"
+
+
+def task_rewards(ds: Dataset | DatasetReader, name: str, chunk: int = CHUNK) -> np.ndarray:
+    """The task reward ``name`` of every transition of ``ds``, ``chunk`` rows at a time."""
     from oprl_cli.envs.rewards import get_task_reward
 
     tr = get_task_reward(name)
+    T = len(ds)
     r = np.empty(T, np.float32)
     for i in range(0, T, chunk):
         j = min(i + chunk, T)
@@ -100,7 +111,7 @@ def ground_truth_rewards(ds: Dataset | DatasetReader,
             raise OprlError(f"task reward {name} returned shape {part.shape} for {j - i} rows, "
                             f"expected ({j - i},)")
         r[i:j] = part
-    return r, f"task:{name}"
+    return r
 
 
 def model_rewards(model, ds: Dataset | DatasetReader, chunk: int = CHUNK,
@@ -181,6 +192,9 @@ def relabel_rewards(ds: Dataset | DatasetReader, reward: str, *, normalize: str 
     elif reward == "gt":
         r, how = ground_truth_rewards(ds)
         rec["gt_from"] = how
+    elif reward.startswith(TASK_PREFIX):
+        r = task_rewards(ds, reward[len(TASK_PREFIX):], chunk)
+        rec["task"] = reward[len(TASK_PREFIX):]
     elif reward == "random":
         from oprl_cli.reward.model import random_reward_model
 
@@ -244,7 +258,7 @@ def relabel_file(src: str, reward: str, out: str | os.PathLike, *, normalize: st
     output format.
     """
     inputs = [dataset_hash_path(src)]
-    if reward not in TRIVIAL:
+    if reward not in TRIVIAL and not reward.startswith(TASK_PREFIX):
         inputs.append(Path(reward))
     with (contextlib.nullcontext(ds) if ds is not None else open_dataset(src)) as rd:
         r, rec = relabel_rewards(rd, reward, normalize=normalize, seed=seed, chunk=chunk,

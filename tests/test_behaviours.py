@@ -109,6 +109,19 @@ def test_eval_reports_the_orbit_metric_and_its_sign(cli, tmp_path):
     assert "revolutions_last100" in out["orbit-ccw"]["behaviour"]
 
 
+def test_eval_max_steps_beyond_the_envs_time_limit_runs_the_whole_episode(cli, tmp_path):
+    """maze2d-open's eval env is registered with 150 steps; --max-steps 300 must not stop at
+    150 (the orbit must-show is measured over 300 steps)."""
+    ds = tmp_path / "open.h5"
+    assert cli("collect", "maze2d-open", "--steps", "1500", "--seed", "0", "-o", ds).code == 0
+    for n in (300, 100):
+        r = cli("eval", ds, "--uniform-random", "--task", "orbit-ccw", "--episodes", "2",
+                "--max-steps", str(n), "-o", tmp_path / f"e{n}.h5")
+        assert r.code == 0, r.err
+        rep = read_eval_report(tmp_path / f"e{n}.h5")
+        assert rep.episode_steps == n and (rep.lengths == n).all(), rep.lengths
+
+
 def test_eval_cartpole_steps_equal_the_indicator_return(cli, tmp_path):
     ds = tmp_path / "cp.h5"
     r = cli("collect", "cartpole-free", "--steps", "2000", "--seed", "0", "-o", ds)

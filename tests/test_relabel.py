@@ -91,6 +91,31 @@ def test_gt_is_recomputed_after_a_relabel_when_the_task_is_known():
     assert not is_relabelled(g.meta)
 
 
+def test_a_task_reward_relabels_and_the_gt_stays_the_datasets(cli, tmp_path):
+    from oprl_cli.envs import rewards as rw
+
+    src = tmp_path / "open.h5"
+    assert cli("collect", "maze2d-open", "--steps", "600", "--seed", "0", "-o", src).code == 0
+    ds = read_dataset(src)
+    t = relabel(ds, "task:orbit-ccw")
+    want = rw.get_task_reward("orbit-ccw").fn(ds.observations, ds.actions,
+                                               ds.next_observations, ds.meta)
+    np.testing.assert_array_equal(t.rewards, want)
+    assert np.abs(want).sum() > 0
+    assert t.meta["reward"]["source"] == "task:orbit-ccw" and is_relabelled(t.meta)
+    # the ground truth of the relabelled copy is still the dataset's own (maze-dense)
+    np.testing.assert_allclose(relabel(t, "gt").rewards, ds.rewards, rtol=1e-6)
+    # through the CLI, and an unknown task name is one line naming the choices
+    out = tmp_path / "t.h5"
+    r = cli("relabel", str(src), "--reward", "task:orbit-cw", "-o", str(out))
+    assert r.code == 0, r.err
+    got = read_dataset(out)
+    assert got.meta["reward"]["source"] == "task:orbit-cw"
+    np.testing.assert_array_equal(got.rewards, -want)
+    r = cli("relabel", str(src), "--reward", "task:nope", "-o", str(tmp_path / "n.h5"))
+    assert r.code == 2 and "orbit-ccw" in r.err and len(r.err.strip().splitlines()) == 1
+
+
 def test_gt_of_a_relabelled_dataset_without_gt_reward_exits_2(cli, tmp_path, sources):
     z = tmp_path / "z.h5"
     assert cli("relabel", str(sources["hdf5"]), "--reward", "zero", "-o", str(z)).code == 0

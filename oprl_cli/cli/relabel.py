@@ -21,7 +21,8 @@ def relabel_cmd(
         "--reward", "-r", help="A reward-model file (its posterior-mean reward), or: zero (0 "
         "everywhere), avg (the dataset mean of the ground-truth reward), random (a randomly "
         "initialised reward network, seeded), gt (the ground truth; recomputed from the "
-        "dataset's gt_reward when it was relabelled before).")] = ...,
+        "dataset's gt_reward when it was relabelled before), task:NAME (a task reward, e.g. "
+        "task:orbit-ccw; see eval --task).")] = ...,
     normalize: Annotated[str, typer.Option(
         "--normalize", help="none | standard ((r - mean) / std over the dataset) | minmax "
         "((r - min) / (max - min)); a constant reward becomes 0 under standard and minmax.")]

@@ -4,7 +4,8 @@
   dataset -- or, when the dataset has none, its ``env_spec`` (Minari's convention, with that
   spec's ``max_episode_steps``) -- (through :func:`oprl_cli.envs.rewards.make_env`, which knows oprl's own envs), or a
   gymnasium id given with ``env_id``. Episodes last ``eval_episode_steps`` from the dataset's
-  metadata (maze2d: 300 / 600 / 800), else the spec's ``max_episode_steps``.
+  metadata (maze2d: 300 / 600 / 800), else the spec's ``max_episode_steps``; a longer
+  ``max_steps`` raises the env's time limit to it (the episode is not cut at the old limit).
 * Actions are deterministic: the Gaussian mean (clipped to the action bounds) or the most
   likely choice. The uniform random policy draws from the action space with a seeded generator.
 * The ground-truth return sums the environment's reward, or a TASK_REWARDS function applied to
@@ -467,6 +468,13 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
     steps = max_steps or (meta.get("eval_episode_steps") if env_id is None else None) \
         or (spec or {}).get("max_episode_steps") or env_max or 1000
     steps = int(steps)
+    if env_max is not None and steps > env_max:
+        # the episode length is `steps`: the env's own time limit must not cut it short (an
+        # open-maze policy evaluated for 300 steps in an env registered with 150)
+        def make():
+            if env_id is not None:
+                return _make_with_limit(env_id, steps)
+            return make_env(dict(spec, max_episode_steps=steps), None)
     reward_label, reward_fn = resolve_reward(task, meta)
     metric_fn = resolve_metric(reward_label)
     goal = meta.get("goal") if env_id is None and _reports_success(meta) else None
@@ -533,6 +541,9 @@ def trajectories(target: Evaluated, *, episodes: int = 1, seed: int = 0,
                         f"observations, its env gives {obs_dim}; re-train it")
     steps = int(max_steps or meta.get("eval_episode_steps") or spec.get("max_episode_steps")
                 or env_max or 1000)
+    if env_max is not None and steps > env_max:  # as in evaluate: not cut at the env's limit
+        def make():
+            return make_env(dict(spec, max_episode_steps=steps))
     reward_label, reward_fn = resolve_reward(task, meta)
     goal = meta.get("goal") if _reports_success(meta) else None
     out = rollout(target.act_fn, make, episodes, seed, steps, aspace, reward_fn, meta, goal,
@@ -541,6 +552,16 @@ def trajectories(target: Evaluated, *, episodes: int = 1, seed: int = 0,
     out["reward"] = reward_label
     out["episode_steps"] = steps
     return out
+
+
+def _make_with_limit(env_id: str, steps: int):
+    """``gym.make(env_id)`` with its time limit raised to ``steps``."""
+    import gymnasium as gym
+
+    _register_envs()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return gym.make(env_id, max_episode_steps=steps)
 
 
 def _spec_json(env, spec: dict | None, env_id: str | None) -> dict:
