@@ -13,11 +13,12 @@ from oprl_cli.formats.dataset import read_dataset, resolve_source
 from oprl_cli.formats.schema import validate
 
 
-def describe(path: str) -> dict:
-    """A JSON-able description of a dataset or any oprl file."""
+def describe(path: str, task: str | None = None) -> dict:
+    """A JSON-able description of a dataset or any oprl file; with ``task`` (datasets only)
+    also :func:`task_summary`'s ``task_metrics``."""
     fmt, p = resolve_source(path)
     if fmt == "minari":
-        return _describe_dataset(path)
+        return _describe_dataset(path, task)
     with open_h5(p) as h5:
         kind = h5.attrs.get("kind")
         kind = kind.decode() if isinstance(kind, bytes) else kind
@@ -41,15 +42,44 @@ def describe(path: str) -> dict:
             extra = getattr(mod, "describe", None)
             if extra is not None:
                 out.update(extra(h5, str(p)))
+    if task is not None and kind is not None and kind != "dataset":
+        raise FormatError(p, f"is an oprl '{kind}' file; --task summarises a dataset's episodes",
+                          "pass a dataset, or drop --task")
     if kind in CONTENT:
         out.update(CONTENT[kind](p))
         return out
     if kind is not None and kind != "dataset":
         return out
-    return _describe_dataset(path)
+    return _describe_dataset(path, task)
 
 
-def _describe_dataset(path: str) -> dict:
+def task_summary(ds, task: str) -> dict:
+    """The task reward's return and behaviour metric per episode of a dataset, summarised
+    (mean, standard error, min, max over episodes): what the data itself shows, the "data"
+    column beside an evaluated policy (``oprl eval --task`` counts the same way: the reward of
+    each step's next state; the metric over the first state and every next state)."""
+    from oprl_cli.envs.rewards import get_task_reward
+
+    tr = get_task_reward(task)
+    rets, mets = [], {}
+    for a, b in ds.episodes():
+        obs, nxt = ds.observations[a:b], ds.next_observations[a:b]
+        rets.append(float(np.asarray(tr(obs, ds.actions[a:b], nxt, ds.meta), np.float64).sum()))
+        if tr.metric is not None and b > a:
+            states = np.concatenate([obs[:1], nxt])
+            for k, v in tr.metric(states, ds.meta).items():
+                mets.setdefault(k, []).append(float(v))
+
+    def st(v) -> dict:
+        v = np.asarray(v, np.float64)
+        se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else None
+        return {"mean": float(v.mean()), "se": se, "min": float(v.min()), "max": float(v.max())}
+
+    return {"name": task, "episodes": len(rets), "return": st(rets) if rets else None,
+            "behaviour": {k: st(v) for k, v in mets.items()}}
+
+
+def _describe_dataset(path: str, task: str | None = None) -> dict:
     ds = read_dataset(path)
     meta = ds.meta
     out = {
@@ -67,6 +97,8 @@ def _describe_dataset(path: str) -> dict:
         "reward_source": meta.get("reward") or meta.get("gt_reward"),
     }
     out.update(ds.summary())
+    if task is not None:
+        out["task_metrics"] = task_summary(ds, task)
     return out
 
 
@@ -249,13 +281,24 @@ def render_table(d: dict):
         add("reward source", d.get("reward_source"))
         add("terminals / timeouts", f"{d['terminals']} / {d['timeouts']}")
         add("infos", d.get("infos"))
+    tm = d.get("task_metrics")
+    if tm:
+        def ms(x):
+            se = "" if x.get("se") is None else f" ± {x['se']:.3g}"
+            return f"mean {x['mean']:.4g}{se}  min {x['min']:.4g}  max {x['max']:.4g}"
+
+        add(f"task {tm['name']}", f"{tm['episodes']} episodes")
+        if tm.get("return"):
+            add("  return per episode", ms(tm["return"]))
+        for k, v in (tm.get("behaviour") or {}).items():
+            add(f"  {k} per episode", ms(v))
     for k, v in (d.get("sizes") or {}).items():
         add(f"size {k}", v)
     for k, v in d.items():
         if k in ("path", "kind", "format", "schema_version", "name", "task", "env", "eval_env",
                  "ref_min_score", "ref_max_score", "episodes", "steps", "episode_length",
                  "observation_space", "action_space", "reward", "reward_source", "terminals",
-                 "timeouts", "infos", "sizes", "fields", "provenance", "scores",
+                 "timeouts", "infos", "sizes", "fields", "provenance", "scores", "task_metrics",
                  "training_reward_record"):
             continue
         if k == "teachers" and isinstance(v, dict):

@@ -171,3 +171,36 @@ def test_info_summarises_policy_and_eval_report(cli, tmp_path):
         assert row["units"] == 2 and row["episodes"] == 4
         assert row["return"]["mean"] == pytest.approx(float(er.returns[sel].mean()))
     assert "score" in " ".join(cli("info", str(rep)).err.split())
+
+
+def test_info_task_counts_the_datasets_own_behaviour(cli, tmp_path):
+    """`info DATASET --task NAME`: the task's return and metric per episode of the data (the
+    "data" column of the CartPole table), counted as eval counts a policy's episodes."""
+    import numpy as np
+
+    from oprl_cli.formats.dataset import read_dataset
+
+    ds_path = tmp_path / "cp.h5"
+    assert cli("collect", "cartpole-free", "--steps", "2000", "--seed", "3", "-o",
+               str(ds_path)).code == 0
+    r = cli("info", str(ds_path), "--task", "cartpole-windmill-cw", "--json")
+    assert r.code == 0, r.err
+    tm = json.loads(r.out)["task_metrics"]
+    assert tm["name"] == "cartpole-windmill-cw" and tm["episodes"] == 10
+    ds = read_dataset(ds_path)
+    per_ep = [float(((ds.next_observations[a:b, 3] > 0)
+                     & (np.abs(ds.next_observations[a:b, 0]) <= 2.4)).sum())
+              for a, b in ds.episodes()]
+    assert tm["behaviour"]["steps"]["mean"] == pytest.approx(np.mean(per_ep))
+    assert tm["behaviour"]["steps"]["max"] == max(per_ep)
+    assert tm["return"]["mean"] == pytest.approx(np.mean(per_ep))
+    assert tm["behaviour"]["steps"]["se"] == pytest.approx(np.std(per_ep, ddof=1) / np.sqrt(10))
+    assert "task cartpole-windmill-cw" in " ".join(cli("info", str(ds_path), "--task",
+                                                       "cartpole-windmill-cw").err.split())
+    r = cli("info", str(ds_path), "--task", "no-such-task")
+    assert r.code == 2 and len(r.err.strip().splitlines()) == 1 and "no-such-task" in r.err
+    q = tmp_path / "pool.h5"
+    assert cli("pool", str(ds_path), "--snippets", "20", "--pairs", "50", "--heldout", "10",
+               "-o", str(q)).code == 0
+    r = cli("info", str(q), "--task", "cartpole-windmill-cw")
+    assert r.code == 2 and len(r.err.strip().splitlines()) == 1 and "--task" in r.err

@@ -16,6 +16,8 @@ EXAMPLES: dict[str, list[tuple[str, str]]] = {
     "info": [
         ("What a file holds (the table goes to stderr)", "oprl info umaze.labels.h5"),
         ("The same as JSON on stdout", "oprl info umaze.reward.h5 --json"),
+        ("What the data itself shows of a task: steps of 200 with the pole turning clockwise",
+         "oprl info cartpole --task cartpole-windmill-cw"),
     ],
     "pool": [
         ("Candidate snippets and pairs, plus held-out pairs", "oprl pool umaze -o pool.h5"),

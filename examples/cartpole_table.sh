@@ -1,0 +1,146 @@
+#!/usr/bin/env bash
+# The paper's open-ended CartPole table: in how many of 200 steps a behaviour is shown, in the
+# random data vs by a policy trained offline on a reward learnt from simulated preferences.
+#
+#   examples/cartpole_table.sh [--quick] [--out DIR] [--seeds N] [--rounds R] [--initial K]
+#                              [--iterations I] [--episodes E] [--tasks "balance windmill-cw"]
+#
+# For each task T of balance, windmill-cw, windmill-ccw (the task rewards cartpole-T, see
+# `oprl eval --help`) and each seed s = 0..N-1:
+#   oprl learn-reward   K random + R active (ensem-dis) queries answered by --task cartpole-T
+#   oprl relabel        the dataset with the learnt reward
+#   oprl train-policy   AWR, I iterations, seed s
+# then `oprl eval POLICIES --task cartpole-T` (E episodes per policy, evaluation seed 0) gives
+# the policy column (mean over the N policies, SE over them) and `oprl info DATA --task
+# cartpole-T` the data column (the same count over the dataset's 1,000 trajectories). The
+# table also shows cartpole-alive's data count (CartPole-v1's own 12-degree test), which is
+# what matches the paper's 23.07 (see `oprl eval --help` and RESULTS.md).
+#
+# Paper (steps of 200, data vs OPRL): balance 23.07 vs 111.35, windmill CW 71.39 vs 128.20,
+# CCW 72.12 vs 190.37.
+#
+# Sizes: default = 1,000 random trajectories of 200 steps (the paper's data), 5 + 25 queries,
+# AWR 50 iterations, 10 evaluation episodes, 3 seeds. --quick: windmill-cw only, 20
+# trajectories, 3 + 1 queries on a tiny pool and model, one short AWR iteration, 2 episodes,
+# 1 seed (checks the chain, not the science). Reruns skip the steps whose outputs exist. Progress goes to stderr; the table's
+# path (DIR/table.md, with DIR/table.json beside it) to stdout.
+set -euo pipefail
+
+out=examples-out/cartpole_table
+seeds=3 rounds=25 initial=5 iterations=50 episodes=10 quick=0
+tasks="balance windmill-cw windmill-ccw"
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --quick) quick=1 ;;
+    --out) out=$2; shift ;;
+    --seeds) seeds=$2; shift ;;
+    --rounds) rounds=$2; shift ;;
+    --initial) initial=$2; shift ;;
+    --iterations) iterations=$2; shift ;;
+    --episodes) episodes=$2; shift ;;
+    --tasks) tasks=$2; shift ;;
+    -h|--help) awk 'NR > 1 && /^#/ {sub(/^# ?/, ""); print; next} NR > 1 {exit}' "$0"; exit 0 ;;
+    *) echo "cartpole_table.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
+  esac
+  shift
+done
+steps=200000
+learn_opts=() train_opts=()
+if [ "$quick" = 1 ]; then
+  steps=4000 seeds=1 rounds=1 initial=3 iterations=1 episodes=2 tasks=windmill-cw
+  learn_opts=(--members 2 --hidden 32,16 --snippets 40 --pairs 200 --heldout 40)
+  train_opts=(--set actor_steps=20 --set critic_steps=10)
+fi
+say() { printf '== %s\n' "$*" >&2; }
+mkdir -p "$out"
+
+data=$out/cartpole.h5
+if [ ! -e "$data" ]; then
+  say "collect cartpole-free ($steps steps)"
+  oprl collect cartpole-free --steps "$steps" --seed 0 -o "$data" >/dev/null
+fi
+
+for t in $tasks; do
+  task=cartpole-$t
+  policies=()
+  for s in $(seq 0 $((seeds - 1))); do
+    d=$out/$t/seed$s
+    mkdir -p "$d"
+    if [ ! -e "$d/learn/reward.h5" ]; then
+      say "$t seed $s: learn-reward ($initial + $rounds queries, teacher --task $task)"
+      oprl learn-reward "$data" --task "$task" --acq ensem-dis --initial "$initial" \
+        --rounds "$rounds" --seed "$s" "${learn_opts[@]}" -o "$d/learn" --force >/dev/null
+    fi
+    if [ ! -e "$d/relabeled.h5" ]; then
+      oprl relabel "$data" --reward "$d/learn/reward.h5" -o "$d/relabeled.h5" >/dev/null
+    fi
+    if [ ! -e "$d/policy.h5" ]; then
+      say "$t seed $s: train-policy awr ($iterations iterations)"
+      oprl train-policy "$d/relabeled.h5" --algo awr --iterations "$iterations" --seed "$s" \
+        "${train_opts[@]}" -o "$d/policy.h5" >/dev/null
+    fi
+    policies+=("$d/policy.h5")
+  done
+  ev=$out/$t/eval-${seeds}seeds-${episodes}ep  # redone when the seeds or episodes change
+  if [ ! -e "$ev.json" ]; then
+    say "$t: eval ${#policies[@]} policies, $episodes episodes each (--task $task)"
+    oprl eval "${policies[@]}" --task "$task" --episodes "$episodes" --seeds 0 \
+      -o "$ev.h5" --force --json > "$ev.json.tmp" 2>/dev/null
+    mv "$ev.json.tmp" "$ev.json"
+  fi
+  if [ ! -e "$out/$t/data.json" ]; then
+    oprl info "$data" --task "$task" --json > "$out/$t/data.json.tmp" 2>/dev/null
+    mv "$out/$t/data.json.tmp" "$out/$t/data.json"
+  fi
+done
+if [ ! -e "$out/alive-data.json" ]; then
+  oprl info "$data" --task cartpole-alive --json > "$out/alive-data.json.tmp" 2>/dev/null
+  mv "$out/alive-data.json.tmp" "$out/alive-data.json"
+fi
+
+# ---- the table (jq: no Python) ----
+paper() {
+  case "$1" in
+    balance) echo "23.07 111.35" ;; windmill-cw) echo "71.39 128.20" ;;
+    windmill-ccw) echo "72.12 190.37" ;; *) echo "- -" ;;
+  esac
+}
+rows=()
+for t in $tasks; do
+  read -r pd pp <<<"$(paper "$t")"
+  rows+=("$(jq -n --arg task "$t" --argjson pd "\"$pd\"" --argjson pp "\"$pp\"" \
+    --slurpfile data "$out/$t/data.json" --slurpfile ev "$out/$t/eval-${seeds}seeds-${episodes}ep.json" '
+    ($data[0].task_metrics.behaviour.steps) as $d | ($ev[0].summary.behaviour.steps) as $p |
+    {task: $task, data_steps: $d.mean, data_se: $d.se, data_episodes:
+     $data[0].task_metrics.episodes, policy_steps: $p.mean, policy_se: $p.se,
+     policy_units: $p.units, policy_episodes: $ev[0].summary.episodes_per_unit,
+     paper_data: $pd, paper_policy: $pp}')")
+done
+alive=$(jq '.task_metrics.behaviour.steps' "$out/alive-data.json")
+printf '%s\n' "${rows[@]}" | jq -s --argjson alive "$alive" --argjson seeds "$seeds" \
+  --argjson rounds "$rounds" --argjson initial "$initial" --argjson iterations "$iterations" \
+  --argjson steps "$steps" \
+  '{rows: ., alive_data: $alive, sizes: {dataset_steps: $steps, seeds: $seeds,
+    queries: ($initial + $rounds), initial: $initial, rounds: $rounds, acquisition: "ensem-dis",
+    awr_iterations: $iterations}}' > "$out/table.json.tmp"
+mv "$out/table.json.tmp" "$out/table.json"
+{
+  echo "# Open-ended CartPole: steps of 200 showing the behaviour"
+  echo
+  jq -r '.sizes | "Data: \(.dataset_steps / 200) random trajectories of 200 steps. Policy: " +
+    "AWR \(.awr_iterations) iterations on a reward from \(.queries) simulated preferences " +
+    "(\(.initial) random + \(.rounds) \(.acquisition)), \(.seeds) seed(s); mean ± SE over " +
+    "seeds (data: over trajectories)."' "$out/table.json"
+  echo
+  echo "| task | data | policy | paper data | paper policy |"
+  echo "|---|---|---|---|---|"
+  jq -r 'def pm(m; s): if s == null then "\(m * 100 | round / 100)"
+           else "\(m * 100 | round / 100) ± \(s * 100 | round / 100)" end;
+    .rows[] | "| \(.task) | \(pm(.data_steps; .data_se)) | \(pm(.policy_steps; .policy_se)) " +
+    "| \(.paper_data) | \(.paper_policy) |"' "$out/table.json"
+  jq -r '.alive_data | "| alive (CartPole-v1 test, data only) | \(.mean * 100 | round / 100) " +
+    "± \(.se * 100 | round / 100) | | 23.07 (balance) | |"' "$out/table.json"
+} > "$out/table.md.tmp"
+mv "$out/table.md.tmp" "$out/table.md"
+say "table: $out/table.md"
+echo "$out/table.md"

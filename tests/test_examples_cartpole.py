@@ -1,0 +1,52 @@
+"""examples/cartpole_table.sh --quick: the CartPole table's whole chain at a tiny size."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_script(name: str, out: Path, *args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PATH=os.pathsep.join([str(Path(sys.executable).parent),
+                                                 os.environ.get("PATH", "")]))
+    return subprocess.run(["bash", str(ROOT / "examples" / name), *args, "--out", str(out)],
+                          capture_output=True, text=True, env=env, timeout=300, cwd=ROOT)
+
+
+@pytest.mark.skipif(shutil.which("jq") is None, reason="the examples build tables with jq")
+def test_cartpole_table_quick(tmp_path):
+    out = tmp_path / "cp"
+    p = run_script("cartpole_table.sh", out, "--quick")
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip().splitlines()[-1] == str(out / "table.md")
+    t = json.loads((out / "table.json").read_text())
+    assert t["sizes"]["seeds"] == 1 and t["sizes"]["queries"] == 4
+    (row,) = t["rows"]
+    assert row["task"] == "windmill-cw" and row["data_episodes"] == 20
+    assert 0 < row["data_steps"] < 200 and 0 <= row["policy_steps"] <= 200
+    assert row["policy_episodes"] == 2 and len(row["policy_units"]) == 1
+    assert (row["paper_data"], row["paper_policy"]) == ("71.39", "128.20")
+    assert 0 < t["alive_data"]["mean"] < row["data_steps"] + 200
+    md = (out / "table.md").read_text()
+    assert "| task | data | policy | paper data | paper policy |" in md
+    assert "| windmill-cw |" in md and "alive" in md
+    # a rerun skips every finished step and writes the same table
+    model = out / "windmill-cw" / "seed0" / "learn" / "reward.h5"
+    before = model.stat().st_mtime_ns
+    p = run_script("cartpole_table.sh", out, "--quick")
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert model.stat().st_mtime_ns == before and "learn-reward" not in p.stderr
+    assert json.loads((out / "table.json").read_text()) == t
+
+
+def test_cartpole_table_rejects_an_unknown_option(tmp_path):
+    p = run_script("cartpole_table.sh", tmp_path / "x", "--bogus")
+    assert p.returncode == 2 and "--bogus" in p.stderr and not (tmp_path / "x").exists()

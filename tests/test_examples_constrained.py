@@ -1,0 +1,39 @@
+"""examples/constrained_maze.sh --quick: the constrained-maze chain at a tiny size."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from test_examples_cartpole import run_script
+
+
+@pytest.mark.skipif(shutil.which("jq") is None, reason="the examples build tables with jq")
+def test_constrained_maze_quick(tmp_path):
+    out = tmp_path / "cm"
+    p = run_script("constrained_maze.sh", out, "--quick")
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip().splitlines()[-1] == str(out / "table.md")
+    t = json.loads((out / "table.json").read_text())
+    assert [r["policy"] for r in t["rows"]] == ["learnt reward (constrained)",
+                                                "GT reward (maze-dense)"]
+    for r in t["rows"]:
+        assert 0 <= r["success"] <= 1 and 0 <= r["region_share"] <= 1
+        assert r["units"] == 1 and r["episodes_per_unit"] == 2
+        assert r["final_distance"] >= 0
+    assert 0 <= t["data"]["region_share"] <= 1 and t["data"]["episodes"] >= 1
+    assert t["sizes"]["queries"] == 4 and t["sizes"]["dataset_steps"] == 3000
+    md = (out / "table.md").read_text()
+    assert "share of steps in the region" in md and "GT reward (maze-dense)" in md
+    # the picture: two panels (learnt, true) and one rollout per policy and episode
+    info = json.loads((out / "reward-map-seed0.json").read_text())
+    assert [pn["title"].split(" ")[0] for pn in info["panels"]] == ["learned", "true"]
+    assert len(info["rollouts"]) == 6 and {r["steps"] for r in info["rollouts"]} == {60}
+    img = np.asarray(Image.open(out / "reward-map-seed0.png").convert("RGB"))
+    assert img.shape == (info["height"], info["width"], 3) and info["width"] > 2 * 300
+    # the true panel shows the region's penalty: its minimum is below the goal reward's
+    assert info["panels"][1]["min"] < -0.5 < 0 < info["panels"][1]["max"]
