@@ -6,7 +6,7 @@
 #
 #   examples/oprl_table.sh [--quick] [--out DIR] [--seeds N] [--datasets LIST] [--acqs LIST]
 #                          [--steps N] [--iterations N] [--eval-episodes N] [--rounds N]
-#                          [--preset NAME] [--keep-relabeled]
+#                          [--preset NAME] [--keep-relabeled] [--curve-rounds LIST]
 #
 # Per dataset (the paper's schedules): maze2d-umaze 5 initial pairs + 5 rounds of 1,
 # maze2d-medium 5 + 10 rounds of 1, halfcheetah-random 50 + 15 rounds of 10. Per (dataset,
@@ -29,6 +29,10 @@
 #   --rounds N         active rounds instead of the dataset's schedule
 #   --preset NAME      passed to learn-reward and train-policy (e.g. paper)
 #   --keep-relabeled   keep the relabelled datasets (default: removed once trained on)
+#   --curve-rounds LIST  also train and evaluate policies on the reward models of these
+#                      earlier rounds (e.g. 0,2; learn-reward --keep-models): the points of
+#                      the normalised-return-vs-labels curve (one more training per round,
+#                      acquisition and seed)
 #   LEARN_OPTS, TRAIN_OPTS (env): more options for learn-reward / train-policy
 #   --quick            a tiny size for the test suite: maze2d-umaze, 1 seed, 3,000 steps,
 #                      random and ensem-dis, a small reward model, 2 short AWR iterations
@@ -48,6 +52,7 @@ episodes=10
 rounds=""
 preset=""
 keep=0
+curve=""
 quick=0
 learn_opts=${LEARN_OPTS:-}
 train_opts=${TRAIN_OPTS:-}
@@ -67,6 +72,7 @@ while [[ $# -gt 0 ]]; do
     --rounds) need "$@"; rounds=$2; shift 2 ;;
     --preset) need "$@"; preset=$2; shift 2 ;;
     --keep-relabeled) keep=1; shift ;;
+    --curve-rounds) need "$@"; curve=$2; shift 2 ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//' >&2; exit 0 ;;
     *) die "unknown option '$1' (see --help)" ;;
   esac
@@ -82,6 +88,7 @@ fi
 for v in seeds episodes; do
   [[ ${!v} =~ ^[1-9][0-9]*$ ]] || die "--${v/episodes/eval-episodes} must be a positive integer"
 done
+[[ -z $curve || $curve =~ ^[0-9]+(,[0-9]+)*$ ]] || die "--curve-rounds must be like 0,2"
 for v in steps iterations rounds; do
   [[ -z ${!v} || ${!v} =~ ^[0-9]+$ ]] || die "--$v must be an integer"
 done
@@ -103,7 +110,7 @@ step() {
 mkdir -p "$out"
 sizes="steps=${steps:-default} iterations=${iterations:-default} episodes=$episodes"
 sizes+=" rounds=${rounds:-default} preset=${preset:-none} learn_opts=$learn_opts"
-sizes+=" train_opts=$train_opts"
+sizes+=" train_opts=$train_opts curve_rounds=${curve:-none}"
 if [[ -f $out/sizes.txt ]]; then
   [[ $(cat "$out/sizes.txt") == "$sizes" ]] || die "$out was made with other sizes \
 ($(cat "$out/sizes.txt")); use another --out or remove it"
@@ -128,10 +135,15 @@ last=$((seeds - 1))
 learn_extra=($learn_opts)
 # shellcheck disable=SC2206
 train_extra=($train_opts)
+IFS=, read -r -a curve_list <<< "$curve"
+[[ -n $curve ]] && learn_extra+=(--keep-models)
 
 for ds in "${ds_list[@]}"; do
   read -r initial per_round n_rounds <<< "$(schedule "$ds")"
   n_rounds=${rounds:-$n_rounds}
+  for c in "${curve_list[@]}"; do
+    [[ $c -lt $n_rounds ]] || die "--curve-rounds $curve: round $c is not before the last ($n_rounds)"
+  done
   iters=${iterations:-$(default_iterations "$ds")}
   data=$out/data/$ds.h5
   d=$out/$ds
@@ -165,6 +177,18 @@ for ds in "${ds_list[@]}"; do
         --seed "$s" "${preset_opt[@]}" "${train_extra[@]}" -o "$r/policy.h5"
       [[ $keep == 1 ]] || rm -f "$r/relabeled.h5"
       policies+=("$r/policy.h5")
+      for c in "${curve_list[@]}"; do  # the policies of earlier rounds' models
+        cc=$(printf %02d "$c")
+        if [[ ! -e $r/policy-r$cc.h5 ]]; then
+          step "$r/relabeled-r$cc.h5" oprl relabel "$data" --reward "$r/reward/reward-$cc.h5" \
+            -o "$r/relabeled-r$cc.h5"
+        fi
+        step "$r/policy-r$cc.h5" oprl train-policy "$r/relabeled-r$cc.h5" --algo awr \
+          --iterations "$iters" --seed "$s" "${preset_opt[@]}" "${train_extra[@]}" \
+          -o "$r/policy-r$cc.h5"
+        [[ $keep == 1 ]] || rm -f "$r/relabeled-r$cc.h5"
+        policies+=("$r/policy-r$cc.h5")
+      done
     done
 
     # every learned-reward policy of seed s in one report; redone when a policy is newer

@@ -206,6 +206,18 @@ def test_bad_inputs_are_one_line_errors(results, tmp_path, cli):
     assert r.code == 2 and "--gt-return" in r.err and "eval-seed0.h5" in r.err
 
 
+def test_paths_from_stdin(results, tmp_path, cli):
+    root, scores = results
+    files = sorted(str(p) for p in root.rglob("summary.json")) + \
+        sorted(str(p) for p in root.glob("eval-seed*.h5"))
+    r = cli("table", "-o", str(tmp_path / "t"), input="\n".join(files) + "\n")
+    assert r.code == 0, r.err
+    row = json.loads((tmp_path / "t" / "oprl.json").read_text())["rows"][0]
+    assert row["cells"]["ensem-dis"]["values"] == pytest.approx(scores["ensem-dis"])
+    r = cli("table", "-o", str(tmp_path / "t2"), input="")
+    assert r.code == 2 and "stdin" in r.err
+
+
 def test_unlinked_policy_is_left_out_with_a_note(results, tmp_path, cli):
     root, scores = results
     stray = tmp_path / "stray.h5"

@@ -12,11 +12,38 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import ForceOpt, JsonOpt, console, emit, log
 
 
+def stdin_paths() -> list[str]:
+    """Every non-empty line of stdin as a path (a --json line: its "output")."""
+    import json
+    import sys
+
+    from oprl_cli.errors import OprlError
+
+    if sys.stdin is None or sys.stdin.isatty():
+        raise OprlError("no inputs: pass degradation JSON results, learn-reward summary.json "
+                        "files, eval reports or folders holding them, or pipe their paths in")
+    out = []
+    for line in sys.stdin.read().splitlines():
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                line = str(json.loads(line).get("output") or line)
+            except ValueError:
+                pass
+        if line:
+            out.append(line)
+    if not out:
+        raise OprlError("no input paths arrived on stdin: did the previous pipeline step fail?")
+    return out
+
+
 @app.command("table")
 def table_cmd(
     inputs: Annotated[Optional[list[str]], typer.Argument(
         help="Result files or folders (searched recursively): `oprl degradation` JSON "
-        "results, learn-reward summary.json files, eval reports.", show_default=False)] = None,
+        "results, learn-reward summary.json files, eval reports; omitted or '-' reads paths "
+        "from stdin, one a line (e.g. what earlier commands printed).", show_default=False)]
+    = None,
     output: Annotated[Path, typer.Option(
         "-o", "--output", help="Folder for tables.md (every table), degradation / oprl / "
         "accuracy .md .json .csv and the PNG learning curves.")] = Path("tables"),
@@ -35,12 +62,10 @@ def table_cmd(
     reward model its policy's data was relabelled with. Prints the path of tables.md."""
     from oprl_cli import api
 
-    if not inputs:
-        from oprl_cli.errors import OprlError
-
-        raise OprlError("no inputs: pass degradation JSON results, learn-reward summary.json "
-                        "files, eval reports, or folders holding them")
-    res = api.tables(inputs, output, plots=plots, force=force,
+    paths = [p for p in (inputs or []) if p != "-"]
+    if not inputs or "-" in inputs:
+        paths += stdin_paths()
+    res = api.tables(paths, output, plots=plots, force=force,
                      warn=lambda s: log(f"[yellow]note:[/] {s}"))
     console.print(res.markdown, markup=False, highlight=False)
     log(f"wrote {len(res.files)} files into {output}")
