@@ -486,8 +486,8 @@ def _f(x, digits=1) -> str:
 
 def markdown_oprl(t: dict) -> str:
     acqs = t["acquisitions"]
-    header = ["Dataset", "Labels"] + [acq_name(a) for a in acqs] + ["Random policy return",
-                                                                   "GT-policy return"]
+    header = ["Dataset", "Labels"] + [acq_name(a) for a in acqs] + ["R uniform-random policy",
+                                                                   "R GT-reward policy"]
     body, iqm_body = [], []
     for r in t["rows"]:
         lab = f"{r['initial']} + {r['rounds']}x{r['per_round']} = {r['labels']}"
