@@ -147,7 +147,8 @@ table=$out/table.md
     echo "(ensem-dis: $initial random + $rounds active); $algo, $train_steps steps, hidden $hidden;"
     echo "eval: $episodes episodes of $max_steps steps, evaluation seed = training seed."
     echo
-    echo "| task | reward | seed | task return | labels / held-out accuracy | behaviour metrics (mean over episodes) |"
+    echo "| task | reward | seed | task return | labels / held-out accuracy |" \
+        "behaviour metrics (mean over episodes) |"
     echo "|---|---|---|---|---|---|"
     for task in "${task_list[@]}"; do
         for kind in task learned; do

@@ -204,8 +204,8 @@ def _registry():
 
 
 #: name -> :class:`TaskReward`: :data:`TASK_REWARDS` (built in), then the ``oprl.tasks`` entry
-#: points of installed plugins. ``label --oracle --task``, ``relabel --reward task:NAME`` and ``eval --task``
-#: look names up here.
+#: points of installed plugins. ``label --oracle --task``, ``relabel --reward task:NAME`` and
+#: ``eval --task`` look names up here.
 TASK_REGISTRY = _registry()
 
 
