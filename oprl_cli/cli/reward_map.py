@@ -16,8 +16,8 @@ from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt
 def reward_map_cmd(
     dataset: InputArg = None,
     model: Annotated[Optional[str], typer.Option(
-        "--model", "-m", help="A reward-model file (oprl fit-reward / learn-reward) of this "
-        "dataset: the left panel.", show_default=False)] = None,
+        "--model", "--reward", "-m", help="A reward-model file (oprl fit-reward / "
+        "learn-reward) of this dataset: the left panel.", show_default=False)] = None,
     task: Annotated[Optional[str], typer.Option(
         "--task", help="The true reward of the right panel: " + builtin_names("task") +
         " or an installed plugin's; 'none' draws no true panel. Default: the dataset's "
