@@ -77,4 +77,4 @@ def test_degradation_table_quick(tmp_path):
         assert finite(r["degradation_pct"]) and 0 <= r["degradation_pct"] <= 100
     md = (out / "tables" / "degradation.md").read_text()
     assert "| maze2d-umaze | AWR |" in md and "| maze2d-umaze | IQL |" in md
-    assert "| Task | Algo | GT | Avg | Zero | Random | Degr. % (range) | Degr. % (|GT|) |" in md
+    assert "| Task | Algo | GT | Avg | Zero | Random | Degr. % (range) | Degr. % (abs(GT)) |" in md

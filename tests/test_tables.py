@@ -172,7 +172,7 @@ def test_degradation_rows(tmp_path, cli):
     md = (tmp_path / "t" / "degradation.md").read_text()
     assert f"| maze2d-medium | AWR | 135.0 ± {_se([130, 135, 140]):.1f} |" in md
     # both denominators where the results file carries both (oprl degradation writes them)
-    assert "| Degr. % (range) | Degr. % (|GT|) |" in md
+    assert "| Degr. % (range) | Degr. % (abs(GT)) |" in md
     assert rows[2]["degradation_pct_by"] == {"range": 86.3, "abs-gt": 70.0}
     assert "| 86.3 | 70.0 |" in md
     assert not (tmp_path / "t" / "oprl.md").exists()

@@ -466,7 +466,7 @@ DENOM_TEXT = {"range": "GT - min(Avg, Zero, Random)", "abs-gt": "|GT|"}
 def markdown_degradation(rows: list[dict]) -> str:
     denoms = _order({d for r in rows for d in r["degradation_pct_by"]}, list(DENOM_TEXT))
     header = ["Task", "Algo", "GT", "Avg", "Zero", "Random"] + \
-        [f"Degr. % ({'|GT|' if d == 'abs-gt' else d})" for d in denoms]
+        [f"Degr. % ({'abs(GT)' if d == 'abs-gt' else d})" for d in denoms]
     body = []
     for r in rows:
         body.append([r["dataset"], r["algo"].upper(), pm(r["gt"]), pm(r["avg"]), pm(r["zero"]),
