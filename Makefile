@@ -17,7 +17,7 @@ demo: $(STAMP)
 	PATH="$(abspath $(BIN)):$$PATH" bash examples/demo.sh
 
 test: $(STAMP)
-	MUJOCO_GL=egl $(BIN)/python -m pytest -q tests
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -n 2 --dist loadfile tests
 
 test-full: $(STAMP)
 	OPRL_SLOW=1 MUJOCO_GL=egl $(BIN)/python -m pytest -q tests

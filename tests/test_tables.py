@@ -224,7 +224,9 @@ def test_unlinked_policy_is_left_out_with_a_note(results, tmp_path, cli):
     stray.write_bytes(b"a reward model of no run given")
     eval_report(root / "stray-eval.h5", [stray], [[99.0, 99.0]])
     r = cli("table", str(root), "-o", str(tmp_path / "t"))
-    assert r.code == 0 and "stray-eval.h5" in r.err and "left out" in r.err
+    # rich wraps stderr: a long path may break mid-word, a phrase at a space
+    assert r.code == 0 and "stray-eval.h5" in r.err.replace("\n", "")
+    assert "left out" in " ".join(r.err.split())
     row = json.loads((tmp_path / "t" / "oprl.json").read_text())["rows"][0]
     assert row["cells"]["random"]["values"] == pytest.approx(scores["random"])
 
