@@ -7,6 +7,8 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test test-full mutants bench man man-install docs clean
 
 $(STAMP): pyproject.toml
+	@command -v jq >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq jq) \
+	  || { echo "examples/cartpole_table.sh and constrained_maze.sh need jq: install it (apt-get install jq)" >&2; exit 1; }
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,7 +19,6 @@ def run_script(name: str, out: Path, *args: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, env=env, timeout=300, cwd=ROOT)
 
 
-@pytest.mark.skipif(shutil.which("jq") is None, reason="the examples build tables with jq")
 def test_cartpole_table_quick(tmp_path):
     out = tmp_path / "cp"
     p = run_script("cartpole_table.sh", out, "--quick")

@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
-import pytest
 from PIL import Image
 
 from test_examples_cartpole import run_script
 
 
-@pytest.mark.skipif(shutil.which("jq") is None, reason="the examples build tables with jq")
 def test_constrained_maze_quick(tmp_path):
     out = tmp_path / "cm"
     p = run_script("constrained_maze.sh", out, "--quick")

@@ -262,8 +262,9 @@ def batches(jobs: list[Job], batch_runs: int, workers: int) -> list[list[Job]]:
     are one item each."""
     if not jobs or jobs[0].algo != "awr" or batch_runs == 1:
         return [[j] for j in jobs]
-    out = [[j] for j in jobs if finished(j) is not None]
-    todo = [j for j in jobs if finished(j) is None]
+    done = [finished(j) is not None for j in jobs]  # each result file read once
+    out = [[j] for j, d in zip(jobs, done) if d]
+    todo = [j for j, d in zip(jobs, done) if not d]
     if not todo:
         return out
     k = batch_runs if batch_runs > 0 else -(-len(todo) // max(1, workers))
