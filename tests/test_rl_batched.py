@@ -107,6 +107,91 @@ def test_overlapped_phases_give_the_sequential_result_bit_for_bit(sets):
         assert x.metrics == y.metrics
 
 
+@pytest.mark.parametrize("mode", ["thread", "process"])
+def test_each_way_of_overlapping_gives_the_sequential_result_bit_for_bit(sets, mode):
+    seq = train_awr_batch(sets[:2], [0, 1], config=CFG, total=3, overlap=False)
+    par = train_awr_batch(sets[:2], [0, 1], config=CFG, total=3, overlap=mode)
+    for x, y in zip(seq, par):
+        pa, pb = params(x.algo), params(y.algo)
+        for k in pa:
+            np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+        assert x.metrics == y.metrics
+
+
+def engine_of(sets, seeds, overlap, split=None):
+    from oprl_cli.rl.batched import AWREngine
+    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+
+    cfg = make_config("awr", CFG)
+    algos, bufs = [], []
+    for ds, seed in zip(sets, seeds):
+        torch.manual_seed(seed)
+        algo, spaces, norm = build("awr", ds, cfg)
+        algos.append(algo)
+        bufs.append(ReplayBuffer(ds, norm, spaces))
+    e = AWREngine(algos, bufs, overlap=overlap)
+    if split is not None:
+        e.split = split
+    return e, algos
+
+
+def test_runs_split_between_the_worker_and_this_process_give_the_sequential_result(sets):
+    # the worker takes the actor phase of run 0, this process those of runs 1 and 2 after
+    # every run's critic phase; then both compute the value pass
+    out = {}
+    for mode in ("off", "process"):
+        e, algos = engine_of(sets[:3], [0, 1, 2], mode, split=1)
+        try:
+            ms = [e.train_unit(4) for _ in range(4)]
+        finally:
+            e.close()
+        out[mode] = ([params(a) for a in algos], ms)
+    for pa, pb in zip(out["off"][0], out["process"][0]):
+        for k in pa:
+            np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+    assert out["off"][1] == out["process"][1]
+    # and the split itself changes nothing but rounding
+    e, algos = engine_of(sets[:3], [0, 1, 2], "off", split=3)
+    for _ in range(4):
+        e.train_unit(4)
+    for pa, pb in zip(out["off"][0], [params(a) for a in algos]):
+        assert_close(pa, pb, atol=1e-6)
+
+
+def test_a_dead_actor_worker_is_a_clear_error_and_training_leaves_no_process(sets):
+    import multiprocessing as mp
+
+    from oprl_cli.errors import OprlError
+
+    import signal
+
+    e, _ = engine_of(sets[:2], [0, 1], "process")
+    e.train_unit(10)
+    proc = e._worker[0]
+    assert proc.is_alive()
+    proc.kill()
+    proc.join()
+    # as the CLI runs: a write to a dead pipe must not end this process
+    old = signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    try:
+        with pytest.raises(OprlError, match="actor worker"):
+            e.train_unit(10)
+        from oprl_cli.rl.batched import _send
+        import multiprocessing as mp2
+        a, b = mp2.Pipe()
+        b.close()
+        with pytest.raises((BrokenPipeError, OSError)):
+            for _ in range(100):  # a socket buffer may take a few messages
+                _send(a, b"x" * 100000)
+    finally:
+        signal.signal(signal.SIGPIPE, old)
+    e.close()
+    # a whole training (train(), one run) stops its worker when it ends
+    train(sets[0], "awr", config=CFG, total=2, seed=0, threads=1)
+    assert not [p for p in mp.active_children() if p.name == "oprl-awr-actor"]
+
+
 def test_a_batched_discrete_run_equals_the_run_trained_alone():
     ds = chain(episodes=100)
     batch = train_awr_batch([ds, ds], [0, 1], config=CFG, total=TOTAL)

@@ -213,6 +213,10 @@ class AWR(Algorithm):
             self._engine.close()
         self._engine = None
 
+    def finish(self) -> None:
+        if self._engine is not None:
+            self._engine.close()  # its worker process; a later train_unit starts another
+
     def _draw(self, gen: torch.Generator, buffer: ReplayBuffer, steps: int) -> torch.Tensor:
         """(steps, batch_size) indices of one phase, from that phase's generator."""
         return torch.randint(0, len(buffer), (steps, self.config.batch_size), generator=gen)

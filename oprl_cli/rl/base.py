@@ -70,6 +70,10 @@ class Algorithm:
     def prepare(self, buffer: ReplayBuffer) -> None:
         """Called once before training (and again after a resume)."""
 
+    def finish(self) -> None:
+        """Called once when training stops (done, failed or interrupted): release what
+        :meth:`prepare` or training started (AWR: its actor worker process)."""
+
     def train_unit(self, buffer: ReplayBuffer) -> dict[str, float]:
         return self.update(buffer.sample(self.config.batch_size))
 

@@ -17,10 +17,20 @@ than arithmetic. :class:`AWREngine` removes most of it:
   ``torch.optim.SGD``, up to rounding);
 * **overlapped phases**: the actor phase of iteration k and the critic phase of iteration k+1
   both depend only on the critic of iteration k (its TD(lambda) returns are the critic's
-  targets, its advantages the actor's weights), so with ``overlap`` they run in two threads
-  (torch releases the GIL inside each operation), and the thread done first helps with the
-  value pass over the dataset that follows, chunk by chunk; each phase draws its batches from
-  its own generator, so the result is bit-for-bit the sequential order's.
+  targets, its advantages the actor's weights), so with ``overlap`` they run side by side on
+  two cores: by default the actor phase runs in a forked worker process that shares the actor's
+  weight stacks, momentum buffers and the phase's batch indices and advantage weights with this
+  one through anonymous shared memory (``overlap="process"``; threads, ``overlap="thread"``,
+  gain almost nothing: a step is some twenty operations of a few microseconds each and the two
+  threads queue for the GIL between them). Each phase draws its batches from its own generator
+  (the indices are drawn here and handed to the worker), so the result is bit-for-bit the
+  sequential order's. With K runs, the worker takes the actor phases of runs [0, split) and
+  this process the critic phase and value pass of every run plus the actor phases of the rest
+  (``split`` from a fixed model of the multiply-adds, so it never depends on timings); the
+  one done first helps with the value pass, chunk by chunk (a chunk is the same kernel on the
+  same shapes whoever computes it). The worker ends with its parent, however that ends;
+* **fewer operations per step**: a block of steps' batches is gathered at once, and the
+  losses (metrics only) are summed once per block from the residuals the steps keep.
 
 The engine writes its stacks back into each run's ``actor`` / ``critic`` modules after every
 iteration and their momentum buffers into the runs' ``torch.optim.SGD`` states when a state
@@ -33,6 +43,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -188,6 +199,12 @@ class StackedSGD:
         self.momentum = float(momentum)
         self.bufs: list[torch.Tensor] | None = None
 
+    def ensure_buffers(self) -> None:
+        """Zero momentum buffers when there are none yet (``0 * momentum + grad`` is exactly
+        torch's first step, ``buf = grad``), so that every step takes the same kernel."""
+        if self.momentum != 0.0 and self.bufs is None:
+            self.bufs = [torch.zeros_like(p) for p in self.params]
+
     @torch.no_grad()
     def step(self, grads: list[torch.Tensor]) -> None:
         if self.momentum != 0.0:
@@ -235,12 +252,132 @@ class StackedSGD:
 
 # ---- the engine --------------------------------------------------------------------------------
 
-def default_overlap() -> bool:
-    """Run the actor and critic phases in two threads when the machine has two cores or more."""
+OVERLAP_MODES = ("process", "thread", "off")
+
+
+def _fork_ok() -> bool:
+    import multiprocessing as mp
+
+    return sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+
+
+def default_overlap() -> str:
+    """How the actor and critic phases run side by side: ``process`` (a forked worker; Linux)
+    when this process may use two cores or more, else ``off``. ``OPRL_AWR_OVERLAP`` overrides
+    it: ``process``, ``thread``, or 0 / off."""
     env = os.environ.get("OPRL_AWR_OVERLAP")
     if env is not None:
-        return env.strip().lower() not in ("0", "false", "no", "off", "")
-    return (os.cpu_count() or 1) >= 2
+        e = env.strip().lower()
+        if e in ("0", "false", "no", "off", ""):
+            return "off"
+        if e == "thread":
+            return "thread"
+        return "process" if _fork_ok() else "thread"
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    if cores < 2:
+        return "off"
+    return "process" if _fork_ok() else "thread"
+
+
+def overlap_mode(overlap) -> str:
+    """``overlap`` as given to :class:`AWREngine` (None: :func:`default_overlap`; True: the
+    default way of overlapping; False: off; or a name of :data:`OVERLAP_MODES`)."""
+    if overlap is None:
+        return default_overlap()
+    if overlap is True:
+        d = default_overlap()
+        return d if d != "off" else ("process" if _fork_ok() else "thread")
+    if overlap is False:
+        return "off"
+    o = str(overlap).lower()
+    if o not in OVERLAP_MODES:
+        raise OprlError(f"unknown overlap mode {overlap!r}; use one of {', '.join(OVERLAP_MODES)}")
+    if o == "process" and not _fork_ok():
+        return "thread"
+    return o
+
+
+def _shared_empty(shape, dtype, keep: list) -> torch.Tensor:
+    """A tensor in anonymous shared memory (MAP_SHARED): a forked child writes what the parent
+    reads. Not limited by the size of /dev/shm. ``keep`` holds the mapping alive."""
+    import mmap
+
+    shape = tuple(int(x) for x in shape)
+    n = int(np.prod(shape)) if shape else 1
+    nbytes = max(n * torch.empty((), dtype=dtype).element_size(), 1)
+    m = mmap.mmap(-1, nbytes)
+    keep.append(m)
+    return torch.frombuffer(m, dtype=dtype, count=n).view(shape)
+
+
+def _shared_copy(t: torch.Tensor, keep: list) -> torch.Tensor:
+    s = _shared_empty(t.shape, t.dtype, keep)
+    s.copy_(t)
+    return s
+
+
+def _send(conn, msg) -> None:
+    """``conn.send`` that raises BrokenPipeError when the other end is gone, also where
+    SIGPIPE has its default action (the CLI's: writing to a dead pipe would end the process)."""
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):
+        conn.send(msg)
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGPIPE})
+    try:
+        conn.send(msg)
+    finally:
+        try:
+            signal.sigtimedwait({signal.SIGPIPE}, 0)  # drop the SIGPIPE a failed write raised
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _actor_worker(engine: "AWREngine", conn) -> None:
+    """The forked worker: runs actor phases of runs [0, split) on the shared stacks, then (when
+    told) helps with the value pass, until told to stop. Ends with its parent, however the
+    parent ends (killed included)."""
+    parent_pid = engine._parent_pid
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    torch.set_num_threads(1)
+    try:
+        if os.getppid() != parent_pid:
+            raise EOFError
+        while True:
+            msg = conn.recv()
+            if msg is None:
+                break
+            steps, help_rows = msg
+            shm = engine._shm
+            t0 = time.perf_counter()
+            loss = engine.actor_runs(shm["weights"], shm["idx"][:steps], 0, engine.split)
+            shm["loss"][:engine.split].copy_(loss)
+            t1 = time.perf_counter()
+            if help_rows:
+                while not shm["ready"].wait(1.0):
+                    if os.getppid() != parent_pid:
+                        raise EOFError
+                engine._shared_rows.work()
+            conn.send(("ok", t1 - t0))
+    except (EOFError, KeyboardInterrupt, BrokenPipeError):
+        pass
+    except BaseException as e:  # noqa: BLE001  (reported to the parent, which raises)
+        try:
+            conn.send(("error", f"{type(e).__name__}: {e}"))
+        except Exception:  # noqa: BLE001
+            pass
+    finally:
+        os._exit(0)
 
 
 def supports(algo) -> bool:
@@ -291,7 +428,8 @@ class AWREngine:
         self.N = N = sizes.pop()
         self.cfg = c = a0.config
         self.discrete = a0.spaces.discrete
-        self.overlap = default_overlap() if overlap is None else bool(overlap)
+        self.overlap_mode = overlap_mode(overlap)
+        self.overlap = self.overlap_mode != "off"
         # batches per step to gather: shared arrays when every run has the same (relabelled
         # datasets), otherwise the K arrays one after the other (flat index k * N + i)
         self.obs_shared = _same([b.obs for b in buffers])
@@ -320,6 +458,8 @@ class AWREngine:
         self.actor_opt = StackedSGD(self.actor.params, c.actor_lr, c.actor_momentum)
         self.critic_opt.load([a.critic_opt for a in algos], [a.critic for a in algos])
         self.actor_opt.load([a.actor_opt for a in algos], [a.actor.net for a in algos])
+        self.critic_opt.ensure_buffers()
+        self.actor_opt.ensure_buffers()
         self.c_it, self.a_it = cnt.pop()
         self._vals: dict | None = None  # value pass of the current critic
         self._closs: dict[int, torch.Tensor] = {}  # critic phase -> (K,) mean loss
@@ -327,7 +467,50 @@ class AWREngine:
             self._closs[self.a_it] = torch.tensor(
                 [float(a.counters.get("critic_loss_ahead", 0.0)) for a in algos])
         self._pool: ThreadPoolExecutor | None = None
+        self._shm: dict | None = None  # the actor worker's shared tensors
+        self._shm_keep: list = []  # their mappings
+        self._worker = None  # (process, connection)
+        self.block = 128  # steps whose batches are gathered at once
+        self.split = self._plan_split()  # actor phases of runs [0, split) | [split, K)
+        self._views: dict = {}
         self.timing = {"critic": 0.0, "values": 0.0, "actor": 0.0, "unit": 0.0}
+
+    def _plan_split(self) -> int:
+        """Where the runs' actor phases are cut between the worker (runs [0, split)) and this
+        process (the critic phase and value pass of every run, then the actor phases of runs
+        [split, K)): balances the two by a fixed model of their multiply-adds, so the cut, and
+        so every number, does not depend on timings. K = 1: the worker takes the actor phase
+        and then helps with the value pass."""
+        def macs(net: StackedMLP) -> int:
+            return sum(int(w.shape[1]) * int(w.shape[2]) for w in net.W)
+
+        c, B = self.cfg, self.cfg.batch_size
+        a = 3 * B * c.actor_steps * macs(self.actor)
+        cv = 3 * B * c.critic_steps * macs(self.critic) + self.N * macs(self.critic)
+        if a <= 0:
+            return self.K
+        return int(min(self.K, max(1, round(self.K * (cv + a) / (2 * a)))))
+
+    def _ranges(self) -> list[tuple[int, int]]:
+        return [(0, self.split)] + ([(self.split, self.K)] if self.split < self.K else [])
+
+    def _actor_view(self, r0: int, r1: int):
+        """(stacked MLP, SGD) of runs [r0, r1) of the actor: views of the full stacks."""
+        key = (r0, r1)
+        if key not in self._views:
+            if (r0, r1) == (0, self.K):
+                self._views[key] = (self.actor, self.actor_opt)
+            else:
+                net = StackedMLP.__new__(StackedMLP)
+                net.n_layers = self.actor.n_layers
+                net.W = [w[r0:r1] for w in self.actor.W]
+                net.b = [b[r0:r1] for b in self.actor.b]
+                net.params = [t for i in range(net.n_layers) for t in (net.W[i], net.b[i])]
+                opt = StackedSGD(net.params, self.actor_opt.lr, self.actor_opt.momentum)
+                if self.actor_opt.bufs is not None:
+                    opt.bufs = [b[r0:r1] for b in self.actor_opt.bufs]
+                self._views[key] = (net, opt)
+        return self._views[key]
 
     # ---- dataset-wide quantities ----
     @torch.no_grad()
@@ -399,6 +582,10 @@ class AWREngine:
         B = self.cfg.batch_size
         return torch.stack([torch.randint(0, self.N, (steps, B), generator=g) for g in gens], 1)
 
+    def _blocks(self, steps: int):
+        b = max(1, min(self.block, steps))
+        return [(i, min(i + b, steps)) for i in range(0, steps, b)]
+
     @torch.no_grad()
     def critic_phase(self, targets: torch.Tensor) -> torch.Tensor:
         """``critic_steps`` SGD steps of every run on V(s) -> G; returns the (K,) mean loss."""
@@ -415,29 +602,48 @@ class AWREngine:
         tgt = targets * (1.0 - c.discount)  # the critic's units
         d = self.obs.shape[-1]
         inv_b = 1.0 / B
-        for s in range(steps):
-            x = self.obs.index_select(0, obs_idx[s].view(-1)).view(K, B, d)
-            t = tgt.index_select(0, flat[s].view(-1)).view(K, B, 1)
-            v, hs = self.critic.forward(x)
-            diff = v.sub_(t)
-            acc.add_(diff.square().sum((1, 2)))
-            self.critic_opt.step(self.critic.backward(hs, diff.mul_(inv_b)))
+        for s0, s1 in self._blocks(steps):
+            n = s1 - s0
+            X = self.obs.index_select(0, obs_idx[s0:s1].reshape(-1)).view(n, K, B, d)
+            T = tgt.index_select(0, flat[s0:s1].reshape(-1)).view(n, K, B, 1)
+            D = torch.empty(n, K, B, 1)  # residuals, kept for the loss
+            for j in range(n):
+                v, hs = self.critic.forward(X[j])
+                diff = torch.sub(v, T[j], out=D[j])
+                self.critic_opt.step(self.critic.backward(hs, diff * inv_b))
+            acc.add_(D.square().sum((0, 2, 3)))
         self.timing["critic"] += time.perf_counter() - t0
         return acc.mul_(0.5 / (B * steps))
 
-    @torch.no_grad()
-    def actor_phase(self, weights: torch.Tensor) -> torch.Tensor:
+    def _actor_indices(self) -> torch.Tensor:
+        return self._indices([a.actor_gen for a in self.algos], self.cfg.actor_steps)
+
+    def actor_phase(self, weights: torch.Tensor, idx: torch.Tensor | None = None) -> torch.Tensor:
         """``actor_steps`` SGD steps of every run on -w log pi(a|s) (+ the bound penalty);
-        returns the (K,) mean loss."""
+        returns the (K,) mean loss. ``idx``: the phase's (steps, K, B) indices, drawn from the
+        runs' actor generators (drawn here when not given). Runs the ranges of
+        :meth:`_ranges` one after the other (the worker and this process run them side by
+        side: the same kernels on the same shapes)."""
         t0 = time.perf_counter()
+        if self.cfg.actor_steps <= 0:
+            return torch.zeros(self.K)
+        if idx is None:
+            idx = self._actor_indices()
+        loss = torch.cat([self.actor_runs(weights, idx, r0, r1) for r0, r1 in self._ranges()])
+        self.timing["actor"] += time.perf_counter() - t0
+        return loss
+
+    @torch.no_grad()
+    def actor_runs(self, weights: torch.Tensor, idx: torch.Tensor, r0: int, r1: int
+                   ) -> torch.Tensor:
+        """The actor phase of runs [r0, r1); returns their mean losses."""
         c = self.cfg
-        K, B = self.K, c.batch_size
+        K, B = r1 - r0, c.batch_size
         steps = c.actor_steps
         acc = torch.zeros(K)
-        if steps <= 0:
-            return acc
-        idx = self._indices([a.actor_gen for a in self.algos], steps)
-        flat = idx + self.offsets
+        net, opt = self._actor_view(r0, r1)
+        idx = idx[:, r0:r1]
+        flat = idx + self.offsets[r0:r1]
         obs_idx = idx if self.obs_shared else flat
         act_idx = idx if self.act_shared else flat
         d = self.obs.shape[-1]
@@ -449,32 +655,131 @@ class AWREngine:
             inv_var = math.exp(-2.0 * log_std)
             const = A * (log_std + 0.5 * math.log(2 * math.pi))
             lam = float(c.bound_loss_weight)
-        for s in range(steps):
-            x = self.obs.index_select(0, obs_idx[s].view(-1)).view(K, B, d)
-            w = weights.index_select(0, flat[s].view(-1)).view(K, B, 1)
-            out, hs = self.actor.forward(x)
+        for s0, s1 in self._blocks(steps):
+            n = s1 - s0
+            X = self.obs.index_select(0, obs_idx[s0:s1].reshape(-1)).view(n, K, B, d)
+            Wt = weights.index_select(0, flat[s0:s1].reshape(-1)).view(n, K, B, 1)
             if self.discrete:
-                a = self.act.index_select(0, act_idx[s].view(-1)).view(K, B, 1)
-                logp_all = torch.log_softmax(out, -1)
-                logp = logp_all.gather(2, a)
-                acc.sub_((w * logp).sum((1, 2)), alpha=inv_b)
-                g = logp_all.exp_()
-                g.scatter_add_(2, a, torch.full_like(logp, -1.0))
-                g.mul_(w * inv_b)
-            else:
-                a = self.act.index_select(0, act_idx[s].view(-1)).view(K, B, A)
-                r = a - out  # (K, B, A)
-                sq = r.square().sum(2, keepdim=True)  # (K, B, 1)
-                # -mean(w * logp) with logp = -0.5 * inv_var * |a - mu|^2 - const
-                acc.add_((w * (sq.mul_(0.5 * inv_var).add_(const))).sum((1, 2)), alpha=inv_b)
-                g = r.mul_(w * (-inv_var * inv_b))
+                Ac = self.act.index_select(0, act_idx[s0:s1].reshape(-1)).view(n, K, B, 1)
+                for j in range(n):
+                    out, hs = net.forward(X[j])
+                    a, w = Ac[j], Wt[j]
+                    logp_all = torch.log_softmax(out, -1)
+                    logp = logp_all.gather(2, a)
+                    acc.sub_((w * logp).sum((1, 2)), alpha=inv_b)
+                    g = logp_all.exp_()
+                    g.scatter_add_(2, a, torch.full_like(logp, -1.0))
+                    g.mul_(w * inv_b)
+                    opt.step(net.backward(hs, g))
+                continue
+            Ac = self.act.index_select(0, act_idx[s0:s1].reshape(-1)).view(n, K, B, A)
+            Wg = Wt * (-inv_var * inv_b)  # d loss / d mu = -w (a - mu) / (var B)
+            R = torch.empty(n, K, B, A)  # residuals a - mu, kept for the loss
+            V = torch.empty(n, K, B, A) if lam else None  # violations of [-1, 1]
+            for j in range(n):
+                out, hs = net.forward(X[j])
+                g = torch.sub(Ac[j], out, out=R[j]) * Wg[j]
                 if lam:  # violation of [-1, 1]: mu - clamp(mu, -1, 1)
-                    viol = out - out.clamp(-1.0, 1.0)
-                    acc.add_(viol.square().sum((1, 2)), alpha=0.5 * lam * inv_b)
+                    viol = torch.sub(out, out.clamp(-1.0, 1.0), out=V[j])
                     g.add_(viol, alpha=lam * inv_b)
-            self.actor_opt.step(self.actor.backward(hs, g))
-        self.timing["actor"] += time.perf_counter() - t0
+                opt.step(net.backward(hs, g))
+            # -mean(w * logp) with logp = -0.5 * inv_var * |a - mu|^2 - const
+            sq = R.square().sum(3, keepdim=True).mul_(0.5 * inv_var).add_(const)
+            acc.add_((Wt * sq).sum((0, 2, 3)), alpha=inv_b)
+            if lam:
+                acc.add_(V.square().sum((0, 2, 3)), alpha=0.5 * lam * inv_b)
         return acc.mul_(1.0 / steps)
+
+    # ---- the actor worker process ----
+    def _start_worker(self) -> None:
+        """Move the actor's and the critic's stacks (and the actor's momentum buffers) into
+        shared memory and fork the worker that runs the actor phases."""
+        import multiprocessing as mp
+
+        keep = self._shm_keep
+        for net in (self.actor, self.critic):
+            sh = [_shared_copy(t, keep) for t in net.params]
+            net.W = sh[0::2]
+            net.b = sh[1::2]
+            net.params[:] = sh  # the optimiser holds this list
+        self.actor_opt.ensure_buffers()
+        if self.actor_opt.bufs is not None:
+            self.actor_opt.bufs = [_shared_copy(t, keep) for t in self.actor_opt.bufs]
+        self._views = {}
+        c = self.cfg
+        ctx = mp.get_context("fork")
+        self._shm = {
+            "weights": _shared_empty((self.K * self.N,), torch.float32, keep),
+            "idx": _shared_empty((max(c.actor_steps, 1), self.K, c.batch_size), torch.int64,
+                                 keep),
+            "loss": _shared_empty((self.K,), torch.float32, keep),
+            "ready": ctx.Event(),
+        }
+        self._shared_rows = _Chunks(self.critic, self._val_obs, self.K, self.value_chunk,
+                                    out=_shared_empty((self.K, self.N, 1), torch.float32, keep),
+                                    counter=_shared_empty((1,), torch.int64, keep),
+                                    lock=ctx.Lock())
+        parent, child = ctx.Pipe()
+        self._parent_pid = os.getpid()
+        proc = ctx.Process(target=_actor_worker, args=(self, child), daemon=True,
+                           name="oprl-awr-actor")
+        proc.start()
+        child.close()
+        self._worker = (proc, parent)
+
+    def _worker_failed(self, why: str):
+        proc, conn = self._worker
+        self._worker = None
+        if proc.is_alive():
+            proc.terminate()
+        proc.join(timeout=5)
+        conn.close()
+        raise OprlError(f"the AWR actor worker failed: {why}; set OPRL_AWR_OVERLAP=thread (or 0) "
+                        "to train without it")
+
+    def _overlapped_in_worker(self, vals: dict):
+        """The actor phase of runs [0, split) in the worker, beside the critic phase here, then
+        the actor phases of runs [split, K) here, then the value pass by both; returns (the
+        (K,) actor loss, (critic loss, the next value pass))."""
+        if self._worker is None:
+            self._start_worker()
+        proc, conn = self._worker
+        shm = self._shm
+        rows = self._shared_rows
+        idx = self._actor_indices()
+        shm["ready"].clear()
+        rows.reset()
+        shm["idx"][:idx.shape[0]].copy_(idx)
+        shm["weights"].copy_(vals["weights"])
+        try:
+            if not proc.is_alive():
+                raise BrokenPipeError
+            _send(conn, (int(idx.shape[0]), True))
+        except (BrokenPipeError, OSError):
+            self._worker_failed(f"the process ended (exit code {proc.exitcode})")
+        ok = False
+        try:
+            closs = self.critic_phase(vals["targets"])
+            if self.split < self.K:
+                t0 = time.perf_counter()
+                shm["loss"][self.split:].copy_(
+                    self.actor_runs(shm["weights"], shm["idx"][:idx.shape[0]], self.split,
+                                    self.K))
+                self.timing["actor"] += time.perf_counter() - t0
+            shm["ready"].set()
+            rows.work()
+            ok = True
+        finally:
+            if not ok:
+                shm["ready"].set()  # let the worker finish its part before this one raises
+            try:
+                status, info = conn.recv()
+            except (EOFError, OSError):
+                status, info = "error", f"the process ended (exit code {proc.exitcode})"
+        if status != "ok":
+            self._worker_failed(info)
+        self.timing["actor"] += float(info)
+        return shm["loss"].clone(), (closs, self.value_pass(rows))
 
     # ---- one iteration ----
     def train_unit(self, total: int | None = None) -> list[dict[str, float]]:
@@ -492,7 +797,9 @@ class AWREngine:
         vals = self._vals
         ahead = total is None or self.c_it < total
 
-        if ahead and self.overlap:
+        if ahead and self.overlap_mode == "process":
+            aloss, nxt = self._overlapped_in_worker(vals)
+        elif ahead and self.overlap:
             # thread 2: the actor phase, then it helps with the next value pass's rows;
             # this thread: the next critic phase, then the value pass. Each chunk of rows is
             # computed by the same kernel whichever thread takes it: the same numbers.
@@ -559,18 +866,37 @@ class AWREngine:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+        if self._worker is not None:
+            proc, conn = self._worker
+            self._worker = None
+            try:
+                if proc.is_alive():
+                    _send(conn, None)
+            except (OSError, ValueError):
+                pass
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=5)
+            conn.close()
 
 
 class _Chunks:
     """A dataset-wide critic evaluation handed out chunk by chunk to whichever thread calls
     :meth:`work` (each chunk's output has its own slice of ``out``)."""
 
-    def __init__(self, net: StackedMLP, x: torch.Tensor, K: int, chunk: int):
+    def __init__(self, net: StackedMLP, x: torch.Tensor, K: int, chunk: int,
+                 out: torch.Tensor | None = None, counter: torch.Tensor | None = None,
+                 lock=None):
+        # out / counter / lock: in shared memory and a process lock, for the forked worker
         self.net, self.x, self.chunk = net, x, chunk
         self.n = x.shape[-2]
-        self.out = torch.empty(K, self.n, 1)
-        self._next = 0
-        self._lock = threading.Lock()
+        self.out = torch.empty(K, self.n, 1) if out is None else out
+        self._next = torch.zeros(1, dtype=torch.int64) if counter is None else counter
+        self._lock = threading.Lock() if lock is None else lock
+
+    def reset(self) -> None:
+        self._next.zero_()
 
     @torch.no_grad()
     def work(self) -> None:
@@ -578,8 +904,8 @@ class _Chunks:
         ch = self.chunk
         while True:
             with self._lock:
-                i = self._next
-                self._next += ch
+                i = int(self._next[0])
+                self._next[0] = i + ch
             if i >= self.n:
                 return
             self.net.evaluate_into(self.x[..., i:i + ch, :], self.out[:, i:i + ch], bufs)

@@ -201,26 +201,29 @@ def _train(ds, name: str, *, config=None, total: int | None = None, seed: int = 
     n_acc = 0
     if progress is not None:
         progress(done, total, {})
-    while done < total:
-        m = algo.train_unit(buffer)
-        done += 1
-        for k, v in m.items():
-            acc[k] = acc.get(k, 0.0) + v
-        n_acc += 1
-        if on_unit is not None:
-            on_unit(done, m)
-        now = time.perf_counter()
-        if ckpt is not None and (done % every == 0 or now - last_ckpt > CHECKPOINT_MAX_AGE_S) \
-                and done < total:
-            res.units = done
-            res.wall_s = wall_before + now - t0
-            write_checkpoint(res, ckpt)
-            last_ckpt = time.perf_counter()
-        if progress is not None and (now - last_report >= report_every_s or done == total):
-            res.metrics = {k: v / n_acc for k, v in acc.items()}
-            acc, n_acc = {}, 0
-            progress(done, total, res.metrics)
-            last_report = now
+    try:
+        while done < total:
+            m = algo.train_unit(buffer)
+            done += 1
+            for k, v in m.items():
+                acc[k] = acc.get(k, 0.0) + v
+            n_acc += 1
+            if on_unit is not None:
+                on_unit(done, m)
+            now = time.perf_counter()
+            if ckpt is not None and (done % every == 0 or now - last_ckpt > CHECKPOINT_MAX_AGE_S) \
+                    and done < total:
+                res.units = done
+                res.wall_s = wall_before + now - t0
+                write_checkpoint(res, ckpt)
+                last_ckpt = time.perf_counter()
+            if progress is not None and (now - last_report >= report_every_s or done == total):
+                res.metrics = {k: v / n_acc for k, v in acc.items()}
+                acc, n_acc = {}, 0
+                progress(done, total, res.metrics)
+                last_report = now
+    finally:
+        algo.finish()
     if n_acc:
         res.metrics = {k: v / n_acc for k, v in acc.items()}
     res.units = done
