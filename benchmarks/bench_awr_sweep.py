@@ -5,11 +5,13 @@
 
 DATASET: e.g. ``oprl collect maze2d-umaze --format hdf5 -o /tmp/umaze1m.h5`` (1M steps).
 
-``single``: one AWR training (GT reward, seed 0) in three ways, timed in alternating windows of
+``single``: one AWR training (GT reward, seed 0) in four ways, timed in alternating windows of
 one iteration each at the full data size: ``reference`` (autograd and torch.optim.SGD, the
 phases in sequence: the code before the batched engine, with its data order), ``engine``
-(stacked kernels with the hand-written backward pass, K = 1, phases in sequence), ``engine+
-overlap`` (the actor phase beside the next critic phase in a second thread: the default).
+(stacked kernels with the hand-written backward pass, K = 1, phases in sequence),
+``engine+threads`` (the actor phase beside the next critic phase in a second thread: the GIL
+leaves that little), ``engine+overlap`` (the actor phase in a forked worker process: the
+default).
 
 ``table``: the umaze degradation table's 3 rewards x 3 seeds as one batch of K = 9
 (``oprl degradation``'s default) against the same 9 trained one after the other with the
@@ -65,6 +67,9 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--full", action="store_true")
     ap.add_argument("--total", type=int, default=400, help="iterations to extrapolate to / run")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="AWR config fields, e.g. the paper preset's umaze choices: --set "
+                         "recent_transitions=50000 --set critic_steps=513 --set actor_steps=1026")
     a = ap.parse_args()
     what = set(a.what.split(","))
     set_threads(1)
@@ -72,13 +77,19 @@ def main() -> None:
     base = read_dataset(a.dataset)
     print(f"dataset {a.dataset}: {len(base):,} transitions; torch threads 1; {load()}",
           flush=True)
-    cfg = make_config("awr", {})
+    sets = {}
+    for kv in a.set:
+        k, _, v = kv.partition("=")
+        sets[k] = int(v) if v.lstrip("-").isdigit() else float(v)
+    cfg = make_config("awr", sets)
+    print(f"AWR config: {sets or 'defaults'}; critic_steps {cfg.critic_steps}, actor_steps "
+          f"{cfg.actor_steps}, recent_transitions {cfg.recent_transitions}")
     conds = {c: relabel(base, c) for c in ("gt", "avg", "zero")}
 
     def make(ds, seed):
         torch.manual_seed(seed)
         algo, spaces, norm = build("awr", ds, cfg)
-        return algo, ReplayBuffer(ds, norm, spaces)
+        return algo, ReplayBuffer(ds, norm, spaces, cfg.recent_transitions)
 
     def report(name, walls, cpus, k=1):
         w, c = statistics.median(walls), statistics.median(cpus)
@@ -98,7 +109,8 @@ def main() -> None:
         ref_algo.use_engine = False
         ref_algo.prepare(ref_buf)
         engines = {}
-        for name, ov in (("engine", False), ("engine+overlap", True)):
+        for name, ov in (("engine", "off"), ("engine+threads", "thread"),
+                         ("engine+overlap", "process")):
             algo, buf = make(conds["gt"], 0)
             engines[name] = AWREngine([algo], [buf], overlap=ov)
         variants = {"reference": lambda: ref_algo.train_unit(ref_buf),
@@ -113,6 +125,7 @@ def main() -> None:
                 times[n][1].append(c)
         res = {n: report(n, *times[n]) for n in variants}
         print(f"  speed-up over the reference: engine {res['reference'] / res['engine']:.2f}x, "
+              f"engine+threads {res['reference'] / res['engine+threads']:.2f}x, "
               f"engine+overlap {res['reference'] / res['engine+overlap']:.2f}x; {load()}")
         for n, e in engines.items():
             tm = e.timing
@@ -164,13 +177,13 @@ def main() -> None:
 
         print(f"full runs, {a.total} iterations; {load()}", flush=True)
         t = time.perf_counter()
-        train(conds["gt"], "awr", total=a.total, seed=0, threads=1)
+        train(conds["gt"], "awr", config=sets, total=a.total, seed=0, threads=1)
         print(f"  one training: {(time.perf_counter() - t) / 60:.2f} min wall; {load()}",
               flush=True)
         with tempfile.TemporaryDirectory() as wd:
             t = time.perf_counter()
             res = run_degradation(a.dataset, algo="awr", seeds=3, workers=None, total=a.total,
-                                  work_dir=wd)
+                                  config=sets, work_dir=wd)
             print(f"  degradation table (batched, evaluation included): "
                   f"{(time.perf_counter() - t) / 60:.2f} min wall; degradation "
                   f"{res.degradation_pct:.1f}%; GT {res.table['gt']['mean']:.1f}, Avg "

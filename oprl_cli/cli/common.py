@@ -119,20 +119,21 @@ def read_input_path(arg: str | None, what: str) -> str:
 
 # derive_output lives in oprl_cli.paths (the Python API uses it too); kept here by name
 from oprl_cli.paths import _strip_suffixes, derive_output  # noqa: E402,F401
+from oprl_cli.formats.common import strict_dumps  # noqa: E402
 
 
 def emit(path: str | Path, as_json: bool = False, **fields) -> None:
     """Print what a pipeline consumes: the output path, or a JSON object with ``--json``."""
     if as_json:
         obj = {"output": str(path), **fields}
-        sys.stdout.write(json.dumps(obj, default=_json_default) + "\n")
+        sys.stdout.write(strict_dumps(obj, default=_json_default) + "\n")
     else:
         sys.stdout.write(f"{path}\n")
     sys.stdout.flush()
 
 
 def emit_json(obj) -> None:
-    sys.stdout.write(json.dumps(obj, default=_json_default) + "\n")
+    sys.stdout.write(strict_dumps(obj, default=_json_default) + "\n")
     sys.stdout.flush()
 
 

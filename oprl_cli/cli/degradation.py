@@ -56,8 +56,8 @@ def degradation_cmd(
                                        "seed s is evaluated with evaluation seed s.")] = 3,
     workers: Annotated[Optional[int], typer.Option(
         "--workers", "-j", help="Parallel worker processes, one torch thread each (default: "
-        "1 for batched AWR, whose actor and critic phases use two threads; else one per CPU "
-        "core; 1 trains in this process).")] = None,
+        "1 for AWR, whose trainings use two cores each (the actor phase in a worker process "
+        "beside the critic phase); else one per CPU core; 1 trains in this process).")] = None,
     batch_runs: Annotated[int, typer.Option(
         "--batch-runs", help="AWR: trainings run as one batched model in one process, each "
         "with its own seed, data order, normaliser, optimiser, outputs and checkpoint (0 = "

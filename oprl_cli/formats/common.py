@@ -6,6 +6,7 @@ import contextlib
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 import shlex
 import sys
@@ -247,3 +248,21 @@ def read_array(h5, name: str, path: str, dtype=None) -> np.ndarray:
         raise FormatError(path, f"dataset '{name}' has {bad} NaN or infinite values",
                           "clean the data or re-create the file")
     return a
+
+
+def json_safe(obj):
+    """``obj`` with every non-finite float (inf, nan: not JSON) as null, recursively."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
+def strict_dumps(obj, default=None, **kw) -> str:
+    """Strict JSON text: no Infinity / NaN tokens (non-finite numbers become null)."""
+    if default is not None:
+        obj = json.loads(json.dumps(obj, default=default))
+    return json.dumps(json_safe(obj), allow_nan=False, **kw)

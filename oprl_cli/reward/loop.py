@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from oprl_cli.errors import OprlError
-from oprl_cli.formats.common import Provenance, current_command
+from oprl_cli.formats.common import Provenance, atomic_path, current_command, strict_dumps
 from oprl_cli.formats.labels import Labels, read_labels
 from oprl_cli.formats.queries import Queries
 from oprl_cli.reward.select import SearchResult, parse_acquisition
@@ -301,5 +301,6 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
         "seconds": time.perf_counter() - t_start, "command": cmd, "history": rounds,
     }
     summary = _json_safe(summary)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    with atomic_path(out / "summary.json") as tmp:  # a reader never sees half a file
+        tmp.write_text(strict_dumps(summary, indent=1) + "\n")
     return summary

@@ -18,7 +18,7 @@ ones from their checkpoints.
 
 AWR jobs train ``batch_runs`` at a time as one batched model
 (:func:`oprl_cli.rl.batched.train_awr_batch`; default: all of a worker's jobs in one batch, one
-worker, whose actor and critic phases use two threads), each with the policy file, checkpoint
+worker, whose actor phase runs in a worker process beside its critic phase), each with the policy file, checkpoint
 and result it would have alone. Only jobs whose checkpoints are at the same iteration share a
 batch, so an interrupted batch resumes as one.
 """
@@ -277,9 +277,10 @@ def batches(jobs: list[Job], batch_runs: int, workers: int) -> list[list[Job]]:
 
 
 def default_workers(algo: str, batch_runs: int = 0) -> int:
-    """Worker processes when none are asked for: one for batched AWR (its actor and critic
-    phases already use two threads), else one per CPU core."""
-    if algo == "awr" and batch_runs != 1:
+    """Worker processes when none are asked for: one for AWR (batched or not, each training
+    already uses two cores: its actor phase runs in a worker process beside its critic phase),
+    else one per CPU core."""
+    if algo == "awr":
         return 1
     return max(1, os.cpu_count() or 1)
 
