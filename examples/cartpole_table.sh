@@ -4,9 +4,12 @@
 #
 #   examples/cartpole_table.sh [--quick] [--out DIR] [--seeds N] [--rounds R] [--initial K]
 #                              [--iterations I] [--episodes E] [--tasks "balance windmill-cw"]
+#                              [--wrap "balance"]
 #
 # For each task T of balance, windmill-cw, windmill-ccw (the task rewards cartpole-T, see
-# `oprl eval --help`) and each seed s = 0..N-1:
+# `oprl eval --help`) and each seed s = 0..N-1, on the dataset `oprl collect cartpole-free`
+# (theta as integrated) or, for the tasks named by --wrap (default: balance),
+# `oprl collect cartpole-free-wrapped` (the same trajectories, theta wrapped to [-pi, pi)):
 #   oprl learn-reward   K random + R active (ensem-dis) queries answered by --task cartpole-T
 #   oprl relabel        the dataset with the learnt reward
 #   oprl train-policy   AWR, I iterations, seed s
@@ -14,7 +17,16 @@
 # the policy column (mean over the N policies, SE over them) and `oprl info DATA --task
 # cartpole-T` the data column (the same count over the dataset's 1,000 trajectories). The
 # table also shows cartpole-alive's data count (CartPole-v1's own 12-degree test), which is
-# what matches the paper's 23.07 (see `oprl eval --help` and RESULTS.md).
+# what matches the paper's 23.07 (see `oprl eval --help` and RESULTS.md), counted on the
+# raw-angle data.
+#
+# Why balance uses the wrapped angle: half of the random data's balanced steps come after the
+# pole has swung round (raw |theta| near 2 pi, 4 pi, ...). Fed the raw angle, a reward network
+# learnt from 30 preferences ranked snippets by |x| and |theta_dot| (what early, still-balanced
+# snippets also show) instead of by the angle, and AWR on it spun the pole and balanced less
+# than the random data (RESULTS.md section 3). The windmill tasks depend on the sign of
+# theta_dot only and reach 200 of 200 steps on the raw-angle data; --wrap "" gives the old
+# table, --wrap "balance windmill-cw windmill-ccw" every task on the wrapped data.
 #
 # Paper (steps of 200, data vs OPRL): balance 23.07 vs 111.35, windmill CW 71.39 vs 128.20,
 # CCW 72.12 vs 190.37.
@@ -22,13 +34,14 @@
 # Sizes: default = 1,000 random trajectories of 200 steps (the paper's data), 5 + 25 queries,
 # AWR 50 iterations, 10 evaluation episodes, 3 seeds. --quick: windmill-cw only, 20
 # trajectories, 3 + 1 queries on a tiny pool and model, one short AWR iteration, 2 episodes,
-# 1 seed (checks the chain, not the science). Reruns skip the steps whose outputs exist. Progress goes to stderr; the table's
-# path (DIR/table.md, with DIR/table.json beside it) to stdout.
+# 1 seed, on the wrapped data (checks the chain, not the science). Reruns skip the steps whose
+# outputs exist. Progress goes to stderr; the table's path (DIR/table.md, with DIR/table.json
+# beside it) to stdout.
 set -euo pipefail
 
 out=examples-out/cartpole_table
 seeds=3 rounds=25 initial=5 iterations=50 episodes=10 quick=0
-tasks="balance windmill-cw windmill-ccw"
+tasks="balance windmill-cw windmill-ccw" wrap=balance
 while [ $# -gt 0 ]; do
   case "$1" in
     --quick) quick=1 ;;
@@ -39,6 +52,7 @@ while [ $# -gt 0 ]; do
     --iterations) iterations=$2; shift ;;
     --episodes) episodes=$2; shift ;;
     --tasks) tasks=$2; shift ;;
+    --wrap) wrap=$2; shift ;;
     -h|--help) awk 'NR > 1 && /^#/ {sub(/^# ?/, ""); print; next} NR > 1 {exit}' "$0"; exit 0 ;;
     *) echo "cartpole_table.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
@@ -48,23 +62,32 @@ steps=200000
 learn_opts=() train_opts=()
 if [ "$quick" = 1 ]; then
   steps=4000 seeds=1 rounds=1 initial=3 iterations=1 episodes=2 tasks=windmill-cw
+  wrap=windmill-cw
   learn_opts=(--members 2 --hidden 32,16 --snippets 40 --pairs 200 --heldout 40)
   train_opts=(--set actor_steps=20 --set critic_steps=10)
 fi
 say() { printf '== %s\n' "$*" >&2; }
 mkdir -p "$out"
 
-data=$out/cartpole.h5
-if [ ! -e "$data" ]; then
+wrapped() { case " $wrap " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
+raw_data=$out/cartpole.h5 wrapped_data=$out/cartpole-wrapped.h5
+need_wrapped=0
+for t in $tasks; do if wrapped "$t"; then need_wrapped=1; fi; done
+if [ ! -e "$raw_data" ]; then  # always: the alive count is taken on the raw angle
   say "collect cartpole-free ($steps steps)"
-  oprl collect cartpole-free --steps "$steps" --seed 0 -o "$data" >/dev/null
+  oprl collect cartpole-free --steps "$steps" --seed 0 -o "$raw_data" >/dev/null
+fi
+if [ "$need_wrapped" = 1 ] && [ ! -e "$wrapped_data" ]; then
+  say "collect cartpole-free-wrapped ($steps steps, the same trajectories)"
+  oprl collect cartpole-free-wrapped --steps "$steps" --seed 0 -o "$wrapped_data" >/dev/null
 fi
 
 for t in $tasks; do
   task=cartpole-$t
+  if wrapped "$t"; then data=$wrapped_data dir=$out/$t-wrapped; else data=$raw_data dir=$out/$t; fi
   policies=()
   for s in $(seq 0 $((seeds - 1))); do
-    d=$out/$t/seed$s
+    d=$dir/seed$s
     mkdir -p "$d"
     if [ ! -e "$d/learn/reward.h5" ]; then
       say "$t seed $s: learn-reward ($initial + $rounds queries, teacher --task $task)"
@@ -81,20 +104,20 @@ for t in $tasks; do
     fi
     policies+=("$d/policy.h5")
   done
-  ev=$out/$t/eval-${seeds}seeds-${episodes}ep  # redone when the seeds or episodes change
+  ev=$dir/eval-${seeds}seeds-${episodes}ep  # redone when the seeds or episodes change
   if [ ! -e "$ev.json" ]; then
     say "$t: eval ${#policies[@]} policies, $episodes episodes each (--task $task)"
     oprl eval "${policies[@]}" --task "$task" --episodes "$episodes" --seeds 0 \
       -o "$ev.h5" --force --json > "$ev.json.tmp" 2>/dev/null
     mv "$ev.json.tmp" "$ev.json"
   fi
-  if [ ! -e "$out/$t/data.json" ]; then
-    oprl info "$data" --task "$task" --json > "$out/$t/data.json.tmp" 2>/dev/null
-    mv "$out/$t/data.json.tmp" "$out/$t/data.json"
+  if [ ! -e "$dir/data.json" ]; then
+    oprl info "$data" --task "$task" --json > "$dir/data.json.tmp" 2>/dev/null
+    mv "$dir/data.json.tmp" "$dir/data.json"
   fi
 done
 if [ ! -e "$out/alive-data.json" ]; then
-  oprl info "$data" --task cartpole-alive --json > "$out/alive-data.json.tmp" 2>/dev/null
+  oprl info "$raw_data" --task cartpole-alive --json > "$out/alive-data.json.tmp" 2>/dev/null
   mv "$out/alive-data.json.tmp" "$out/alive-data.json"
 fi
 
@@ -108,10 +131,11 @@ paper() {
 rows=()
 for t in $tasks; do
   read -r pd pp <<<"$(paper "$t")"
-  rows+=("$(jq -n --arg task "$t" --argjson pd "\"$pd\"" --argjson pp "\"$pp\"" \
-    --slurpfile data "$out/$t/data.json" --slurpfile ev "$out/$t/eval-${seeds}seeds-${episodes}ep.json" '
+  if wrapped "$t"; then dir=$out/$t-wrapped ds=cartpole-free-wrapped; else dir=$out/$t ds=cartpole-free; fi
+  rows+=("$(jq -n --arg task "$t" --arg ds "$ds" --argjson pd "\"$pd\"" --argjson pp "\"$pp\"" \
+    --slurpfile data "$dir/data.json" --slurpfile ev "$dir/eval-${seeds}seeds-${episodes}ep.json" '
     ($data[0].task_metrics.behaviour.steps) as $d | ($ev[0].summary.behaviour.steps) as $p |
-    {task: $task, data_steps: $d.mean, data_se: $d.se, data_episodes:
+    {task: $task, dataset: $ds, data_steps: $d.mean, data_se: $d.se, data_episodes:
      $data[0].task_metrics.episodes, policy_steps: $p.mean, policy_se: $p.se,
      policy_units: $p.units, policy_episodes: $ev[0].summary.episodes_per_unit,
      paper_data: $pd, paper_policy: $pp}')")
@@ -119,10 +143,11 @@ done
 alive=$(jq '.task_metrics.behaviour.steps' "$out/alive-data.json")
 printf '%s\n' "${rows[@]}" | jq -s --argjson alive "$alive" --argjson seeds "$seeds" \
   --argjson rounds "$rounds" --argjson initial "$initial" --argjson iterations "$iterations" \
-  --argjson steps "$steps" \
+  --argjson steps "$steps" --arg wrap "$wrap" \
   '{rows: ., alive_data: $alive, sizes: {dataset_steps: $steps, seeds: $seeds,
     queries: ($initial + $rounds), initial: $initial, rounds: $rounds, acquisition: "ensem-dis",
-    awr_iterations: $iterations}}' > "$out/table.json.tmp"
+    awr_iterations: $iterations, wrapped_tasks: ($wrap | split(" ") | map(select(. != "")))}}' \
+  > "$out/table.json.tmp"
 mv "$out/table.json.tmp" "$out/table.json"
 {
   echo "# Open-ended CartPole: steps of 200 showing the behaviour"
@@ -136,7 +161,8 @@ mv "$out/table.json.tmp" "$out/table.json"
   echo "|---|---|---|---|---|"
   jq -r 'def pm(m; s): if s == null then "\(m * 100 | round / 100)"
            else "\(m * 100 | round / 100) ± \(s * 100 | round / 100)" end;
-    .rows[] | "| \(.task) | \(pm(.data_steps; .data_se)) | \(pm(.policy_steps; .policy_se)) " +
+    .rows[] | "| \(.task)\(if .dataset == "cartpole-free-wrapped" then " (wrapped theta)"
+      else "" end) | \(pm(.data_steps; .data_se)) | \(pm(.policy_steps; .policy_se)) " +
     "| \(.paper_data) | \(.paper_policy) |"' "$out/table.json"
   jq -r '.alive_data | "| alive (CartPole-v1 test, data only) | \(.mean * 100 | round / 100) " +
     "± \(.se * 100 | round / 100) | | 23.07 (balance) | |"' "$out/table.json"

@@ -14,7 +14,8 @@ Names (details in each collector's module):
 * ``halfcheetah-random``, ``hopper-random`` (:mod:`oprl_cli.envs.mujoco_random`): uniform
   random actions, 1,000,000 steps, episodes of at most 1,000 steps, the env's reward.
 * ``cartpole-free`` (:mod:`oprl_cli.envs.cartpole`): 1,000 uniformly random trajectories of
-  exactly 200 steps of CartPole without termination (``steps`` counts steps: 200,000).
+  exactly 200 steps of CartPole without termination (``steps`` counts steps: 200,000);
+  ``cartpole-free-wrapped``: the same with the observation's theta wrapped to [-pi, pi).
 
 The same ``seed`` gives identical arrays, byte for byte: every random choice is drawn from a
 ``numpy.random.Generator`` seeded with it.

@@ -14,7 +14,8 @@ from oprl_cli.errors import OprlError
 from oprl_cli.formats.dataset import read_dataset
 
 SMALL = {"maze2d-umaze": 3000, "maze2d-medium": 2000, "maze2d-large": 2000, "maze2d-open": 1000,
-         "halfcheetah-random": 2500, "hopper-random": 1500, "cartpole-free": 2000}
+         "halfcheetah-random": 2500, "hopper-random": 1500, "cartpole-free": 2000,
+         "cartpole-free-wrapped": 2000}
 ARRAYS = ("observations", "next_observations", "actions", "rewards", "terminals", "timeouts")
 
 

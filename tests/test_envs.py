@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from oprl_cli.collect import collect
 from oprl_cli.envs import quiet_import_robotics
 from oprl_cli.envs.cartpole import CartPoleFreeEnv, cartpole_step, collect_cartpole
 from oprl_cli.envs.maze import ShortestPaths, WaypointController, collect_maze, controller_episode
@@ -191,6 +192,30 @@ def test_vectorised_cartpole_equals_gymnasium():
             assert np.array_equal(ref.state, S[i, t + 1]), (i, t)
             assert not term
     assert np.abs(S[:, :, 2]).max() > math.pi / 2  # the pole falls below the track
+
+
+def test_wrapped_cartpole_free_is_the_same_run_with_theta_wrapped():
+    raw = collect("cartpole-free", steps=2000, seed=3)
+    wr = collect("cartpole-free-wrapped", steps=2000, seed=3)
+    assert np.abs(raw.observations[:, 2]).max() > 2 * math.pi  # the pole swings round
+    for a, b in ((raw.observations, wr.observations), (raw.next_observations,
+                                                      wr.next_observations)):
+        assert np.array_equal(a[:, [0, 1, 3]], b[:, [0, 1, 3]])
+        assert np.all((b[:, 2] >= -math.pi) & (b[:, 2] <= math.pi))
+        d = (a[:, 2].astype(np.float64) - b[:, 2]) / (2 * math.pi)
+        assert np.allclose(d, np.round(d), atol=1e-4)  # theta differs by whole turns only
+    assert np.array_equal(raw.rewards, wr.rewards)  # balance wraps the angle itself
+    assert wr.meta["name"] == "cartpole-free-wrapped"
+    assert wr.meta["env_spec"]["kwargs"]["angle"] == "wrapped"
+    # the recorded env wraps too, and keeps the angle when evaluation overrides the task
+    env = make_env(wr.meta["eval_env_spec"], task="cartpole-windmill-ccw")
+    env.reset(seed=0)
+    for _ in range(200):
+        o = env.step(1)[0]
+        assert -math.pi <= o[2] <= math.pi
+    assert abs(env.unwrapped.state[2]) > math.pi  # the simulation keeps the raw angle
+    with pytest.raises(OprlError, match="angle"):
+        CartPoleFreeEnv(angle="degrees")
 
 
 def test_registered_cartpole_free_env():

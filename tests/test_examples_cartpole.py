@@ -28,15 +28,16 @@ def test_cartpole_table_quick(tmp_path):
     assert t["sizes"]["seeds"] == 1 and t["sizes"]["queries"] == 4
     (row,) = t["rows"]
     assert row["task"] == "windmill-cw" and row["data_episodes"] == 20
+    assert row["dataset"] == "cartpole-free-wrapped" and t["sizes"]["wrapped_tasks"] == ["windmill-cw"]
     assert 0 < row["data_steps"] < 200 and 0 <= row["policy_steps"] <= 200
     assert row["policy_episodes"] == 2 and len(row["policy_units"]) == 1
     assert (row["paper_data"], row["paper_policy"]) == ("71.39", "128.20")
     assert 0 < t["alive_data"]["mean"] < row["data_steps"] + 200
     md = (out / "table.md").read_text()
     assert "| task | data | policy | paper data | paper policy |" in md
-    assert "| windmill-cw |" in md and "alive" in md
+    assert "| windmill-cw (wrapped theta) |" in md and "alive" in md
     # a rerun skips every finished step and writes the same table
-    model = out / "windmill-cw" / "seed0" / "learn" / "reward.h5"
+    model = out / "windmill-cw-wrapped" / "seed0" / "learn" / "reward.h5"
     before = model.stat().st_mtime_ns
     p = run_script("cartpole_table.sh", out, "--quick")
     assert p.returncode == 0, p.stderr[-2000:]

@@ -19,7 +19,7 @@ def collect_cmd(
     name: Annotated[str, typer.Argument(help=f"What to make: {_NAMES}.", show_default=False)],
     steps: Annotated[Optional[int], typer.Option(
         "--steps", help="Number of steps (transitions) in all. Default: 1,000,000 for the "
-        "mazes and MuJoCo tasks, 200,000 (1,000 trajectories of 200) for cartpole-free, "
+        "mazes and MuJoCo tasks, 200,000 (1,000 trajectories of 200) for cartpole-free(-wrapped), "
         "which needs a multiple of 200.", show_default=False)] = None,
     seed: SeedOpt = 0,
     noise: Annotated[float, typer.Option(
@@ -50,7 +50,11 @@ def collect_cmd(
     (Hopper's end early when it falls), the environment's reward, qpos/qvel in infos.
 
     cartpole-free: random trajectories of exactly 200 steps of CartPole without termination
-    (env oprl/CartPoleFree-v0); rewards: cartpole-balance.
+    (env oprl/CartPoleFree-v0); rewards: cartpole-balance. The observation's theta is the
+    integrated angle (it grows by 2 pi per revolution). cartpole-free-wrapped: the same
+    trajectories with theta wrapped to [-pi, pi) (in the data and in its evaluation env), so a
+    pole that has swung round looks upright again to a learnt reward; examples/cartpole_table.sh
+    uses it for balance.
 
     The output (default ./NAME, a Minari dataset folder; ./NAME.h5 with --format hdf5) records
     the evaluation environment and the D4RL reference scores. The same --seed gives identical

@@ -12,6 +12,17 @@ function on one state, and a test checks both against Gymnasium's own ``CartPole
 The env's reward is a task reward (``task`` kwarg, a :data:`~oprl_cli.envs.rewards.TASK_REWARDS`
 name, default ``cartpole-balance``) of the observation after the step, so evaluation can count
 any behaviour.
+
+The observation is the state ``(x, x_dot, theta, theta_dot)``. With ``angle="raw"`` (the
+default, and ``oprl collect cartpole-free``) ``theta`` is the integrated angle, which grows by
+2 pi with every revolution (in the random data it spans about +-24 rad); with
+``angle="wrapped"`` (``oprl collect cartpole-free-wrapped``: the same trajectories) it is
+wrapped to [-pi, pi), so a pole that has swung round is upright again in what a reward network
+or a policy sees. The simulation itself always integrates the raw angle. The wrapped angle is
+what the balance task needs: half of the random data's balanced steps come after a full
+revolution, where a network fed the raw angle sees |theta| of 2 pi or more, and with it a
+reward learnt from 30 preferences was found to ignore the angle and rank by time-in-episode
+proxies (|x|, |theta_dot|), and its policy spun the pole (RESULTS.md).
 """
 
 from __future__ import annotations
@@ -22,7 +33,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from oprl_cli.envs.tasks import CARTPOLE_STEPS, CARTPOLE_TRAJECTORIES, cartpole_env_spec
+from oprl_cli.envs.tasks import (CARTPOLE_ANGLES, CARTPOLE_STEPS, CARTPOLE_TRAJECTORIES,
+                                 cartpole_env_spec)
 from oprl_cli.errors import OprlError
 
 GRAVITY = 9.8
@@ -57,14 +69,28 @@ def cartpole_step(state: np.ndarray, action: np.ndarray) -> np.ndarray:
     return out
 
 
+def observe(state: np.ndarray, angle: str = "raw") -> np.ndarray:
+    """Observations (float32) of states (..., 4): theta wrapped to [-pi, pi) when ``angle`` is
+    ``"wrapped"``, else the state itself."""
+    o = np.array(state, dtype=np.float64)
+    if angle == "wrapped":
+        o[..., 2] = (o[..., 2] + np.pi) % (2 * np.pi) - np.pi
+    return o.astype(np.float32)
+
+
 class CartPoleFreeEnv(gym.Env):
     """CartPole that never terminates; reward = the chosen task reward after each step."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, task: str = "cartpole-balance", render_mode: str | None = None):
+    def __init__(self, task: str = "cartpole-balance", render_mode: str | None = None,
+                 angle: str = "raw"):
         from oprl_cli.envs.rewards import get_task_reward
 
+        if angle not in CARTPOLE_ANGLES:
+            raise OprlError(f"CartPoleFree angle must be one of {', '.join(CARTPOLE_ANGLES)}, "
+                            f"not {angle!r}")
+        self.angle = str(angle)
         self.task = str(task)
         self._reward = get_task_reward(self.task)
         self.action_space = spaces.Discrete(2)
@@ -77,7 +103,7 @@ class CartPoleFreeEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.state = self.np_random.uniform(low=-RESET_BOUND, high=RESET_BOUND, size=(4,))
-        return np.array(self.state, dtype=np.float32), {}
+        return observe(self.state, self.angle), {}
 
     def step(self, action):
         if self.state is None:
@@ -85,9 +111,9 @@ class CartPoleFreeEnv(gym.Env):
         a = int(action)
         if a not in (0, 1):
             raise ValueError(f"action must be 0 or 1, got {action!r}")
-        obs = np.array(self.state, dtype=np.float32)
+        obs = observe(self.state, self.angle)
         self.state = cartpole_step(self.state[None, :], np.array([a]))[0]
-        nxt = np.array(self.state, dtype=np.float32)
+        nxt = observe(self.state, self.angle)
         r = float(self._reward(obs[None], np.array([a]), nxt[None])[0])
         return nxt, r, False, False, {}
 
@@ -131,8 +157,10 @@ def render_frame(state, size: tuple[int, int] = (300, 200)) -> np.ndarray:
 
 
 def collect_cartpole(steps: int | None = None, seed: int = 0,
-                     progress: Callable[[int, int], None] | None = None):
-    """Random trajectories of exactly 200 steps (``steps`` in all, a multiple of 200)."""
+                     progress: Callable[[int, int], None] | None = None, angle: str = "raw"):
+    """Random trajectories of exactly 200 steps (``steps`` in all, a multiple of 200); the
+    observations' theta raw or wrapped (``angle``, see the module doc; the same trajectories
+    either way). ``infos["state"]`` keeps the raw state."""
     from oprl_cli.envs.rewards import get_task_reward
     from oprl_cli.formats.dataset import Dataset
 
@@ -151,12 +179,12 @@ def collect_cartpole(steps: int | None = None, seed: int = 0,
         states[:, t + 1] = cartpole_step(states[:, t], acts[:, t])
         if progress is not None and (t + 1) % 20 == 0:
             progress((t + 1) * N, steps)
-    obs = states[:, :-1].reshape(-1, 4).astype(np.float32)
-    nxt = states[:, 1:].reshape(-1, 4).astype(np.float32)
+    obs = observe(states[:, :-1].reshape(-1, 4), angle)
+    nxt = observe(states[:, 1:].reshape(-1, 4), angle)
     actions = acts.reshape(-1)
     timeouts = np.zeros((N, T), bool)
     timeouts[:, -1] = True
-    meta = cartpole_meta()
+    meta = cartpole_meta(angle)
     meta["collection"] = {"steps": steps, "trajectories": N, "seed": int(seed),
                           "policy": "uniform random"}
     rewards = get_task_reward("cartpole-balance")(obs, actions, nxt, meta)
@@ -165,12 +193,14 @@ def collect_cartpole(steps: int | None = None, seed: int = 0,
                    infos, meta)
 
 
-def cartpole_meta() -> dict:
+def cartpole_meta(angle: str = "raw") -> dict:
     inf = float("inf")
-    spec = cartpole_env_spec("cartpole-balance")
+    spec = cartpole_env_spec("cartpole-balance", angle)
+    name = "cartpole-free" if angle == "raw" else "cartpole-free-wrapped"
+    theta = "theta" if angle == "raw" else "theta (wrapped to [-pi, pi))"
     return {
-        "name": "cartpole-free",
-        "task": "cartpole-free",
+        "name": name,
+        "task": name,
         "gt_reward": "cartpole-balance",
         "reward": {"source": "ground-truth", "name": "cartpole-balance",
                    "description": "1 when balanced (|theta| <= 24 deg wrapped) and in view"},
@@ -182,10 +212,10 @@ def cartpole_meta() -> dict:
         "task_rewards": ["cartpole-balance", "cartpole-alive", "cartpole-windmill-cw",
                          "cartpole-windmill-ccw"],
         "observation_space": {"type": "box", "shape": [4], "low": [-inf] * 4, "high": [inf] * 4,
-                              "names": ["x", "x_dot", "theta", "theta_dot"]},
+                              "names": ["x", "x_dot", theta, "theta_dot"]},
         "action_space": {"type": "discrete", "n": 2},
         "algorithm_name": "uniform-random",
-        "description": (f"cartpole-free: uniform random trajectories of exactly "
+        "description": (f"{name}: uniform random trajectories of exactly "
                         f"{CARTPOLE_STEPS} steps of CartPole without termination (the pole may "
                         "fall below the track, the cart may leave it); rewards: "
                         "cartpole-balance"),

@@ -78,8 +78,10 @@ def _collect_mujoco(name, steps, *, seed=0, noise=0.0, progress=None):
 
 def _collect_cartpole(name, steps, *, seed=0, noise=0.0, progress=None):
     from oprl_cli.envs.cartpole import collect_cartpole
+    from oprl_cli.envs.tasks import TASKS
 
-    return collect_cartpole(steps, seed=seed, progress=progress)
+    angle = TASKS[name].extra.get("angle", "raw") if name in TASKS else "raw"
+    return collect_cartpole(steps, seed=seed, progress=progress, angle=angle)
 
 
 FAMILIES: dict[str, EnvFamily] = {f.name: f for f in [

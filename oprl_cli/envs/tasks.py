@@ -170,8 +170,12 @@ CARTPOLE_STEPS = 200          # every trajectory is exactly this long (data and 
 CARTPOLE_TRAJECTORIES = 1000  # the paper's dataset size
 
 
-def cartpole_env_spec(task: str = "cartpole-balance") -> dict:
-    return spec_dict(CARTPOLE_ID, CARTPOLE_ENTRY_POINT, {"task": task}, CARTPOLE_STEPS)
+CARTPOLE_ANGLES = ("raw", "wrapped")  # the observation's theta: as integrated, or in [-pi, pi)
+
+
+def cartpole_env_spec(task: str = "cartpole-balance", angle: str = "raw") -> dict:
+    kwargs = {"task": task} if angle == "raw" else {"task": task, "angle": angle}
+    return spec_dict(CARTPOLE_ID, CARTPOLE_ENTRY_POINT, kwargs, CARTPOLE_STEPS)
 
 
 # ---- the registry of collectable names -----------------------------------------------------------
@@ -203,6 +207,11 @@ def _infos() -> dict[str, TaskInfo]:
         "cartpole-free", "cartpole", CARTPOLE_TRAJECTORIES * CARTPOLE_STEPS, "cartpole-balance",
         CARTPOLE_STEPS, f"CartPole without termination: {CARTPOLE_TRAJECTORIES} random "
         f"trajectories of exactly {CARTPOLE_STEPS} steps")
+    out["cartpole-free-wrapped"] = TaskInfo(
+        "cartpole-free-wrapped", "cartpole", CARTPOLE_TRAJECTORIES * CARTPOLE_STEPS,
+        "cartpole-balance", CARTPOLE_STEPS, "cartpole-free with the observation's theta "
+        "wrapped to [-pi, pi) (the same trajectories for the same seed), so that a learnt reward "
+        "or policy sees a pole that has swung round as upright again", {"angle": "wrapped"})
     return out
 
 
