@@ -2,31 +2,42 @@
 # The constrained medium maze: reach the goal but keep out of the middle region (the paper's
 # constrained goal navigation). A reward learnt from simulated preferences of a teacher who
 # answers by the task medium-constrained (goal reward minus 1 inside -1 <= x <= 1, 0 <= y <= 1;
-# see `oprl eval --help`) against the dataset's own goal reward (maze-dense, the GT policy).
+# see `oprl eval --help`), against two references trained the same way: the true task reward
+# itself (how well the offline RL does with a perfect reward) and the dataset's own goal reward
+# maze-dense (the GT policy, which ignores the region).
 #
 #   examples/constrained_maze.sh [--quick] [--out DIR] [--seeds N] [--steps S] [--rounds R]
-#                                [--initial K] [--iterations I] [--episodes E]
+#                                [--initial K] [--algo awr|iql] [--length L] [--episodes E]
 #
 # For each seed s = 0..N-1:
 #   oprl learn-reward   K random + R active (ensem-dis) queries, teacher --task medium-constrained
-#   oprl relabel        the dataset with the learnt reward
-#   oprl train-policy   AWR, I iterations, seed s: on the learnt reward ("constrained") and on
-#                       the dataset's own maze-dense reward ("GT"), at the same budget
-# then `oprl eval --task medium-constrained` (E episodes per policy, evaluation seed 0) of both
-# kinds: success rate (came within 0.5 of the goal), share of steps inside the region, task
-# return; `oprl info DATA --task medium-constrained` gives the same for the data's own episodes;
-# and `oprl reward-map` draws, for seed 0, the learnt reward beside the true task reward with
-# 3 rollouts of each policy (DIR/reward-map-seed0.png).
+#   oprl relabel        the dataset with the learnt reward (and, once, with task:medium-constrained)
+#   oprl train-policy   --algo, L units, seed s, on each of the three rewards: the learnt one
+#                       ("constrained"), the true task reward ("task") and maze-dense ("GT")
+# then `oprl eval --task medium-constrained` (E episodes per policy, evaluation seed 0) of the
+# three kinds: success rate (came within 0.5 of the goal), share of steps inside the region,
+# task return; `oprl info DATA --task medium-constrained` gives the same for the data's own
+# episodes; and `oprl reward-map` draws, for seed 0, the learnt reward beside the true task
+# reward with 3 rollouts of each policy (DIR/reward-map-seed0-KEY.png).
 #
-# Sizes: default = 1M-step maze2d-medium data, 5 + 10 queries (the paper's medium schedule),
-# AWR 100 iterations, 20 evaluation episodes, 3 seeds. --quick: 3,000 steps, 3 + 1 queries on
-# a tiny pool and model, one short AWR iteration, 2 episodes of 60 steps, 1 seed (checks the
-# chain, not the science). Reruns skip the steps whose outputs exist. Progress goes to stderr;
-# the table's path (DIR/table.md, DIR/table.json beside it) to stdout.
+# The "task" row tells the two gaps apart: learnt reward vs task row = what the reward learning
+# loses; task row vs 100 % = what the offline RL cannot do even with the true reward. The only
+# route from the left half to the goal that avoids the region is the long one (the bottom-left
+# corridor, then up through cell (4,4) under the region), and the task's exp(-distance) shaping
+# falls twice along it (from cell (6,3) into (5,3), from (5,4) into (4,4)): (6,3) and (5,4) are
+# local maxima, where the policies stop (RESULTS.md section 4). --algo iql trains IQL instead.
+#
+# Sizes: default = 1M-step maze2d-medium data, 5 + 25 queries (the paper's 25 active queries
+# for this task), AWR 100 iterations (--length; --algo iql: 100,000 gradient steps, oprl's
+# default), 20 evaluation episodes, 3 seeds. --quick: 3,000 steps, 3 + 1 queries on a tiny
+# pool and model, a few tiny training steps, 2 episodes of 60 steps, 1 seed (checks the chain,
+# not the science). Outputs are named after their sizes (learn-K+R, ALGO-L), so reruns skip the steps
+# whose outputs exist and other sizes do not reuse them. Progress goes to stderr; the table's
+# path (DIR/table.md, DIR/table.json beside it) to stdout.
 set -euo pipefail
 
 out=examples-out/constrained_maze
-seeds=3 steps=1000000 rounds=10 initial=5 iterations=100 episodes=20 quick=0
+seeds=3 steps=1000000 rounds=25 initial=5 algo=awr length="" episodes=20 quick=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --quick) quick=1 ;;
@@ -35,18 +46,25 @@ while [ $# -gt 0 ]; do
     --steps) steps=$2; shift ;;
     --rounds) rounds=$2; shift ;;
     --initial) initial=$2; shift ;;
-    --iterations) iterations=$2; shift ;;
+    --algo) algo=$2; shift ;;
+    --length|--iterations) length=$2; shift ;;
     --episodes) episodes=$2; shift ;;
     -h|--help) awk 'NR > 1 && /^#/ {sub(/^# ?/, ""); print; next} NR > 1 {exit}' "$0"; exit 0 ;;
     *) echo "constrained_maze.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
   shift
 done
+case "$algo" in
+  iql) len_flag=--steps; [ -n "$length" ] || length=100000 ;;
+  awr) len_flag=--iterations; [ -n "$length" ] || length=100 ;;
+  *) echo "constrained_maze.sh: --algo must be awr or iql, not $algo" >&2; exit 2 ;;
+esac
 learn_opts=() train_opts=() eval_opts=()
 if [ "$quick" = 1 ]; then
-  steps=3000 seeds=1 rounds=1 initial=3 iterations=1 episodes=2
+  steps=3000 seeds=1 rounds=1 initial=3 episodes=2
   learn_opts=(--members 2 --hidden 32,16 --snippets 40 --pairs 200 --heldout 40)
-  train_opts=(--set actor_steps=20 --set critic_steps=10)
+  if [ "$algo" = iql ]; then length=20 train_opts=(--hidden 32,32)
+  else length=1 train_opts=(--set actor_steps=20 --set critic_steps=10); fi
   eval_opts=(--max-steps 60)
 fi
 task=medium-constrained
@@ -58,59 +76,67 @@ if [ ! -e "$data" ]; then
   say "collect maze2d-medium ($steps steps)"
   oprl collect maze2d-medium --steps "$steps" --seed 0 -o "$data" >/dev/null
 fi
+if [ ! -e "$out/task.h5" ]; then
+  oprl relabel "$data" --reward "task:$task" -o "$out/task.h5" >/dev/null
+fi
 
-learned=() gt=()
+tag=$algo$length q=$initial+$rounds
+train() {  # train DATA OUT SEED WHAT
+  if [ ! -e "$2" ]; then
+    say "seed $3: train-policy $algo on $4 ($length ${len_flag#--})"
+    oprl train-policy "$1" --algo "$algo" "$len_flag" "$length" --seed "$3" \
+      "${train_opts[@]}" -o "$2" >/dev/null
+  fi
+}
+learned=() true_task=() gt=()
 for s in $(seq 0 $((seeds - 1))); do
   d=$out/seed$s
   mkdir -p "$d"
-  if [ ! -e "$d/learn/reward.h5" ]; then
+  if [ ! -e "$d/learn-$q/reward.h5" ]; then
     say "seed $s: learn-reward ($initial + $rounds queries, teacher --task $task)"
     oprl learn-reward "$data" --task "$task" --acq ensem-dis --initial "$initial" \
-      --rounds "$rounds" --seed "$s" "${learn_opts[@]}" -o "$d/learn" --force >/dev/null
+      --rounds "$rounds" --seed "$s" "${learn_opts[@]}" -o "$d/learn-$q" --force >/dev/null
   fi
-  if [ ! -e "$d/relabeled.h5" ]; then
-    oprl relabel "$data" --reward "$d/learn/reward.h5" -o "$d/relabeled.h5" >/dev/null
+  if [ ! -e "$d/learn-$q/relabeled.h5" ]; then
+    oprl relabel "$data" --reward "$d/learn-$q/reward.h5" -o "$d/learn-$q/relabeled.h5" \
+      >/dev/null
   fi
-  if [ ! -e "$d/constrained.policy.h5" ]; then
-    say "seed $s: train-policy awr on the learnt reward ($iterations iterations)"
-    oprl train-policy "$d/relabeled.h5" --algo awr --iterations "$iterations" --seed "$s" \
-      "${train_opts[@]}" -o "$d/constrained.policy.h5" >/dev/null
-  fi
-  if [ ! -e "$d/gt.policy.h5" ]; then
-    say "seed $s: train-policy awr on the GT reward maze-dense ($iterations iterations)"
-    oprl train-policy "$data" --algo awr --iterations "$iterations" --seed "$s" \
-      "${train_opts[@]}" -o "$d/gt.policy.h5" >/dev/null
-  fi
-  learned+=("$d/constrained.policy.h5")
-  gt+=("$d/gt.policy.h5")
+  train "$d/learn-$q/relabeled.h5" "$d/constrained-$q-$tag.policy.h5" "$s" \
+    "the learnt reward ($q queries)"
+  train "$out/task.h5" "$d/task-$tag.policy.h5" "$s" "the true task reward $task"
+  train "$data" "$d/gt-$tag.policy.h5" "$s" "the GT reward maze-dense"
+  learned+=("$d/constrained-$q-$tag.policy.h5")
+  true_task+=("$d/task-$tag.policy.h5")
+  gt+=("$d/gt-$tag.policy.h5")
 done
 
-ev=$out/eval-${seeds}seeds-${episodes}ep  # redone when the seeds or episodes change
+key=$q-$tag
+ev=$out/eval-$key-${seeds}seeds-${episodes}ep
 if [ ! -e "$ev.json" ]; then
-  say "eval ${#learned[@]} constrained + ${#gt[@]} GT policies, $episodes episodes each" \
-    "(--task $task)"
-  oprl eval "${learned[@]}" "${gt[@]}" --task "$task" --episodes "$episodes" --seeds 0 \
-    "${eval_opts[@]}" -o "$ev.h5" --force --json > "$ev.json.tmp" 2>/dev/null
+  say "eval ${#learned[@]} constrained + ${#true_task[@]} task + ${#gt[@]} GT policies," \
+    "$episodes episodes each (--task $task)"
+  oprl eval "${learned[@]}" "${true_task[@]}" "${gt[@]}" --task "$task" --episodes "$episodes" \
+    --seeds 0 "${eval_opts[@]}" -o "$ev.h5" --force --json > "$ev.json.tmp" 2>/dev/null
   mv "$ev.json.tmp" "$ev.json"
 fi
 if [ ! -e "$out/data.json" ]; then
   oprl info "$data" --task "$task" --json > "$out/data.json.tmp" 2>/dev/null
   mv "$out/data.json.tmp" "$out/data.json"
 fi
-map=$out/reward-map-seed0.png
+map=$out/reward-map-seed0-$key.png
 if [ ! -e "$map" ]; then
   say "reward-map: learnt vs true reward, 3 rollouts of each seed-0 policy"
-  oprl reward-map "$data" --model "$out/seed0/learn/reward.h5" --task "$task" \
-    --policy "${learned[0]}" --policy "${gt[0]}" --episodes 3 "${eval_opts[@]}" \
-    -o "$map" --force --json > "$out/reward-map-seed0.json.tmp" 2>/dev/null
-  mv "$out/reward-map-seed0.json.tmp" "$out/reward-map-seed0.json"
+  oprl reward-map "$data" --model "$out/seed0/learn-$q/reward.h5" --task "$task" \
+    --policy "${learned[0]}" --policy "${gt[0]}" --policy "${true_task[0]}" --episodes 3 \
+    "${eval_opts[@]}" -o "$map" --force --json > "${map%.png}.json.tmp" 2>/dev/null
+  mv "${map%.png}.json.tmp" "${map%.png}.json"
 fi
 
 # ---- the table (jq: no Python) ----
-# units 0..N-1 of the report are the constrained policies, N..2N-1 the GT ones
+# units 0..N-1 of the report are the constrained policies, N..2N-1 the task ones, then GT
 jq -n --slurpfile ev "$ev.json" --slurpfile data "$out/data.json" --argjson seeds "$seeds" \
   --argjson steps "$steps" --argjson rounds "$rounds" --argjson initial "$initial" \
-  --argjson iterations "$iterations" '
+  --arg algo "$algo" --argjson length "$length" --arg unit "${len_flag#--}" '
   def ms($v): ($v | length) as $n | ($v | add / $n) as $m |
     {mean: $m, se: (if $n > 1 then ((($v | map((. - $m) * (. - $m)) | add) / ($n - 1)) /
                                     $n | sqrt) else null end)};
@@ -122,20 +148,23 @@ jq -n --slurpfile ev "$ev.json" --slurpfile data "$out/data.json" --argjson seed
      region_share_se: $rs.se, task_return: $re.mean, task_return_se: $re.se,
      final_distance: ms(part($s.behaviour.final_distance; $k)).mean, units: $seeds,
      episodes_per_unit: $s.episodes_per_unit};
-  {rows: [row("learnt reward (constrained)"; 0), row("GT reward (maze-dense)"; 1)],
+  {rows: [row("learnt reward (constrained)"; 0), row("true task reward (medium-constrained)"; 1),
+          row("GT reward (maze-dense)"; 2)],
    data: {episodes: $data[0].task_metrics.episodes,
           region_share: $data[0].task_metrics.behaviour.region_share.mean,
           task_return: $data[0].task_metrics.return.mean},
    sizes: {dataset_steps: $steps, seeds: $seeds, queries: ($initial + $rounds),
            initial: $initial, rounds: $rounds, acquisition: "ensem-dis",
-           awr_iterations: $iterations, eval_episodes: $s.episodes_per_unit}}' \
+           algo: $algo, length: $length, length_unit: $unit,
+           eval_episodes: $s.episodes_per_unit}}' \
   > "$out/table.json.tmp"
 mv "$out/table.json.tmp" "$out/table.json"
 {
   echo "# Constrained medium maze (task medium-constrained)"
   echo
-  jq -r '.sizes | "Data: maze2d-medium, \(.dataset_steps) steps. Both policies: AWR " +
-    "\(.awr_iterations) iterations, \(.seeds) seed(s); the constrained one on a reward from " +
+  jq -r '.sizes | "Data: maze2d-medium, \(.dataset_steps) steps. Every policy: " +
+    "\(.algo | ascii_upcase) \(.length) \(.length_unit), \(.seeds) seed(s); the constrained " +
+    "one on a reward from " +
     "\(.queries) simulated preferences (\(.initial) random + \(.rounds) \(.acquisition)). " +
     "Mean ± SE over seeds."' "$out/table.json"
   echo
@@ -150,7 +179,7 @@ mv "$out/table.json.tmp" "$out/table.json"
     "\(.region_share | r2) | \(.task_return | r2) | |"' "$out/table.json"
   echo
   echo "Picture: $(basename "$map") (left: the learnt reward, right: the true task reward;" \
-    "rollouts: red = constrained policy, white = GT-reward policy)."
+    "rollouts: red = constrained policy, white = GT-reward policy, orange = task-reward policy)."
 } > "$out/table.md.tmp"
 mv "$out/table.md.tmp" "$out/table.md"
 say "table: $out/table.md"

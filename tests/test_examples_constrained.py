@@ -17,6 +17,7 @@ def test_constrained_maze_quick(tmp_path):
     assert p.stdout.strip().splitlines()[-1] == str(out / "table.md")
     t = json.loads((out / "table.json").read_text())
     assert [r["policy"] for r in t["rows"]] == ["learnt reward (constrained)",
+                                                "true task reward (medium-constrained)",
                                                 "GT reward (maze-dense)"]
     for r in t["rows"]:
         assert 0 <= r["success"] <= 1 and 0 <= r["region_share"] <= 1
@@ -24,13 +25,18 @@ def test_constrained_maze_quick(tmp_path):
         assert r["final_distance"] >= 0
     assert 0 <= t["data"]["region_share"] <= 1 and t["data"]["episodes"] >= 1
     assert t["sizes"]["queries"] == 4 and t["sizes"]["dataset_steps"] == 3000
+    assert t["sizes"]["algo"] == "awr" and t["sizes"]["length_unit"] == "iterations"
     md = (out / "table.md").read_text()
     assert "share of steps in the region" in md and "GT reward (maze-dense)" in md
-    # the picture: two panels (learnt, true) and one rollout per policy and episode
-    info = json.loads((out / "reward-map-seed0.json").read_text())
+    # the picture: two panels (learnt, true) and one rollout per policy and episode; its name
+    # carries the sizes (queries, algorithm and length), so other sizes do not reuse it
+    (png,) = out.glob("reward-map-seed0-*.png")
+    assert png.name == "reward-map-seed0-3+1-awr1.png" and png.name in md
+    info = json.loads(png.with_suffix(".json").read_text())
     assert [pn["title"].split(" ")[0] for pn in info["panels"]] == ["learned", "true"]
-    assert len(info["rollouts"]) == 6 and {r["steps"] for r in info["rollouts"]} == {60}
-    img = np.asarray(Image.open(out / "reward-map-seed0.png").convert("RGB"))
+    assert len(info["rollouts"]) == 9 and {r["steps"] for r in info["rollouts"]} == {60}
+    assert len({r["policy"] for r in info["rollouts"]}) == 3
+    img = np.asarray(Image.open(png).convert("RGB"))
     assert img.shape == (info["height"], info["width"], 3) and info["width"] > 2 * 300
     # the true panel shows the region's penalty: its minimum is below the goal reward's
     assert info["panels"][1]["min"] < -0.5 < 0 < info["panels"][1]["max"]
