@@ -7,7 +7,8 @@
 # maze-dense (the GT policy, which ignores the region).
 #
 #   examples/constrained_maze.sh [--quick] [--out DIR] [--seeds N] [--steps S] [--rounds R]
-#                                [--initial K] [--algo awr|iql] [--length L] [--episodes E]
+#                                [--initial K] [--algo awr|iql] [--length L] [--hidden H]
+#                                [--episodes E]
 #
 # For each seed s = 0..N-1:
 #   oprl learn-reward   K random + R active (ensem-dis) queries, teacher --task medium-constrained
@@ -29,7 +30,8 @@
 #
 # Sizes: default = 1M-step maze2d-medium data, 5 + 25 queries (the paper's 25 active queries
 # for this task), AWR 100 iterations (--length; --algo iql: 100,000 gradient steps, oprl's
-# default), 20 evaluation episodes, 3 seeds. --quick: 3,000 steps, 3 + 1 queries on a tiny
+# default), the algorithm's own networks (--hidden 128,64 gives IQL AWR's sizes, about 2.5x
+# faster here), 20 evaluation episodes, 3 seeds. --quick: 3,000 steps, 3 + 1 queries on a tiny
 # pool and model, a few tiny training steps, 2 episodes of 60 steps, 1 seed (checks the chain,
 # not the science). Outputs are named after their sizes (learn-K+R, ALGO-L), so reruns skip the steps
 # whose outputs exist and other sizes do not reuse them. Progress goes to stderr; the table's
@@ -37,7 +39,7 @@
 set -euo pipefail
 
 out=examples-out/constrained_maze
-seeds=3 steps=1000000 rounds=25 initial=5 algo=awr length="" episodes=20 quick=0
+seeds=3 steps=1000000 rounds=25 initial=5 algo=awr length="" hidden="" episodes=20 quick=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --quick) quick=1 ;;
@@ -48,6 +50,7 @@ while [ $# -gt 0 ]; do
     --initial) initial=$2; shift ;;
     --algo) algo=$2; shift ;;
     --length|--iterations) length=$2; shift ;;
+    --hidden) hidden=$2; shift ;;
     --episodes) episodes=$2; shift ;;
     -h|--help) awk 'NR > 1 && /^#/ {sub(/^# ?/, ""); print; next} NR > 1 {exit}' "$0"; exit 0 ;;
     *) echo "constrained_maze.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
@@ -80,7 +83,8 @@ if [ ! -e "$out/task.h5" ]; then
   oprl relabel "$data" --reward "task:$task" -o "$out/task.h5" >/dev/null
 fi
 
-tag=$algo$length q=$initial+$rounds
+[ -z "$hidden" ] || train_opts+=(--hidden "$hidden")
+tag=$algo$length${hidden:+-h$hidden} q=$initial+$rounds
 train() {  # train DATA OUT SEED WHAT
   if [ ! -e "$2" ]; then
     say "seed $3: train-policy $algo on $4 ($length ${len_flag#--})"
@@ -136,7 +140,8 @@ fi
 # units 0..N-1 of the report are the constrained policies, N..2N-1 the task ones, then GT
 jq -n --slurpfile ev "$ev.json" --slurpfile data "$out/data.json" --argjson seeds "$seeds" \
   --argjson steps "$steps" --argjson rounds "$rounds" --argjson initial "$initial" \
-  --arg algo "$algo" --argjson length "$length" --arg unit "${len_flag#--}" '
+  --arg algo "$algo" --argjson length "$length" --arg unit "${len_flag#--}" \
+  --arg hidden "$hidden" '
   def ms($v): ($v | length) as $n | ($v | add / $n) as $m |
     {mean: $m, se: (if $n > 1 then ((($v | map((. - $m) * (. - $m)) | add) / ($n - 1)) /
                                     $n | sqrt) else null end)};
@@ -155,7 +160,7 @@ jq -n --slurpfile ev "$ev.json" --slurpfile data "$out/data.json" --argjson seed
           task_return: $data[0].task_metrics.return.mean},
    sizes: {dataset_steps: $steps, seeds: $seeds, queries: ($initial + $rounds),
            initial: $initial, rounds: $rounds, acquisition: "ensem-dis",
-           algo: $algo, length: $length, length_unit: $unit,
+           algo: $algo, length: $length, length_unit: $unit, hidden: $hidden,
            eval_episodes: $s.episodes_per_unit}}' \
   > "$out/table.json.tmp"
 mv "$out/table.json.tmp" "$out/table.json"
@@ -163,7 +168,9 @@ mv "$out/table.json.tmp" "$out/table.json"
   echo "# Constrained medium maze (task medium-constrained)"
   echo
   jq -r '.sizes | "Data: maze2d-medium, \(.dataset_steps) steps. Every policy: " +
-    "\(.algo | ascii_upcase) \(.length) \(.length_unit), \(.seeds) seed(s); the constrained " +
+    "\(.algo | ascii_upcase) \(.length) \(.length_unit)" +
+    (if .hidden == "" then "" else " (hidden \(.hidden))" end) +
+    ", \(.seeds) seed(s); the constrained " +
     "one on a reward from " +
     "\(.queries) simulated preferences (\(.initial) random + \(.rounds) \(.acquisition)). " +
     "Mean ± SE over seeds."' "$out/table.json"
