@@ -63,7 +63,7 @@ PAPER = Preset(
     "last 50,000 transitions, 1,000 AWR iterations on halfcheetah, and the BCQ / BEAR / CQL "
     "tables' degradation % with |GT| as denominator",
     options={
-        "query": {"acq_beta": 10.0},
+        "query": {"acq_beta": 10.0, "normalize_inputs": False},
         "learn-reward": {"acq_beta": 10.0, "normalize_inputs": False},
         "fit-reward": {"normalize_inputs": False},
         "degradation": {"pct_denominator": "paper"},

@@ -53,6 +53,23 @@ def test_learn_reward_and_query_take_the_papers_choices_unless_given(cli, data, 
     assert qs["paper"] == 10.0 and qs["given"] == 2.0 and qs["default"] != 10.0
 
 
+def test_query_fits_its_scoring_model_with_the_presets_raw_inputs(cli, data, tmp_path):
+    run = tmp_path / "run"
+    s = _summary(cli, data, run)
+    scores = {}
+    for name, extra in (("standard", ["--normalize-inputs"]), ("raw", ["--raw-inputs"]),
+                        ("paper", ["--preset", "paper", "--acq-beta", "1"]), ("default", [])):
+        # no --model: the scoring model is fitted from --labels (the preset's temperature is
+        # overridden to the default's, so only the inputs differ)
+        r = cli("query", run / "pool.h5", "--labels", s["labels_file"], "--acq", "ensem-info",
+                "-n", "3", *extra, "-o", tmp_path / f"q-{name}.h5")
+        assert r.code == 0, r.err
+        scores[name] = read_queries(r.out.strip()).score
+    assert list(scores["paper"]) == list(scores["raw"])
+    assert list(scores["default"]) == list(scores["standard"])
+    assert list(scores["raw"]) != list(scores["standard"])
+
+
 def test_fit_reward_raw_inputs_and_a_warm_start_keeps_its_models(cli, data, tmp_path):
     run = tmp_path / "run"
     s = _summary(cli, data, run)  # standardised inputs

@@ -53,6 +53,11 @@ def query_cmd(
         "--acq-beta", help="Bradley-Terry temperature of information gain [default: the "
         "model's beta, 1, the temperature it is trained with; the paper's code used 10, which "
         "did worse on maze2d-umaze].", show_default=False)] = None,
+    normalize_inputs: Annotated[Optional[bool], typer.Option(
+        "--normalize-inputs/--raw-inputs", help="For the model fitted from --labels (no "
+        "--model): standardise its inputs with the dataset's per-feature mean and std "
+        "(fit-reward's default) or feed them raw as the paper's code does.",
+        show_default=False)] = None,
     budget_s: Annotated[Optional[float], typer.Option(
         "--budget-s", help="Anytime search: stop scoring after about this many seconds and "
         "return the best pairs found so far.", show_default=False)] = None,
@@ -77,8 +82,9 @@ def query_cmd(
     from oprl_cli import api
 
     src = read_input_path(pool, "pool or dataset")
+    cfg = None if normalize_inputs is None else api.reward_config(normalize=normalize_inputs)
     res = api.choose_queries(src, acq, n, model=model, labels=labels, output=output, seed=seed,
-                             budget_s=budget_s, beta=acq_beta, force=force)
+                             budget_s=budget_s, beta=acq_beta, force=force, reward_config=cfg)
     for note in res.notes:
         log(note)
     if res.scorer.note:
