@@ -24,9 +24,10 @@
 # The "task" row tells the two gaps apart: learnt reward vs task row = what the reward learning
 # loses; task row vs 100 % = what the offline RL cannot do even with the true reward. The only
 # route from the left half to the goal that avoids the region is the long one (the bottom-left
-# corridor, then up through cell (4,4) under the region), and the task's exp(-distance) shaping
-# falls twice along it (from cell (6,3) into (5,3), from (5,4) into (4,4)): (6,3) and (5,4) are
-# local maxima, where the policies stop (RESULTS.md section 4). --algo iql trains IQL instead.
+# corridor, then up through cell (4,4) under the region). The task's goal term is exp(-the
+# corridor distance to the goal), which rises all along that route; with the straight-line
+# distance it used before, it fell twice (from cell (6,3) into (5,3), from (5,4) into (4,4)) and
+# the policies stopped at those local maxima (RESULTS.md section 4). --algo iql trains IQL.
 #
 # Sizes: default = 1M-step maze2d-medium data, 5 + 25 queries (the paper's 25 active queries
 # for this task), AWR 100 iterations (--length; --algo iql: 100,000 gradient steps, oprl's

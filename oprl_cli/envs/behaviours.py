@@ -10,13 +10,20 @@ Rewards (``fn(obs, actions, next_obs, meta) -> (T,) float32``, scoring the state
 step, like every oprl task reward) are functions of the state alone (position and velocity), so
 that the state-only reward model can represent them.
 
-* ``medium-constrained`` (maze2d-medium): the dense goal reward ``exp(-||p - goal||)`` minus
-  ``CONSTRAINT_PENALTY`` while the ball is inside :data:`MEDIUM_CONSTRAINT_REGION`, the middle
-  corridor of the medium maze (cells (3, 3) and (3, 4): ``-1 <= x <= 1``, ``0 <= y <= 1``). Every
-  route from the left half to the goal either crosses it or takes the long way round by the
-  bottom-left corridor (the paper's "more round-about, but more preferred, path"). Metric:
-  share of steps inside the region and final distance to the goal, beside the eval report's
-  own success rate (came within 0.5 of the goal).
+* ``medium-constrained`` (maze2d-medium): the goal reward ``exp(-D(p))``, with ``D`` the
+  *geodesic* (corridor) distance from the ball to the goal -- the length of the shortest path
+  through the free cells (:mod:`oprl_cli.envs.geodesic`; equal to the straight-line distance
+  where the straight line to the goal is free) -- minus ``CONSTRAINT_PENALTY`` while the ball is
+  inside :data:`MEDIUM_CONSTRAINT_REGION`, the middle corridor of the medium maze (cells (3, 3)
+  and (3, 4): ``-1 <= x <= 1``, ``0 <= y <= 1``). Every route from the left half to the goal
+  either crosses it or takes the long way round by the bottom-left corridor (the paper's "more
+  round-about, but more preferred, path"). The goal term follows the corridors, as a person
+  judging progress would: with the straight-line ``exp(-||p - goal||)`` that long way has two
+  local maxima, cells (6, 3) and (5, 4), closer to the goal in straight line than the cells
+  that lead on (RESULTS.md section 4); along the corridors it rises all the way. Metric: share
+  of steps inside the region and final (straight-line) distance to the goal, beside the eval
+  report's own success rate (came within 0.5 of the goal). The maze layout is the dataset's
+  ``meta["maze_map"]`` (maze2d-medium's when absent), the goal ``meta["goal"]``.
 * ``orbit-ccw`` / ``orbit-cw`` (maze2d-open): the tangential speed around the arena's centre,
   ``(x vy - y vx) / r`` (positive counter-clockwise; negated for ``cw``), counted only at
   ``r >= ORBIT_MIN_RADIUS`` so that circling on the spot earns nothing, clipped to
@@ -85,8 +92,25 @@ def _goal(meta: dict) -> np.ndarray:
     return goal_of(meta)
 
 
+def _layout(meta: dict) -> tuple[str, ...]:
+    """The dataset's maze layout (``meta["maze_map"]``, or the known layout its name gives);
+    maze2d-medium's when neither is there."""
+    from oprl_cli.envs.tasks import MAZES
+    from oprl_cli.render.maze import maze_map_for
+
+    return tuple(maze_map_for(meta or {}) or MAZES["maze2d-medium"].layout)
+
+
+def corridor_distance(states, meta) -> np.ndarray:
+    """Geodesic distance ``(N,)`` from each state's (x, y) to the goal, through the maze's free
+    cells (:func:`oprl_cli.envs.geodesic.geodesic_distance`)."""
+    from oprl_cli.envs.geodesic import geodesic_distance
+
+    return geodesic_distance(_xy(states), _layout(meta), _goal(meta))
+
+
 def medium_constrained(obs, actions, next_obs, meta) -> np.ndarray:
-    d = np.sqrt(((_xy(next_obs) - _goal(meta)) ** 2).sum(axis=1))
+    d = corridor_distance(next_obs, meta)
     return (np.exp(-d) - CONSTRAINT_PENALTY * in_region(next_obs)).astype(np.float32)
 
 

@@ -140,10 +140,11 @@ def _behaviour_tasks() -> list[TaskReward]:
     shape = {n: " -> ".join(f"({x:g}, {y:g})" for x, y in b.SHAPE_PATHS[n])
              for n in ("z-shape", "digit-2")}
     return [
-        TaskReward("medium-constrained", "maze2d-medium: exp(-distance to the goal) - "
-                   f"{b.CONSTRAINT_PENALTY:g} while inside the middle region {x0:g} <= x <= "
-                   f"{x1:g}, {y0:g} <= y <= {y1:g}; metric: share of steps in the region (and the "
-                   "report's success rate)",
+        TaskReward("medium-constrained", "maze2d-medium: exp(-geodesic distance to the goal "
+                   "(the shortest path through the free cells; the straight line where that is "
+                   f"free)) - {b.CONSTRAINT_PENALTY:g} while inside the middle region {x0:g} <= x "
+                   f"<= {x1:g}, {y0:g} <= y <= {y1:g}; metric: share of steps in the region (and "
+                   "the report's success rate)",
                    b.medium_constrained, b.constrained_metrics),
         TaskReward("orbit-ccw", "maze2d-open: tangential speed around the centre (x vy - y vx) / r "
                    f"(counter-clockwise +), 0 where r < {b.ORBIT_MIN_RADIUS:g}, clipped to "
