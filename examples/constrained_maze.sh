@@ -7,11 +7,12 @@
 # maze-dense (the GT policy, which ignores the region).
 #
 #   examples/constrained_maze.sh [--quick] [--out DIR] [--seeds N] [--steps S] [--rounds R]
-#                                [--initial K] [--algo awr|iql] [--length L] [--hidden H]
-#                                [--episodes E]
+#                                [--per-round P] [--initial K] [--algo awr|iql] [--length L]
+#                                [--hidden H] [--episodes E]
 #
 # For each seed s = 0..N-1:
-#   oprl learn-reward   K random + R active (ensem-dis) queries, teacher --task medium-constrained
+#   oprl learn-reward   K random + R rounds of P active (ensem-dis) queries (P = 1 unless
+#                       --per-round), teacher --task medium-constrained
 #   oprl relabel        the dataset with the learnt reward (and, once, with task:medium-constrained)
 #   oprl train-policy   --algo, L units, seed s, on each of the three rewards: the learnt one
 #                       ("constrained"), the true task reward ("task") and maze-dense ("GT")
@@ -34,13 +35,13 @@
 # default), the algorithm's own networks (--hidden 128,64 gives IQL AWR's sizes, about 2.5x
 # faster here), 20 evaluation episodes, 3 seeds. --quick: 3,000 steps, 3 + 1 queries on a tiny
 # pool and model, a few tiny training steps, 2 episodes of 60 steps, 1 seed (checks the chain,
-# not the science). Outputs are named after their sizes (learn-K+R, ALGO-L), so reruns skip the steps
+# not the science). Outputs are named after their sizes (learn-K+R or learn-K+RxP, ALGO-L), so reruns skip the steps
 # whose outputs exist and other sizes do not reuse them. Progress goes to stderr; the table's
 # path (DIR/table.md, DIR/table.json beside it) to stdout.
 set -euo pipefail
 
 out=examples-out/constrained_maze
-seeds=3 steps=1000000 rounds=25 initial=5 algo=awr length="" hidden="" episodes=20 quick=0
+seeds=3 steps=1000000 rounds=25 per_round=1 initial=5 algo=awr length="" hidden="" episodes=20 quick=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --quick) quick=1 ;;
@@ -48,6 +49,7 @@ while [ $# -gt 0 ]; do
     --seeds) seeds=$2; shift ;;
     --steps) steps=$2; shift ;;
     --rounds) rounds=$2; shift ;;
+    --per-round) per_round=$2; shift ;;
     --initial) initial=$2; shift ;;
     --algo) algo=$2; shift ;;
     --length|--iterations) length=$2; shift ;;
@@ -86,6 +88,7 @@ fi
 
 [ -z "$hidden" ] || train_opts+=(--hidden "$hidden")
 tag=$algo$length${hidden:+-h$hidden} q=$initial+$rounds
+[ "$per_round" = 1 ] || q=$initial+${rounds}x$per_round
 train() {  # train DATA OUT SEED WHAT
   if [ ! -e "$2" ]; then
     say "seed $3: train-policy $algo on $4 ($length ${len_flag#--})"
@@ -98,9 +101,10 @@ for s in $(seq 0 $((seeds - 1))); do
   d=$out/seed$s
   mkdir -p "$d"
   if [ ! -e "$d/learn-$q/reward.h5" ]; then
-    say "seed $s: learn-reward ($initial + $rounds queries, teacher --task $task)"
+    say "seed $s: learn-reward ($initial + $rounds x $per_round queries, teacher --task $task)"
     oprl learn-reward "$data" --task "$task" --acq ensem-dis --initial "$initial" \
-      --rounds "$rounds" --seed "$s" "${learn_opts[@]}" -o "$d/learn-$q" --force >/dev/null
+      --rounds "$rounds" --per-round "$per_round" --seed "$s" "${learn_opts[@]}" \
+      -o "$d/learn-$q" --force >/dev/null
   fi
   if [ ! -e "$d/learn-$q/relabeled.h5" ]; then
     oprl relabel "$data" --reward "$d/learn-$q/reward.h5" -o "$d/learn-$q/relabeled.h5" \
@@ -140,7 +144,7 @@ fi
 # ---- the table (jq: no Python) ----
 # units 0..N-1 of the report are the constrained policies, N..2N-1 the task ones, then GT
 jq -n --slurpfile ev "$ev.json" --slurpfile data "$out/data.json" --argjson seeds "$seeds" \
-  --argjson steps "$steps" --argjson rounds "$rounds" --argjson initial "$initial" \
+  --argjson steps "$steps" --argjson rounds "$rounds" --argjson initial "$initial" --argjson per_round "$per_round" \
   --arg algo "$algo" --argjson length "$length" --arg unit "${len_flag#--}" \
   --arg hidden "$hidden" '
   def ms($v): ($v | length) as $n | ($v | add / $n) as $m |
@@ -159,8 +163,8 @@ jq -n --slurpfile ev "$ev.json" --slurpfile data "$out/data.json" --argjson seed
    data: {episodes: $data[0].task_metrics.episodes,
           region_share: $data[0].task_metrics.behaviour.region_share.mean,
           task_return: $data[0].task_metrics.return.mean},
-   sizes: {dataset_steps: $steps, seeds: $seeds, queries: ($initial + $rounds),
-           initial: $initial, rounds: $rounds, acquisition: "ensem-dis",
+   sizes: {dataset_steps: $steps, seeds: $seeds, queries: ($initial + $rounds * $per_round),
+           initial: $initial, rounds: $rounds, per_round: $per_round, acquisition: "ensem-dis",
            algo: $algo, length: $length, length_unit: $unit, hidden: $hidden,
            eval_episodes: $s.episodes_per_unit}}' \
   > "$out/table.json.tmp"
@@ -173,7 +177,8 @@ mv "$out/table.json.tmp" "$out/table.json"
     (if .hidden == "" then "" else " (hidden \(.hidden))" end) +
     ", \(.seeds) seed(s); the constrained " +
     "one on a reward from " +
-    "\(.queries) simulated preferences (\(.initial) random + \(.rounds) \(.acquisition)). " +
+    "\(.queries) simulated preferences (\(.initial) random + \(.rounds)" +
+    (if .per_round == 1 then "" else " x \(.per_round)" end) + " \(.acquisition)). " +
     "Mean ± SE over seeds."' "$out/table.json"
   echo
   echo "| policy | success | share of steps in the region | task return | final distance |"

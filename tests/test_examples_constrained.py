@@ -26,6 +26,7 @@ def test_constrained_maze_quick(tmp_path):
     assert 0 <= t["data"]["region_share"] <= 1 and t["data"]["episodes"] >= 1
     assert t["sizes"]["queries"] == 4 and t["sizes"]["dataset_steps"] == 3000
     assert t["sizes"]["algo"] == "awr" and t["sizes"]["length_unit"] == "iterations"
+    assert t["sizes"]["per_round"] == 1
     md = (out / "table.md").read_text()
     assert "share of steps in the region" in md and "GT reward (maze-dense)" in md
     # the picture: two panels (learnt, true) and one rollout per policy and episode; its name
