@@ -105,6 +105,24 @@ def test_oprl_table_is_the_mean_and_se_over_seeds(results, tmp_path, cli):
     assert float(rows[1]["mean"]) == pytest.approx(np.mean(scores["ensem-dis"]))
 
 
+def test_reference_returns_are_means_over_seeds(tmp_path, cli):
+    """Seed 0 with three acquisitions, seed 1 with one: the reference columns are the mean of
+    the two seeds' references, not of the four policies' (which would weight seed 0 3:1)."""
+    root = tmp_path / "res"
+    acqs = {0: ["random", "ensem-dis", "drop-dis"], 1: ["random"]}
+    gt = {0: 150.0, 1: 110.0}
+    for s, names in acqs.items():
+        models = [learn_run(root / a / f"seed{s}", a, s, [0.6, 0.7, 0.8]) for a in names]
+        eval_report(root / f"eval-seed{s}.h5", models, [[60.0, 60.0]] * len(models),
+                    random_return=10.0 * (s + 1), gt_return=gt[s])
+    r = cli("table", str(root), "-o", str(tmp_path / "t"))
+    assert r.code == 0, r.err
+    (row,) = json.loads((tmp_path / "t" / "oprl.json").read_text())["rows"]
+    assert row["gt_return"] == pytest.approx(130.0)   # (150 + 110) / 2, not 140
+    assert row["random_return"] == pytest.approx(15.0)  # (10 + 20) / 2, not 12.5
+    assert row["cells"]["random"]["n"] == 2 and row["cells"]["drop-dis"]["n"] == 1
+
+
 def test_accuracy_table_and_curve(results, tmp_path, cli):
     root, _ = results
     r = cli("table", str(root), "-o", str(tmp_path / "t"))

@@ -373,7 +373,10 @@ def oprl_table(inp: Inputs, warn: Callable[[str], None] = lambda s: None) -> dic
         row = {"dataset": key[0], "initial": key[1][0], "per_round": key[1][1],
                "rounds": key[1][2], "labels": key[1][0] + key[1][1] * key[1][2],
                "cells": {}, "random_return": None, "gt_return": None}
-        rr, gr = [], []
+        # the references per training seed (every acquisition's report of a seed carries the
+        # same ones): their means are over seeds, whatever the number of policies per seed
+        rr: dict[int, list] = {}
+        gr: dict[int, list] = {}
         for acq in acqs_all:
             mine = sorted([r for r in runs if r.acquisition == acq], key=lambda r: r.seed)
             if not mine:
@@ -387,8 +390,10 @@ def oprl_table(inp: Inputs, warn: Callable[[str], None] = lambda s: None) -> dic
                 rets.append(sum(ev.returns) / len(ev.returns))
                 seeds.append(run.seed)
                 reports.append(ev.report)
-                rr.append(ev.random_return)
-                gr.append(ev.gt_return)
+                if ev.random_return is not None:
+                    rr.setdefault(run.seed, []).append(ev.random_return)
+                if ev.gt_return is not None:
+                    gr.setdefault(run.seed, []).append(ev.gt_return)
             cell = mean_se(per_seed)
             cell.update(seeds=seeds, runs=len(mine), returns=rets, reports=reports)
             row["cells"][acq] = cell
@@ -404,8 +409,8 @@ def oprl_table(inp: Inputs, warn: Callable[[str], None] = lambda s: None) -> dic
             if len(pts) >= 2:
                 curves.append({"dataset": key[0], "acquisition": acq, "schedule": list(key[1]),
                                "points": pts})
-        rr = [x for x in rr if x is not None]
-        gr = [x for x in gr if x is not None]
+        rr = [sum(v) / len(v) for v in rr.values()]
+        gr = [sum(v) / len(v) for v in gr.values()]
         row["random_return"] = mean_se(rr)["mean"] if rr else None
         row["gt_return"] = mean_se(gr)["mean"] if gr else None
         rows.append(row)
