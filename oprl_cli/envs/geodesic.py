@@ -32,7 +32,7 @@ import functools
 
 import numpy as np
 
-from oprl_cli.envs.tasks import WALL, cell_xy, free_cells, xy_cell
+from oprl_cli.envs.tasks import WALL, cell_xy, free_cells, xy_cell, xy_cells
 
 #: grid intervals per cell side of the interpolation table
 GEO_PER_CELL = 20
@@ -148,9 +148,7 @@ def geodesic_distance(points, layout, goal, per_cell: int = GEO_PER_CELL) -> np.
     p = np.asarray(points, np.float64).reshape(len(points), -1)[:, :2]
     H, W = len(layout), len(layout[0])
     x, y = p[:, 0], p[:, 1]
-    r = np.clip(np.floor(H / 2.0 - y).astype(np.int64), 0, H - 1)
-    c = np.clip(np.floor(x + W / 2.0).astype(np.int64), 0, W - 1)
-    rc = nearest[r, c]
+    rc = nearest[xy_cells(layout, x, y)]
     r, c = rc[:, 0], rc[:, 1]
     x0 = c - W / 2.0                   # the cell's lower-left corner
     y0 = H / 2.0 - (r + 1)

@@ -88,6 +88,17 @@ def xy_cell(layout, x: float, y: float) -> tuple[int, int]:
     return (int(math.floor(H / 2.0 - y)), int(math.floor(x + W / 2.0)))
 
 
+def xy_cells(layout, x, y):
+    """:func:`xy_cell` of arrays of points: (rows, cols) as int64 arrays, clipped to the
+    layout (a point just outside the maze gets its border cell)."""
+    import numpy as np
+
+    H, W = len(layout), len(layout[0])
+    r = np.floor(H / 2.0 - np.asarray(y, np.float64)).astype(np.int64)
+    c = np.floor(np.asarray(x, np.float64) + W / 2.0).astype(np.int64)
+    return np.clip(r, 0, H - 1), np.clip(c, 0, W - 1)
+
+
 MAZES: dict[str, MazeTask] = {
     m.name: m for m in [
         MazeTask("maze2d-umaze", ("#####", "#GOO#", "###O#", "#OOO#", "#####"),
