@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from oprl_cli.envs.tasks import MAZES, cell_xy
-from oprl_cli.render.reward_map import (GAP, TITLE_H, Panel, bin_means, colormap, draw_map,
+from oprl_cli.render.reward_map import (GAP, TITLE_H, Panel, Path_, bin_means, colormap, draw_map,
                                         map_grid, map_layout, map_states)
 
 LUT = colormap(np.linspace(0, 1, 256)).astype(np.float64)
@@ -140,7 +140,7 @@ def test_reward_map_png_follows_the_rewards(cli, medium):
     assert img.shape == (info["height"], info["width"], 3)
     m = MAZES["maze2d-medium"]
     g = map_grid(m.layout, per_cell=5)
-    lay = map_layout(g, 2, 200, legend_labels=1)
+    lay = map_layout(g, 2, 200, legend=["bc.h5"])
     assert (img.shape[1], img.shape[0]) == (lay.width, lay.height) == (2 * 200 + GAP,
                                                                         lay.height)
     assert lay.panel_h == 200 and img.shape[0] > TITLE_H + 200
@@ -224,3 +224,33 @@ def test_reward_map_refuses_a_non_maze_dataset_and_a_foreign_model(cli, medium, 
     assert r.code == 2 and len(r.err.strip().splitlines()) == 1 and "obs_dim" in r.err
     r = cli("reward-map", tmp_path / "missing.h5", "-o", tmp_path / "z.png")
     assert r.code == 2 and len(r.err.strip().splitlines()) == 1
+
+
+def test_legend_entries_never_overlap_or_leave_the_image():
+    """Long policy names (``constrained-5+11x5-awr50.policy.h5``) take more than a third of the
+    width: they flow onto more columns and rows instead of running into each other."""
+    from oprl_cli.render.compose import font
+    from oprl_cli.render.reward_map import legend_slots
+
+    f = font(12)
+    labels = ["constrained-5+11x5-awr50.policy.h5", "gt-awr50.policy.h5", "task-awr50.policy.h5",
+              "a.h5", "b.h5", "c.h5", "d.h5", "x" * 400]
+    width = 2 * 320 + GAP
+    slots = legend_slots(labels, width, f)
+    assert [t for _, _, t in slots][:7] == labels[:7]
+    assert "…" in slots[7][2] and f.getlength(slots[7][2]) < width  # shortened, still there
+    rows = {}
+    for x, row, text in slots:
+        rows.setdefault(row, []).append((x, x + 28 + f.getlength(text)))
+    for spans in rows.values():
+        assert all(a[1] <= b[0] for a, b in zip(spans, spans[1:]))  # no overlap in a row
+        assert spans[-1][1] <= width
+    assert sorted(rows) == list(range(len(rows))) and len(rows) >= 4  # wrapped, no empty row
+    # the image is tall enough for every row, and three short labels still share one row
+    g = map_grid(MAZES["maze2d-medium"].layout, per_cell=2)
+    assert map_layout(g, 2, 320, legend=labels).legend_rows == len(rows)
+    assert map_layout(g, 2, 320, legend=["a.h5", "b.h5", "c.h5"]).legend_rows == 1
+    paths = [Path_(np.zeros((2, 2)), lab) for lab in labels]
+    img = draw_map(g, [Panel("a", np.zeros(g.free().shape)), Panel("b", np.ones(g.free().shape))],
+                   paths, size=320)
+    assert img.height == map_layout(g, 2, 320, legend=labels).height

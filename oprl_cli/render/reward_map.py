@@ -260,16 +260,58 @@ class MapLayout:
         return (x0, TITLE_H, x0 + self.panel_w, TITLE_H + self.panel_h)
 
 
-def map_layout(grid: MapGrid, panels: int, size: int = 320, n_paths: int = 0,
-               legend_labels: int | None = None) -> MapLayout:
+def map_layout(grid: MapGrid, panels: int, size: int = 320,
+               legend: Sequence[str] | int = 0) -> MapLayout:
     """Each panel ``size`` pixels wide (cells square), a title bar above, a colour bar below,
-    a legend row per 3 rollout labels at the bottom."""
+    the rollouts' legend at the bottom: ``legend`` is its labels (rows as
+    :func:`legend_slots` flows them) or a count of labels short enough for 3 to a row."""
     if size < 64 or size > 4096:
         raise OprlError(f"--size must be between 64 and 4096 pixels, got {size}")
     cell = size / grid.width
-    labels = n_paths if legend_labels is None else legend_labels
-    return MapLayout(int(panels), int(size), int(round(cell * grid.height)),
-                     (labels + 2) // 3, cell)
+    width = int(panels) * int(size) + (int(panels) - 1) * GAP
+    if isinstance(legend, int):
+        rows = (legend + 2) // 3
+    else:
+        slots = legend_slots(list(legend), width, font(12))
+        rows = max((r for _, r, _ in slots), default=-1) + 1
+    return MapLayout(int(panels), int(size), int(round(cell * grid.height)), rows, cell)
+
+
+#: legend geometry: a line sample, the gap to its text, the margin after the text
+_SAMPLE_W, _TEXT_GAP, _ENTRY_PAD, _LEGEND_X0 = 22, 6, 14, 6
+
+
+def _shorten(label: str, max_w: float, fnt) -> str:
+    """``label``, or its start and end around '…' so that it is at most ``max_w`` wide."""
+    if fnt.getlength(label) <= max_w:
+        return label
+    keep = len(label)
+    while keep > 2:
+        keep -= 1
+        head = (keep + 1) // 2
+        s = label[:head] + "…" + label[len(label) - (keep - head):]
+        if fnt.getlength(s) <= max_w:
+            return s
+    return label[:1] + "…"
+
+
+def legend_slots(labels: Sequence[str], width: int, fnt) -> list[tuple[float, int, str]]:
+    """Where each legend entry goes: ``(x, row, text)``. Entries start on a grid of 3 columns
+    and take as many columns as their measured text needs; an entry that does not fit in what
+    is left of its row starts the next one, and text wider than the whole image is shortened
+    in the middle (so no two entries overlap and none runs off the image)."""
+    col_w = (width - _LEGEND_X0) / 3
+    full = width - _LEGEND_X0 - _SAMPLE_W - _TEXT_GAP - 2
+    out, row, col = [], 0, 0
+    for lab in labels:
+        text = _shorten(lab, full, fnt)
+        need = _SAMPLE_W + _TEXT_GAP + fnt.getlength(text) + _ENTRY_PAD
+        span = min(3, max(1, int(np.ceil(need / col_w))))
+        if col + span > 3:
+            row, col = row + 1, 0
+        out.append((_LEGEND_X0 + col * col_w, row, text))
+        col += span
+    return out
 
 
 def _fmt(v: float) -> str:
@@ -299,7 +341,7 @@ def draw_map(grid: MapGrid, panels: Sequence[Panel], paths: Sequence[Path_] = ()
     if not panels:
         raise OprlError("nothing to draw: give a reward model (--model) or a task (--task)")
     labels = list(dict.fromkeys(p.label for p in paths))
-    lay = map_layout(grid, len(panels), size, legend_labels=len(labels))
+    lay = map_layout(grid, len(panels), size, legend=labels)
     im = Image.new("RGB", (lay.width, lay.height), BG)
     d = ImageDraw.Draw(im)
     c = lay.cell
@@ -344,13 +386,11 @@ def draw_map(grid: MapGrid, panels: Sequence[Panel], paths: Sequence[Path_] = ()
         d.text((x1 - 4, by + 14), f"max {_fmt(hi)}", fill=TEXT, font=f_small, anchor="rt")
     ly = TITLE_H + lay.panel_h + CBAR_H
     colors = {p.label: p.color for p in paths}
-    col_w = lay.width / 3
-    for i, lab in enumerate(labels):
-        x = 6 + (i % 3) * col_w
-        y = ly + (i // 3) * LEGEND_ROW_H + LEGEND_ROW_H // 2
-        d.line((x, y, x + 22, y), fill=(0, 0, 0), width=lw + 2)
-        d.line((x, y, x + 22, y), fill=colors[lab], width=lw)
-        d.text((x + 28, y), lab, fill=TEXT, font=f_small, anchor="lm")
+    for lab, (x, row, text) in zip(labels, legend_slots(labels, lay.width, f_small)):
+        y = ly + row * LEGEND_ROW_H + LEGEND_ROW_H // 2
+        d.line((x, y, x + _SAMPLE_W, y), fill=(0, 0, 0), width=lw + 2)
+        d.line((x, y, x + _SAMPLE_W, y), fill=colors[lab], width=lw)
+        d.text((x + _SAMPLE_W + _TEXT_GAP, y), text, fill=TEXT, font=f_small, anchor="lm")
     return im
 
 
@@ -368,5 +408,5 @@ class RewardMap:
 
 
 __all__ = ["MapGrid", "map_grid", "map_states", "MapStates", "bin_means", "colormap",
-           "draw_map", "heat_image", "map_layout", "MapLayout", "Panel", "Path_", "RewardMap",
+           "draw_map", "heat_image", "legend_slots", "map_layout", "MapLayout", "Panel", "Path_", "RewardMap",
            "VELOCITY_MODES", "PATH_COLORS"]
