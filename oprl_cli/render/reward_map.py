@@ -261,20 +261,17 @@ class MapLayout:
 
 
 def map_layout(grid: MapGrid, panels: int, size: int = 320,
-               legend: Sequence[str] | int = 0) -> MapLayout:
+               legend: Sequence[str] = ()) -> MapLayout:
     """Each panel ``size`` pixels wide (cells square), a title bar above, a colour bar below,
-    the rollouts' legend at the bottom: ``legend`` is its labels (rows as
-    :func:`legend_slots` flows them) or a count of labels short enough for 3 to a row."""
+    the rollouts' ``legend`` labels at the bottom (in the rows :func:`legend_slots` flows
+    them into)."""
     if size < 64 or size > 4096:
         raise OprlError(f"--size must be between 64 and 4096 pixels, got {size}")
     cell = size / grid.width
-    width = int(panels) * int(size) + (int(panels) - 1) * GAP
-    if isinstance(legend, int):
-        rows = (legend + 2) // 3
-    else:
-        slots = legend_slots(list(legend), width, font(12))
-        rows = max((r for _, r, _ in slots), default=-1) + 1
-    return MapLayout(int(panels), int(size), int(round(cell * grid.height)), rows, cell)
+    lay = MapLayout(int(panels), int(size), int(round(cell * grid.height)), 0, cell)
+    slots = legend_slots(list(legend), lay.width, font(12))
+    lay.legend_rows = max((r for _, r, _ in slots), default=-1) + 1
+    return lay
 
 
 #: legend geometry: a line sample, the gap to its text, the margin after the text
@@ -408,5 +405,5 @@ class RewardMap:
 
 
 __all__ = ["MapGrid", "map_grid", "map_states", "MapStates", "bin_means", "colormap",
-           "draw_map", "heat_image", "legend_slots", "map_layout", "MapLayout", "Panel", "Path_", "RewardMap",
-           "VELOCITY_MODES", "PATH_COLORS"]
+           "draw_map", "heat_image", "legend_slots", "map_layout", "MapLayout", "Panel", "Path_",
+           "RewardMap", "VELOCITY_MODES", "PATH_COLORS"]
