@@ -4,7 +4,7 @@
 # does (uniform random policy 0, the policy trained on the ground-truth reward 100), with the
 # held-out preference accuracy after each round.
 #
-#   examples/oprl_table.sh [--quick] [--out DIR] [--seeds N] [--datasets LIST] [--acqs LIST]
+#   examples/oprl_table.sh [--quick] [--out DIR] [--seeds N|A-B] [--datasets LIST] [--acqs LIST]
 #                          [--steps N] [--iterations N] [--eval-episodes N] [--rounds N]
 #                          [--preset NAME] [--keep-relabeled] [--curve-rounds LIST]
 #
@@ -19,7 +19,11 @@
 # Then `oprl table` writes the tables (markdown, JSON, CSV) and learning curves (PNG).
 #
 # Size knobs (default = the paper's size, 3 seeds):
-#   --seeds N          training seeds 0..N-1 (3)
+#   --seeds N|A-B      training seeds 0..N-1 (3), or A..B: more seeds for a folder that has
+#                      others (seeds are not among the sizes, so one folder collects them all
+#                      and `oprl table` reports every seed found). The uniform random policy
+#                      (score 0) is evaluated on the evaluation seeds A..B of this run, and
+#                      the seeds of this run are scored against that mean
 #   --datasets LIST    comma-separated (maze2d-umaze,maze2d-medium,halfcheetah-random)
 #   --acqs LIST        comma-separated (random,ensem-dis,ensem-info,drop-dis,drop-info)
 #   --steps N          steps collected per dataset (default: each dataset's, 1,000,000)
@@ -54,6 +58,7 @@ preset=""
 keep=0
 curve=""
 quick=0
+seeds_given=0
 learn_opts=${LEARN_OPTS:-}
 train_opts=${TRAIN_OPTS:-}
 
@@ -63,7 +68,7 @@ while [[ $# -gt 0 ]]; do
   case $1 in
     --quick) quick=1; shift ;;
     --out) need "$@"; out=$2; shift 2 ;;
-    --seeds) need "$@"; seeds=$2; shift 2 ;;
+    --seeds) need "$@"; seeds=$2; seeds_given=1; shift 2 ;;
     --datasets) need "$@"; datasets=$2; shift 2 ;;
     --acqs) need "$@"; acqs=$2; shift 2 ;;
     --steps) need "$@"; steps=$2; shift 2 ;;
@@ -79,15 +84,21 @@ while [[ $# -gt 0 ]]; do
 done
 if [[ $quick == 1 ]]; then
   # quick: the whole chain at a toy size (each command's overhead dominates)
-  seeds=1; datasets=maze2d-umaze; steps=${steps:-3000}; iterations=${iterations:-2}
+  [[ $seeds_given == 1 ]] || seeds=1
+  datasets=maze2d-umaze; steps=${steps:-3000}; iterations=${iterations:-2}
   episodes=2; rounds=${rounds:-2}
   [[ $acqs == random,ensem-dis,ensem-info,drop-dis,drop-info ]] && acqs=random,ensem-dis
   learn_opts="--members 3 --hidden 32,32 --snippets 40 --pairs 300 --heldout 100 $learn_opts"
   train_opts="--set actor_steps=20 --set critic_steps=10 $train_opts"
 fi
-for v in seeds episodes; do
-  [[ ${!v} =~ ^[1-9][0-9]*$ ]] || die "--${v/episodes/eval-episodes} must be a positive integer"
-done
+[[ $episodes =~ ^[1-9][0-9]*$ ]] || die "--eval-episodes must be a positive integer"
+if [[ $seeds =~ ^[1-9][0-9]*$ ]]; then
+  first=0 last=$((seeds - 1))
+elif [[ $seeds =~ ^([0-9]+)-([0-9]+)$ ]] && ((10#${BASH_REMATCH[1]} <= 10#${BASH_REMATCH[2]})); then
+  first=$((10#${BASH_REMATCH[1]})) last=$((10#${BASH_REMATCH[2]}))
+else
+  die "--seeds must be a positive count N (seeds 0..N-1) or a range A-B with A <= B, not '$seeds'"
+fi
 [[ -z $curve || $curve =~ ^[0-9]+(,[0-9]+)*$ ]] || die "--curve-rounds must be like 0,2"
 for v in steps iterations rounds; do
   [[ -z ${!v} || ${!v} =~ ^[0-9]+$ ]] || die "--$v must be an integer"
@@ -130,7 +141,6 @@ default_iterations() { case $1 in halfcheetah-*) echo 1000 ;; *) echo 400 ;; esa
 
 IFS=, read -r -a ds_list <<< "$datasets"
 IFS=, read -r -a acq_list <<< "$acqs"
-last=$((seeds - 1))
 # shellcheck disable=SC2206
 learn_extra=($learn_opts)
 # shellcheck disable=SC2206
@@ -150,11 +160,12 @@ for ds in "${ds_list[@]}"; do
   say "$ds: collect ${steps:-its default number of} steps"
   step "$data" oprl collect "$ds" ${steps:+--steps "$steps"} --seed 0 -o "$data"
 
-  say "$ds: the uniform random policy (score 0), evaluation seeds 0-$last"
-  step "$d/random-eval.h5" oprl eval "$data" --uniform-random --episodes "$episodes" \
-    --seeds "0-$last" -o "$d/random-eval.h5"
+  ref=$d/random-eval-seeds$first-$last.h5
+  say "$ds: the uniform random policy (score 0), evaluation seeds $first-$last"
+  step "$ref" oprl eval "$data" --uniform-random --episodes "$episodes" \
+    --seeds "$first-$last" -o "$ref"
 
-  for s in $(seq 0 "$last"); do
+  for s in $(seq "$first" "$last"); do
     g=$d/gt/seed$s
     say "$ds seed $s: the GT-reward policy (score 100), AWR $iters iterations"
     step "$g/policy.h5" oprl train-policy "$data" --algo awr --iterations "$iters" --seed "$s" \
@@ -191,17 +202,18 @@ for ds in "${ds_list[@]}"; do
       done
     done
 
-    # every learned-reward policy of seed s in one report; redone when a policy is newer
+    # every learned-reward policy of seed s in one report; redone when a policy or a
+    # reference is newer (so a later run over more seeds rescores against its reference)
     ev=$d/eval-seed$s.h5
     fresh=1
     [[ -e $ev ]] || fresh=0
-    for p in "${policies[@]}"; do [[ $fresh == 1 && $ev -nt $p ]] || fresh=0; done
+    for p in "${policies[@]}" "$ref" "$g/eval.h5"; do [[ $fresh == 1 && $ev -nt $p ]] || fresh=0; done
     if [[ $fresh == 1 ]]; then
       say "have $ev"
     else
       say "$ds seed $s: evaluate ${#policies[@]} learned-reward policies"
       oprl eval "${policies[@]}" --episodes "$episodes" --seeds "$s" \
-        --random-return "$d/random-eval.h5" --gt-return "$g/eval.h5" -o "$ev" --force > /dev/null
+        --random-return "$ref" --gt-return "$g/eval.h5" -o "$ev" --force > /dev/null
     fi
   done
 done

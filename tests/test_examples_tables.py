@@ -61,6 +61,21 @@ def test_oprl_table_quick(tmp_path):
     # other sizes in the same folder are refused (they would mix results)
     p3 = run_example("oprl_table.sh", out, "--iterations", "3")
     assert p3.returncode == 2 and "other sizes" in p3.stderr
+    # more seeds for the same folder: only seed 1 is trained, and the table reports both
+    p4 = run_example("oprl_table.sh", out, "--seeds", "1-1")
+    assert p4.returncode == 0, p4.stderr[-3000:]
+    assert "maze2d-umaze seed 0" not in p4.stderr and "maze2d-umaze seed 1" in p4.stderr
+    ref0 = out / "maze2d-umaze" / "random-eval-seeds0-0.h5"
+    ref1 = out / "maze2d-umaze" / "random-eval-seeds1-1.h5"
+    assert ref0.exists() and ref1.exists()
+    (row4,) = json.loads((t / "oprl.json").read_text())["rows"]
+    for acq in ("random", "ensem-dis"):
+        c = row4["cells"][acq]
+        assert c["n"] == 2 and c["seeds"] == [0, 1]
+        # seed 0 keeps its score; seed 1's is against the reference of its own run
+        assert math.isclose(c["values"][0], row["cells"][acq]["values"][0], rel_tol=1e-9)
+    bad = run_example("oprl_table.sh", out, "--seeds", "2-1")
+    assert bad.returncode == 2 and "--seeds must be" in bad.stderr
 
 
 def test_degradation_table_quick(tmp_path):
