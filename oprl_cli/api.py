@@ -117,13 +117,16 @@ class PoolResult:
 
 def pool(dataset: PathLike, output: PathLike | None = None, *, length: int | None = None,
          snippets: int | None = None, pairs: int | None = None, heldout: int | None = None,
-         heldout_snippets: int | None = None, seed: int = 0, force: bool = False,
-         write: bool = True) -> PoolResult:
-    """Draw a pool of candidate snippet pairs (and held-out pairs) from a dataset file."""
+         heldout_snippets: int | None = None, seed: int = 0, layout: str = "episodes",
+         force: bool = False, write: bool = True) -> PoolResult:
+    """Draw a pool of candidate snippet pairs (and held-out pairs) from a dataset file.
+
+    ``layout``: "episodes" (oprl's) or "paper" (the paper's candidates, the same held-out
+    pairs; see :mod:`oprl_cli.reward.pool`)."""
     from oprl_cli.formats.dataset import dataset_sha256, open_dataset
     from oprl_cli.reward.pool import PoolSpec, pool_for_dataset
 
-    spec = PoolSpec(seed=seed)
+    spec = PoolSpec(seed=seed, layout=layout)
     for k, v in (("length", length), ("snippets", snippets), ("pairs", pairs),
                  ("heldout", heldout), ("heldout_snippets", heldout_snippets)):
         if v is not None:
@@ -159,6 +162,7 @@ class QueriesResult:
 def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labels=None,
                    output: PathLike | None = None, seed: int = 0,
                    budget_s: float | None = None, beta: float | None = None,
+                   mc_masks: str = "fixed",
                    exclude=None, dataset=None, write: bool = True, force: bool = False,
                    model_ref: str | None = None, labels_ref: str | None = None,
                    pool_ref: PathLike | None = None, reward_config=None, provenance_inputs: list | None = None,
@@ -171,8 +175,9 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
     reward-model file or :class:`~oprl_cli.reward.model.RewardModel`; ``labels``: a labels file
     or :class:`~oprl_cli.formats.labels.Labels` (their pairs are never asked again). Which model
     scores is :func:`oprl_cli.reward.loop.scorer_for`'s rule. ``exclude``: more pair indices (or
-    a boolean mask) not to ask. Writes the queries to ``output`` (derived beside the pool when
-    None) unless ``write=False``.
+    a boolean mask) not to ask. ``mc_masks``: MC dropout's samples when scoring, ``fixed`` or
+    ``per-pair`` (the paper's; see :func:`oprl_cli.reward.select.search`). Writes the
+    queries to ``output`` (derived beside the pool when None) unless ``write=False``.
     """
     from oprl_cli.checks import check_labels_for_pool
     from oprl_cli.reward.loop import queries_from_search, scorer_for
@@ -232,7 +237,7 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
     sc = scorer_for(acq, ds, model=scorer_model, model_ref=model_ref, labels=lab,
                     labels_ref=labels_ref, seed=seed, config=reward_config)
     res = search(sc.model, ds, the_pool, sc.used, n, ex, seed,
-                 budget_s if sc.model is not None else None, beta)
+                 budget_s if sc.model is not None else None, beta, mc_masks=mc_masks)
     q = queries_from_search(res, the_pool, pool_path, sc.description, acq, labels_ref)
     if out is not None:
         from oprl_cli.formats.common import Provenance

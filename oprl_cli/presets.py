@@ -59,12 +59,12 @@ PAPER = Preset(
     name="paper",
     description="the choices of the paper's public code (Shin, Dragan, Brown, TMLR 2023) where "
     "oprl's defaults differ: information-gain temperature 10, raw (unstandardised) reward-model "
-    "inputs, AWR steps per iteration scaled by the task's rollout length and trained on the "
-    "last 50,000 transitions, 1,000 AWR iterations on halfcheetah, and the BCQ / BEAR / CQL "
-    "tables' degradation % with |GT| as denominator",
+    "inputs, per-pair MC-dropout masks when scoring, AWR steps per iteration scaled by the "
+    "task's rollout length and trained on the last 50,000 transitions, 1,000 AWR iterations "
+    "on halfcheetah, and the BCQ / BEAR / CQL tables' degradation % with |GT| as denominator",
     options={
-        "query": {"acq_beta": 10.0, "normalize_inputs": False},
-        "learn-reward": {"acq_beta": 10.0, "normalize_inputs": False},
+        "query": {"acq_beta": 10.0, "normalize_inputs": False, "mc_masks": "per-pair"},
+        "learn-reward": {"acq_beta": 10.0, "normalize_inputs": False, "mc_masks": "per-pair"},
         "fit-reward": {"normalize_inputs": False},
         "degradation": {"pct_denominator": "paper"},
     },

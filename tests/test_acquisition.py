@@ -210,3 +210,52 @@ def test_top_distinct_relaxes_only_when_needed(small):
     assert relaxed and len(chosen) == 2
     chosen, relaxed = top_distinct(np.arange(pool.num_pairs), pool, 5)
     assert not relaxed and len(set(pool.pairs[chosen].ravel().tolist())) == 10
+
+
+def _dropout_model(obs_dim, samples=30, seed=0):
+    from oprl_cli.reward.model import RewardConfig, RewardModel, init_layers
+
+    cfg = RewardConfig(kind="dropout", hidden=(16, 8), mc_samples=samples, normalize=False)
+    return RewardModel(cfg, obs_dim, 1, init_layers(obs_dim, cfg.hidden, 1, [seed]))
+
+
+def test_per_pair_mc_masks_score_each_pair_with_its_own_masks(small):
+    """--mc-masks per-pair (the paper's): pair p's sample s is the network under mask
+    pair_masks[s, p] of a seeded bank, for both snippets of the pair; fixed masks use mask s
+    for every pair. Checked against the returns of every bank mask computed directly."""
+    from oprl_cli.reward.select import MC_MASK_BANK
+
+    ds, pool = small
+    m = _dropout_model(ds.obs_dim)
+    n = 5
+    fixed = search(m, ds, pool, "drop-dis", n, seed=4)
+    per = search(m, ds, pool, "drop-dis", n, seed=4, mc_masks="per-pair")
+    again = search(m, ds, pool, "drop-dis", n, seed=4, mc_masks="per-pair")
+    np.testing.assert_array_equal(per.idx, again.idx)
+    np.testing.assert_array_equal(per.scores, again.scores)
+    # the brute-force per-pair scores of every candidate pair
+    bank = m.state_rewards(ds.observations, seed=4, n_masks=MC_MASK_BANK)  # (K, T)
+    assert np.allclose(bank[:30], m.state_rewards(ds.observations, seed=4), atol=1e-5)
+    L = pool.snippet_length
+    c = np.concatenate([np.zeros((bank.shape[0], 1)), np.cumsum(bank, 1, dtype=np.float64)], 1)
+    ret = (c[:, pool.starts + L] - c[:, pool.starts]).astype(np.float32)  # (K, snippets)
+    mrng = np.random.default_rng(np.random.SeedSequence([4, 0x3A5]))
+    pm = mrng.integers(0, MC_MASK_BANK, (30, pool.num_pairs))
+    a, b = pool.pairs[:, 0], pool.pairs[:, 1]
+    brute = disagreement(ret[pm, a], ret[pm, b])
+    np.testing.assert_allclose(per.scores, brute[per.idx], atol=1e-6)
+    assert per.scores[0] == pytest.approx(brute.max(), abs=1e-6)
+    # fixed masks score with the first 30 bank masks for every pair: another score
+    brute_fixed = disagreement(ret[:30, a], ret[:30, b])
+    np.testing.assert_allclose(fixed.scores, brute_fixed[fixed.idx], atol=1e-6)
+    assert not np.allclose(brute, brute_fixed)
+    # information gain goes the same way; an ensemble ignores the option
+    info = search(m, ds, pool, "drop-info", 3, seed=4, mc_masks="per-pair")
+    np.testing.assert_allclose(info.scores, info_gain(ret[pm, a], ret[pm, b], 1.0)[info.idx],
+                               rtol=1e-4, atol=1e-6)
+    lin = LinearPosterior(ds.obs_dim)
+    e1 = search(lin, ds, pool, "ensem-dis", 3, seed=1)
+    e2 = search(lin, ds, pool, "ensem-dis", 3, seed=1, mc_masks="per-pair")
+    np.testing.assert_array_equal(e1.idx, e2.idx)
+    with pytest.raises(OprlError, match="--mc-masks"):
+        search(m, ds, pool, "drop-dis", 1, mc_masks="fresh")

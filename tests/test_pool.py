@@ -71,6 +71,46 @@ def test_small_dataset_shrinks_with_a_note_and_tiny_one_fails(ds):
         _pool(ds, length=10_000)
 
 
+def test_paper_layout_keeps_the_heldout_pairs_and_takes_aligned_head_chunks():
+    """--layout paper: candidates are the aligned chunks of the first 10 % of rows that stay
+    inside an episode and share no row with a held-out snippet; the held-out pairs are those of
+    the default layout, row for row, so the two layouts' accuracies are comparable."""
+    ds = synthetic_dataset(n_episodes=300, mean_len=300, seed=2)
+    base, _ = _pool(ds, snippets=600, heldout_snippets=300)
+    paper, spec = _pool(ds, snippets=600, heldout_snippets=300, layout="paper")
+    for x, y in zip(base.pair_rows(heldout=True), paper.pair_rows(heldout=True)):
+        np.testing.assert_array_equal(x, y)
+    assert paper.spec["layout"] == "paper" and "layout" not in base.spec
+    cand = paper.starts[~paper.heldout_snippet]
+    T = int(ds.episode_ends[-1])
+    head = int(0.1 * T)
+    assert (cand % 50 == 0).all() and (cand + 50 <= head).all()
+    ep = np.searchsorted(ds.episode_ends, cand, side="right")
+    assert (cand + 50 <= ds.episode_ends[ep]).all()  # never across an episode end
+    held = paper.starts[paper.heldout_snippet]
+    assert (np.abs(cand[:, None] - held[None, :]) >= 50).all()  # no shared row
+    # every aligned head chunk that is inside an episode and clear of held-out rows is there
+    allc = np.arange(0, head - 49, 50)
+    e = np.searchsorted(ds.episode_ends, allc, side="right")
+    ok = (allc + 50 <= ds.episode_ends[e]) & (np.abs(allc[:, None] - held[None, :]) >= 50).all(1)
+    np.testing.assert_array_equal(np.sort(cand), allc[ok])
+    assert 20 < ok.sum() < 600 and any("cross an episode end" in n for n in spec.notes)
+    assert any("share rows with held-out" in n for n in spec.notes)
+    assert paper.num_pairs == 1500 and not paper.heldout_snippet[paper.pairs].any()
+    # the same seed gives the same pool; a cap of --snippets takes a subset
+    again, _ = _pool(ds, snippets=600, heldout_snippets=300, layout="paper")
+    np.testing.assert_array_equal(again.starts, paper.starts)
+    np.testing.assert_array_equal(again.pairs, paper.pairs)
+    few, _ = _pool(ds, snippets=10, pairs=40, heldout_snippets=300, layout="paper")
+    fc = few.starts[~few.heldout_snippet]
+    fh = few.starts[few.heldout_snippet]
+    ok_few = ((allc + 50 <= ds.episode_ends[e])
+              & (np.abs(allc[:, None] - fh[None, :]) >= 50).all(1))
+    assert fc.size == 10 and np.isin(fc, allc[ok_few]).all()
+    with pytest.raises(OprlError, match="--layout"):
+        _pool(ds, layout="d4rl")
+
+
 def test_sample_pairs_dense_and_sparse_are_distinct():
     rng = np.random.default_rng(0)
     idx = np.arange(10, 30)
@@ -171,7 +211,8 @@ def test_pool_command_bad_input(cli, tmp_path):
     d = write_synthetic(tmp_path / "data.h5", n_episodes=10, mean_len=100)
     for args, what in (((tmp_path / "nope.h5",), "no such file"),
                        ((d, "--length", "0"), "--length"),
-                       ((d, "--length", "5000"), "smaller --length")):
+                       ((d, "--length", "5000"), "smaller --length"),
+                       ((d, "--layout", "d4rl"), "--layout must be one of")):
         r = cli("pool", *args)
         assert r.code == 2, (args, r.err)
         assert len(r.err.strip().splitlines()) == 1 and what in r.err

@@ -35,12 +35,18 @@ def test_learn_reward_and_query_take_the_papers_choices_unless_given(cli, data, 
     paper = _summary(cli, data, tmp_path / "paper", "--preset", "paper")
     assert plain["acq_beta"] is None and plain["reward_config"]["normalize"] is True
     assert paper["acq_beta"] == 10.0 and paper["reward_config"]["normalize"] is False
+    assert plain["mc_masks"] == "fixed" and paper["mc_masks"] == "per-pair"
     m = load_reward_model(paper["reward"])
     assert m.config.normalize is False
     # what the command line says wins over the preset
     mine = _summary(cli, data, tmp_path / "mine", "--preset", "paper", "--acq-beta", "3",
                     "--normalize-inputs")
     assert mine["acq_beta"] == 3.0 and mine["reward_config"]["normalize"] is True
+    given = _summary(cli, data, tmp_path / "given", "--preset", "paper", "--mc-masks", "fixed")
+    assert given["mc_masks"] == "fixed"
+    bad = cli("learn-reward", data, "--acq", "drop-dis", *SMALL, "--mc-masks", "fresh", "-o",
+              tmp_path / "bad")
+    assert bad.code == 2 and len(bad.err.strip().splitlines()) == 1 and "--mc-masks" in bad.err
     # query: the preset's information-gain temperature goes into the queries' record
     run = tmp_path / "plain"
     qs = {}

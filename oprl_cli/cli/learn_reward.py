@@ -67,6 +67,11 @@ def learn_reward_cmd(
     budget_s: Annotated[Optional[float], typer.Option(
         "--budget-s", help="Anytime search budget per round, seconds.", show_default=False)]
     = None,
+    mc_masks: Annotated[str, typer.Option(
+        "--mc-masks", help="MC dropout (drop-*): the posterior samples when scoring pairs: "
+        "fixed (sample s is the network under mask s for every pair, so each sample is one "
+        "reward function) or per-pair (the paper's code: every pair draws its own masks).")]
+    = "fixed",
     length: Annotated[int, typer.Option("--length", help="Snippet steps (when a pool is "
                                         "made).")] = DEFAULT_LENGTH,
     snippets: Annotated[int, typer.Option("--snippets", help="Candidate snippets (when a pool "
@@ -123,7 +128,8 @@ def learn_reward_cmd(
     cfg = LoopConfig(acq=acq, initial=initial, per_round=per_round, rounds=rounds,
                      epochs_initial=epochs_initial, epochs_round=epochs_round,
                      warm_start=warm_start, reward=r_cfg, teacher=t_cfg, acq_beta=acq_beta,
-                     budget_s=budget_s, seed=seed, keep_models=keep_models).validate()
+                     budget_s=budget_s, seed=seed, keep_models=keep_models,
+                     mc_masks=mc_masks).validate()
     src = read_input_path(dataset, "dataset or pool")
     out = derive_output(output, src, f"learn-{acq}", ext="", force=force)
     if out.exists():

@@ -29,6 +29,11 @@ def pool_cmd(
     heldout_snippets: Annotated[Optional[int], typer.Option(
         "--heldout-snippets", help="Snippets reserved for held-out pairs [default: half of "
         "--snippets].", show_default=False)] = None,
+    layout: Annotated[str, typer.Option(
+        "--layout", help="episodes: snippets inside episodes from the whole dataset (oprl's); "
+        "paper: the paper's candidates, chunks aligned to multiples of --length from the first "
+        "10% of rows, with the same held-out pairs as the episodes layout (to measure that "
+        "choice, PAPER_DIFFERENCES.md row 7).")] = "episodes",
     seed: SeedOpt = 0,
     force: ForceOpt = False,
     json_: JsonOpt = False,
@@ -45,7 +50,8 @@ def pool_cmd(
 
     src = read_input_path(dataset, "dataset")
     res = api.pool(src, output, length=length, snippets=snippets, pairs=pairs, heldout=heldout,
-                   heldout_snippets=heldout_snippets, seed=seed, force=force)
+                   heldout_snippets=heldout_snippets, seed=seed, layout=layout,
+                   force=force)
     pool, out = res.pool, res.path
     for note in res.notes:
         log(f"[yellow]note:[/] {note}")

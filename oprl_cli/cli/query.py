@@ -61,6 +61,11 @@ def query_cmd(
     budget_s: Annotated[Optional[float], typer.Option(
         "--budget-s", help="Anytime search: stop scoring after about this many seconds and "
         "return the best pairs found so far.", show_default=False)] = None,
+    mc_masks: Annotated[str, typer.Option(
+        "--mc-masks", help="MC dropout (drop-*): the posterior samples when scoring pairs: "
+        "fixed (sample s is the network under mask s for every pair, so each sample is one "
+        "reward function) or per-pair (the paper's code: every pair draws its own masks).")]
+    = "fixed",
     output: OutputOpt = None,
     seed: SeedOpt = 0,
     force: ForceOpt = False,
@@ -84,7 +89,8 @@ def query_cmd(
     src = read_input_path(pool, "pool or dataset")
     cfg = None if normalize_inputs is None else api.reward_config(normalize=normalize_inputs)
     res = api.choose_queries(src, acq, n, model=model, labels=labels, output=output, seed=seed,
-                             budget_s=budget_s, beta=acq_beta, force=force, reward_config=cfg)
+                             budget_s=budget_s, beta=acq_beta, mc_masks=mc_masks, force=force,
+                             reward_config=cfg)
     for note in res.notes:
         log(note)
     if res.scorer.note:

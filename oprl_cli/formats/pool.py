@@ -44,7 +44,8 @@ SCHEMA = Schema(
         Attr("dataset_steps", "int", "number of rows of the dataset"),
         Attr("snippet_length", "int", "steps per snippet"),
         Attr("spec", "json", "the sizes asked for: `length`, `snippets`, `pairs`, `heldout`, "
-             "`heldout_snippets`, `seed` (a small dataset may give fewer)", required=False),
+             "`heldout_snippets`, `seed` (a small dataset may give fewer), and `layout` when "
+             "it is not `episodes`", required=False),
     ),
 )
 

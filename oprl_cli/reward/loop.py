@@ -158,6 +158,8 @@ class LoopConfig:
     :class:`~oprl_cli.reward.model.RewardConfig` (kind follows ``acq``). teacher: the simulated
     teacher. acq_beta: Bradley-Terry temperature of information gain (None: ``reward.beta``).
     budget_s: anytime search budget per query round. keep_models: write every round's model.
+    mc_masks: MC dropout's posterior samples when scoring pairs, ``fixed`` or ``per-pair`` (the
+    paper's; :func:`oprl_cli.reward.select.search`).
     """
 
     acq: str = "ensem-dis"
@@ -173,9 +175,15 @@ class LoopConfig:
     budget_s: float | None = None
     seed: int = 0
     keep_models: bool = False
+    mc_masks: str = "fixed"
 
     def validate(self) -> "LoopConfig":
+        from oprl_cli.reward.select import MC_MASKS
+
         parse_acquisition(self.acq)
+        if self.mc_masks not in MC_MASKS:
+            raise OprlError(f"--mc-masks must be one of {', '.join(MC_MASKS)}, got "
+                            f"'{self.mc_masks}'")
         if self.initial < 1:
             raise OprlError(f"--initial must be at least 1, got {self.initial}")
         if self.per_round < 1:
@@ -238,7 +246,8 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
             pool_ref=pool_path,
             model_ref=str(reward_path), labels=labels,
             labels_ref=str(labels_path) if labels is not None else None, dataset=ds,
-            seed=seed_r, budget_s=cfg.budget_s, beta=cfg.acq_beta, output=q_path,
+            seed=seed_r, budget_s=cfg.budget_s, beta=cfg.acq_beta, mc_masks=cfg.mc_masks,
+            output=q_path,
             provenance_inputs=q_inputs, command=cmd)
         res, q = chosen.search, chosen.queries
         t_sel = time.perf_counter() - t0
@@ -294,7 +303,7 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
         "per_round": cfg.per_round, "rounds": cfg.rounds, "seed": cfg.seed,
         "epochs_initial": cfg.epochs_initial, "epochs_round": cfg.epochs_round,
         "warm_start": cfg.warm_start, "teacher": cfg.teacher.describe(),
-        "reward_config": rcfg.to_dict(), "acq_beta": cfg.acq_beta,
+        "reward_config": rcfg.to_dict(), "acq_beta": cfg.acq_beta, "mc_masks": cfg.mc_masks,
         "heldout_pairs": int(len(pool.heldout)),
         "final_heldout_accuracy": final["heldout_accuracy"], "labels": final["labels"],
         "reward": str(reward_path), "labels_file": str(labels_path),

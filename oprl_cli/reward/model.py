@@ -393,21 +393,25 @@ class RewardModel:
         return (x - self.input_mean) / self.input_std
 
     # ---- posterior samples -----------------------------------------------------------------------
-    def dropout_masks(self, seed: int = 0) -> np.ndarray:
-        """``(mc_samples, H_last)`` float32 inverted-dropout masks (0 or 1/(1-p)), fixed by
-        ``seed``: sample ``s`` uses mask ``s`` for every state."""
+    def dropout_masks(self, seed: int = 0, n: int | None = None) -> np.ndarray:
+        """``(n, H_last)`` float32 inverted-dropout masks (0 or 1/(1-p)), fixed by ``seed``:
+        sample ``s`` uses mask ``s`` for every state. ``n``: default ``mc_samples``; the first
+        ``mc_samples`` of a larger ``n`` are the default masks."""
         p = self.config.dropout
+        n = self.config.mc_samples if n is None else int(n)
         rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xD70]))
-        keep = rng.random((self.config.mc_samples, self.config.hidden[-1])) >= p
+        keep = rng.random((n, self.config.hidden[-1])) >= p
         return (keep / (1.0 - p)).astype(np.float32)
 
     def state_rewards(self, obs, acts=None, seed: int = 0, chunk: int | None = None,
-                      backend: str | None = None, precision: str | None = None) -> np.ndarray:
+                      backend: str | None = None, precision: str | None = None,
+                      n_masks: int | None = None) -> np.ndarray:
         """Per-state reward of every posterior sample: ``(S, T)`` float32.
 
         ``S`` = ensemble members, or MC-dropout samples with masks fixed by ``seed`` (the same
-        seed gives the same samples). One pass over the states in chunks of ``chunk`` rows,
-        every network evaluated on each chunk while it is in cache, under
+        seed gives the same samples; ``n_masks`` of them, default ``mc_samples``). One pass
+        over the states in chunks of ``chunk`` rows, every network evaluated on each chunk
+        while it is in cache, under
         ``torch.inference_mode``, on the model's device (the result is always a CPU array).
         ``backend``: ``"loop"`` (one GEMM per member and layer on the shared chunk; fastest on
         CPU, see benchmarks/bench_reward_forward.py) or ``"bmm"`` (one ``baddbmm`` per layer
@@ -423,9 +427,9 @@ class RewardModel:
         if self.config.kind == "ensemble":
             S = self.num_networks
         else:
-            S = self.config.mc_samples
+            S = self.config.mc_samples if n_masks is None else int(n_masks)
             Wl, bl = self.layers[-1]
-            masks = torch.from_numpy(self.dropout_masks(seed)).to(dev)  # (S, H)
+            masks = torch.from_numpy(self.dropout_masks(seed, S)).to(dev)  # (S, H)
             w_mc = (masks * Wl[0, :, 0]).T.contiguous()  # (H, S): sample s = mask s
             b_mc = bl[0, 0].expand(S).contiguous()
         out = torch.empty((S, T), dtype=torch.float32, device=dev)

@@ -17,6 +17,16 @@ Sampling (:func:`make_pool`):
 
 So held-out pairs share no snippet, and no state, with any candidate pair: held-out accuracy
 measures generalisation to parts of the dataset no label has seen.
+
+``layout="paper"`` (``oprl pool --layout paper``) makes the candidates as the paper's code does,
+to measure that choice (PAPER_DIFFERENCES.md, row 7): the ``length``-step chunks that start at
+multiples of ``length`` within the first 10 % of the dataset's rows, up to ``snippets`` of them
+(a random subset when more fit). The held-out snippets and pairs are exactly those of the
+default layout with the same seed and sizes, so held-out accuracies of the two layouts are
+measured on the same pairs; candidate chunks that share a row with a held-out snippet are
+dropped. The paper's chunks also cross episode ends; oprl's pools never do, so a chunk that
+would is dropped too, with a note (on oprl's collected datasets, whose episodes have lengths
+that are multiples of 50, none does).
 """
 
 from __future__ import annotations
@@ -34,6 +44,8 @@ DEFAULT_LENGTH = 50
 DEFAULT_SNIPPETS = 1000
 DEFAULT_PAIRS = 10_000
 DEFAULT_HELDOUT = 1000  # held-out pairs
+LAYOUTS = ("episodes", "paper")
+PAPER_HEAD_FRACTION = 0.1  # the paper's candidates: the first 10 % of rows
 # held-out snippets default to half the candidate snippets
 
 
@@ -44,6 +56,8 @@ class PoolSpec:
     length: steps per snippet. snippets: candidate snippets. pairs: candidate pairs among them
     (at most snippets*(snippets-1)/2). heldout: held-out pairs. heldout_snippets: snippets
     reserved for the held-out pairs (default: half of ``snippets``). seed: seed of every draw.
+    layout: "episodes" (oprl's: chunks inside episodes from the whole dataset) or "paper" (the
+    paper's candidates: aligned chunks of the first 10 % of rows; see the module doc).
     """
 
     length: int = DEFAULT_LENGTH
@@ -52,14 +66,19 @@ class PoolSpec:
     heldout: int = DEFAULT_HELDOUT
     heldout_snippets: int | None = None
     seed: int = 0
+    layout: str = "episodes"
     notes: list[str] = field(default_factory=list)  # adjustments made for a small dataset
 
     def requested(self) -> dict:
-        """The sizes asked for (stored in the pool file, so a default pool can be reused)."""
-        return {"length": int(self.length), "snippets": int(self.snippets),
-                "pairs": int(self.pairs), "heldout": int(self.heldout),
-                "heldout_snippets": None if self.heldout_snippets is None
-                else int(self.heldout_snippets), "seed": int(self.seed)}
+        """The sizes asked for (stored in the pool file, so a default pool can be reused); the
+        layout only when it is not the default (so older pool files still match)."""
+        req = {"length": int(self.length), "snippets": int(self.snippets),
+               "pairs": int(self.pairs), "heldout": int(self.heldout),
+               "heldout_snippets": None if self.heldout_snippets is None
+               else int(self.heldout_snippets), "seed": int(self.seed)}
+        if self.layout != "episodes":
+            req["layout"] = self.layout
+        return req
 
     def validate(self) -> "PoolSpec":
         for name in ("length", "snippets", "pairs"):
@@ -69,6 +88,9 @@ class PoolSpec:
             raise OprlError(f"--heldout must be >= 0, got {self.heldout}")
         if self.heldout_snippets is not None and self.heldout_snippets < 0:
             raise OprlError(f"--heldout-snippets must be >= 0, got {self.heldout_snippets}")
+        if self.layout not in LAYOUTS:
+            raise OprlError(f"--layout must be one of {', '.join(LAYOUTS)}, got "
+                            f"'{self.layout}'")
         return self
 
 
@@ -133,6 +155,8 @@ def make_pool(episode_starts: np.ndarray, episode_ends: np.ndarray, spec: PoolSp
     appended to ``spec.notes``; fewer than 4 possible snippets is an error.
     """
     spec.validate()
+    if spec.layout == "paper":
+        return _paper_pool(episode_starts, episode_ends, spec, dataset, dataset_sha256)
     rng = np.random.default_rng(np.random.SeedSequence([int(spec.seed) & 0xFFFFFFFF, 0x9001]))
     episode_starts = np.asarray(episode_starts, np.int64)
     episode_ends = np.asarray(episode_ends, np.int64)
@@ -182,6 +206,78 @@ def make_pool(episode_starts: np.ndarray, episode_ends: np.ndarray, spec: PoolSp
                 lengths=np.full(s_starts.shape[0], spec.length, np.int64), pairs=pairs,
                 heldout=heldout, seed=int(spec.seed), heldout_snippet=held, dataset_steps=T,
                 spec=spec.requested())
+    pool.check()
+    return pool
+
+
+def _paper_pool(episode_starts, episode_ends, spec: PoolSpec, dataset: str,
+                dataset_sha256: str) -> Pool:
+    """``layout="paper"``: the default layout's held-out part, the paper's candidates."""
+    from dataclasses import replace
+
+    base_spec = replace(spec, layout="episodes", notes=[])
+    base = make_pool(episode_starts, episode_ends, base_spec, dataset, dataset_sha256)
+    spec.notes.extend(n for n in base_spec.notes if "held-out" in n)
+    L = int(spec.length)
+    ep_starts = np.asarray(episode_starts, np.int64)
+    ep_ends = np.asarray(episode_ends, np.int64)
+    T = int(base.dataset_steps)
+    head = int(T * PAPER_HEAD_FRACTION)
+    starts = np.arange(0, head - L + 1, L, dtype=np.int64)
+    eps = np.searchsorted(ep_ends, starts, side="right")
+    inside = (eps < ep_ends.size) & (starts + L <= ep_ends[np.minimum(eps, ep_ends.size - 1)])
+    if (~inside).any():
+        spec.notes.append(f"{int((~inside).sum())} of the {starts.size} aligned {L}-step chunks "
+                          f"of the first {head} rows cross an episode end: left out (the "
+                          "paper's code uses them; oprl's pools never do)")
+    h = base.heldout_snippet
+    h_starts = base.starts[h]
+    # a chunk [c, c+L) shares a row with a held-out snippet [s, s+L) iff |c - s| < L
+    hs = np.sort(h_starts)
+    j = np.searchsorted(hs, starts)
+    near = np.zeros(starts.size, bool)
+    for k in (j - 1, j):
+        ok = (k >= 0) & (k < hs.size)
+        near[ok] |= np.abs(starts[ok] - hs[k[ok]]) < L
+    if near.any():
+        spec.notes.append(f"{int((near & inside).sum())} aligned chunks share rows with "
+                          "held-out snippets: left out")
+    keep = inside & ~near
+    starts, eps = starts[keep], eps[keep]
+    if starts.size < 2:
+        raise OprlError(f"{dataset}: only {starts.size} aligned {L}-step chunks in the first "
+                        f"{head} rows; --layout paper needs a larger dataset or a smaller "
+                        "--length")
+    rng = np.random.default_rng(np.random.SeedSequence([int(spec.seed) & 0xFFFFFFFF, 0x9002]))
+    if starts.size > spec.snippets:
+        pick = np.sort(rng.choice(starts.size, size=spec.snippets, replace=False))
+        starts, eps = starts[pick], eps[pick]
+    elif starts.size < spec.snippets:
+        spec.notes.append(f"--layout paper: {starts.size} candidate chunks in the first {head} "
+                          f"rows, instead of {spec.snippets}")
+    n_c = int(starts.size)
+    n_pairs = spec.pairs
+    if n_pairs > n_c * (n_c - 1) // 2:
+        n_pairs = n_c * (n_c - 1) // 2
+        spec.notes.append(f"{n_c} candidate snippets make only {n_pairs} distinct pairs: "
+                          f"using all of them instead of {spec.pairs}")
+    all_starts = np.concatenate([starts, h_starts])
+    all_eps = np.concatenate([eps, base.episodes[h]])
+    held = np.concatenate([np.zeros(n_c, bool), np.ones(h_starts.size, bool)])
+    order = np.argsort(all_starts, kind="stable")
+    where = np.empty_like(order)
+    where[order] = np.arange(order.size)
+    pairs = sample_pairs(where[:n_c], n_pairs, rng)
+    # the default layout's held-out pairs, re-indexed into this pool's snippets
+    h_new = where[n_c:]
+    h_old = np.flatnonzero(h)
+    remap = np.full(base.num_snippets, -1, np.int64)
+    remap[h_old] = h_new
+    pool = Pool(dataset=str(dataset), dataset_sha256=dataset_sha256, snippet_length=L,
+                starts=all_starts[order], episodes=all_eps[order],
+                lengths=np.full(order.size, L, np.int64), pairs=pairs,
+                heldout=remap[base.heldout], seed=int(spec.seed),
+                heldout_snippet=held[order], dataset_steps=T, spec=spec.requested())
     pool.check()
     return pool
 

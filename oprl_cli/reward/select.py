@@ -37,6 +37,10 @@ ACQ_SPEC: dict[str, tuple[str | None, str | None]] = {
     for n in ACQUISITION_REGISTRY.builtin_names()}
 assert set(ACQ_SPEC) == set(ACQUISITIONS)
 BLOCK_ROWS = 1 << 15
+#: ``search(mc_masks=...)``: the posterior samples of MC dropout when scoring pairs
+MC_MASKS = ("fixed", "per-pair")
+#: masks a "per-pair" search draws each pair's from (the paper's code draws fresh ones)
+MC_MASK_BANK = 1000
 
 
 def parse_acquisition(acq: str) -> tuple[str | None, str | None]:
@@ -95,12 +99,15 @@ def _exclude_mask(exclude, P: int) -> np.ndarray:
     return m
 
 
-def block_returns(model, ds, starts: np.ndarray, length: int, seed: int) -> tuple[np.ndarray, int]:
+def block_returns(model, ds, starts: np.ndarray, length: int, seed: int,
+                  n_masks: int | None = None) -> tuple[np.ndarray, int]:
     """``(S, n)`` posterior-sample returns of snippets starting at ``starts``, and the number
-    of rows evaluated: the union of their rows goes through the model once."""
+    of rows evaluated: the union of their rows goes through the model once. ``n_masks``: MC
+    dropout only, the number of masks (default the model's ``mc_samples``)."""
     rows = np.unique(np.asarray(starts, np.int64)[:, None] + np.arange(length))
     acts = ds.actions[rows] if model.config.use_actions else None
-    r = model.state_rewards(ds.observations[rows], acts, seed=seed)
+    kw = {} if n_masks is None else {"n_masks": n_masks}
+    r = model.state_rewards(ds.observations[rows], acts, seed=seed, **kw)
     return snippet_returns(r, rows, starts, length), int(rows.shape[0])
 
 
@@ -152,14 +159,20 @@ def top_distinct(order: np.ndarray, pool, n: int) -> tuple[np.ndarray, bool]:
 
 def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
            budget_s: float | None = None, beta: float | None = None,
-           block_rows: int = BLOCK_ROWS) -> SearchResult:
+           block_rows: int = BLOCK_ROWS, mc_masks: str = "fixed") -> SearchResult:
     """Score the pool's unlabelled candidate pairs with ``acq`` and pick the best ``n``.
 
     ``model``: a :class:`~oprl_cli.reward.model.RewardModel` (None only for ``random``);
     ``exclude``: pair indices (or a boolean mask) never to ask; ``beta``: Bradley-Terry
-    temperature for information gain (default: the model's ``config.beta``).
+    temperature for information gain (default: the model's ``config.beta``). ``mc_masks``
+    (MC dropout only): ``"fixed"`` -- posterior sample ``s`` is the network under mask ``s``
+    for every pair, so each sample is one reward function -- or ``"per-pair"``, the paper's
+    code: every pair draws its own ``mc_samples`` masks (from a seeded bank of
+    :data:`MC_MASK_BANK`), one mask per sample shared by the pair's two snippets.
     """
     t0 = time.perf_counter()
+    if mc_masks not in MC_MASKS:
+        raise OprlError(f"--mc-masks must be one of {', '.join(MC_MASKS)}, got '{mc_masks}'")
     acquisition = get_acquisition(acq)
     kind = acquisition.posterior
     if n < 1:
@@ -198,7 +211,13 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
     snip_order = rng.permutation(np.flatnonzero(need))
     per = max(1, block_rows // pool.snippet_length)
     S = model.num_samples
-    returns = np.zeros((S, pool.num_snippets), np.float32)
+    per_pair = mc_masks == "per-pair" and model.config.kind == "dropout"
+    bank = MC_MASK_BANK if per_pair else None
+    if per_pair:  # each pair's masks: drawn for every pair up front, so blocks do not matter
+        per = max(1, block_rows * S // MC_MASK_BANK // pool.snippet_length)  # same memory
+        mrng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x3A5]))
+        pair_masks = mrng.integers(0, bank, (S, P))
+    returns = np.zeros((bank or S, pool.num_snippets), np.float32)
     known = np.zeros(pool.num_snippets, bool)
     scores = np.full(P, -np.inf, np.float32)
     pending = free.copy()
@@ -207,11 +226,16 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
     for s in range(0, snip_order.shape[0], per):
         blk = snip_order[s:s + per]
         returns[:, blk], nrows = block_returns(model, dataset, pool.starts[blk],
-                                               pool.snippet_length, seed)
+                                               pool.snippet_length, seed, bank)
         states += nrows
         known[blk] = True
         ready = np.flatnonzero(pending & known[pa] & known[pb])
-        if ready.size:
+        if ready.size and per_pair:
+            m = pair_masks[:, ready]
+            scores[ready] = _score_fn(acquisition)(returns[m, pa[ready]], returns[m, pb[ready]],
+                                                   beta)
+            pending[ready] = False
+        elif ready.size:
             scores[ready] = acquisition.score_pairs(returns, pool.pairs[ready], beta)
             pending[ready] = False
         if budget_s is not None and time.perf_counter() - t0 >= budget_s and \
@@ -232,12 +256,26 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
                         budget_s, beta, S, states, notes)
 
 
+def _score_fn(acquisition):
+    """``score(ret_a, ret_b, beta) -> (P,)`` of an acquisition on ``(S, P)`` sample returns."""
+    if acquisition.score is not None:
+        def fn(a, b, beta):
+            return np.asarray(acquisition.score(a, b, float(beta)), np.float32).reshape(-1)
+        return fn
+    from oprl_cli.reward.acquisition import disagreement, info_gain
+
+    if acquisition.measure == "dis":
+        return lambda a, b, beta: disagreement(a, b)
+    return info_gain
+
+
 def select_queries(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
-                   budget_s: float | None = None, beta: float | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   budget_s: float | None = None, beta: float | None = None,
+                   mc_masks: str = "fixed") -> tuple[np.ndarray, np.ndarray]:
     """Indices into ``pool.pairs`` of the ``n`` best queries (best first) and their scores.
 
     See :func:`search` (which also reports how the search went).
     """
-    r = search(model, dataset, pool, acq, n, exclude, seed, budget_s, beta)
+    r = search(model, dataset, pool, acq, n, exclude, seed, budget_s, beta,
+               mc_masks=mc_masks)
     return r.idx, r.scores
