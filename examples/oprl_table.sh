@@ -173,7 +173,6 @@ for ds in "${ds_list[@]}"; do
     step "$g/eval.h5" oprl eval "$g/policy.h5" --episodes "$episodes" --seeds "$s" \
       -o "$g/eval.h5"
 
-    policies=()
     for acq in "${acq_list[@]}"; do
       r=$d/$acq/seed$s
       say "$ds seed $s: $acq, $initial initial + $n_rounds rounds of $per_round"
@@ -187,7 +186,7 @@ for ds in "${ds_list[@]}"; do
       step "$r/policy.h5" oprl train-policy "$r/relabeled.h5" --algo awr --iterations "$iters" \
         --seed "$s" "${preset_opt[@]}" "${train_extra[@]}" -o "$r/policy.h5"
       [[ $keep == 1 ]] || rm -f "$r/relabeled.h5"
-      policies+=("$r/policy.h5")
+      policies=("$r/policy.h5")
       for c in "${curve_list[@]}"; do  # the policies of earlier rounds' models
         cc=$(printf %02d "$c")
         if [[ ! -e $r/policy-r$cc.h5 ]]; then
@@ -200,21 +199,24 @@ for ds in "${ds_list[@]}"; do
         [[ $keep == 1 ]] || rm -f "$r/relabeled-r$cc.h5"
         policies+=("$r/policy-r$cc.h5")
       done
-    done
 
-    # every learned-reward policy of seed s in one report; redone when a policy or a
-    # reference is newer (so a later run over more seeds rescores against its reference)
-    ev=$d/eval-seed$s.h5
-    fresh=1
-    [[ -e $ev ]] || fresh=0
-    for p in "${policies[@]}" "$ref" "$g/eval.h5"; do [[ $fresh == 1 && $ev -nt $p ]] || fresh=0; done
-    if [[ $fresh == 1 ]]; then
-      say "have $ev"
-    else
-      say "$ds seed $s: evaluate ${#policies[@]} learned-reward policies"
-      oprl eval "${policies[@]}" --episodes "$episodes" --seeds "$s" \
-        --random-return "$ref" --gt-return "$g/eval.h5" -o "$ev" --force > /dev/null
-    fi
+      # this acquisition's policies of seed s in one report, beside them (so a run with other
+      # --acqs leaves it alone); redone when a policy, the policy list or a reference is newer
+      # (a later run over other seeds rescores against its own random-policy reference)
+      ev=$r/eval.h5
+      fresh=1
+      [[ -e $ev && -e $ev.policies && $(cat "$ev.policies") == "${policies[*]}" ]] || fresh=0
+      for p in "${policies[@]}" "$ref" "$g/eval.h5"; do [[ $fresh == 1 && $ev -nt $p ]] || fresh=0; done
+      if [[ $fresh == 1 ]]; then
+        say "have $ev"
+      else
+        say "$ds seed $s: evaluate $acq's ${#policies[@]} learned-reward policies"
+        oprl eval "${policies[@]}" --episodes "$episodes" --seeds "$s" \
+          --random-return "$ref" --gt-return "$g/eval.h5" -o "$ev" --force > /dev/null
+        printf '%s\n' "${policies[*]}" > "$ev.policies"
+      fi
+    done
+    rm -f "$d/eval-seed$s.h5"  # the older layout's one report per seed (would count twice)
   done
 done
 

@@ -74,6 +74,13 @@ def test_oprl_table_quick(tmp_path):
         assert c["n"] == 2 and c["seeds"] == [0, 1]
         # seed 0 keeps its score; seed 1's is against the reference of its own run
         assert math.isclose(c["values"][0], row["cells"][acq]["values"][0], rel_tol=1e-9)
+    # a run with fewer acquisitions leaves the others' reports alone
+    p5 = run_example("oprl_table.sh", out, "--seeds", "1-1", "--acqs", "random")
+    assert p5.returncode == 0, p5.stderr[-3000:]
+    assert "learn-reward:" not in p5.stderr and "evaluate" not in p5.stderr
+    row5 = json.loads((t / "oprl.json").read_text())["rows"][0]
+    assert row5["cells"]["ensem-dis"]["seeds"] == [0, 1]
+    assert row5["cells"]["random"]["seeds"] == [0, 1]
     bad = run_example("oprl_table.sh", out, "--seeds", "2-1")
     assert bad.returncode == 2 and "--seeds must be" in bad.stderr
 
