@@ -56,6 +56,12 @@ PrecisionOpt = Annotated[str, typer.Option(
     "agreement with float32 is measured by benchmarks/bench_reward_forward.py --agreement); auto "
     "(bfloat16 where the hardware multiplies it natively -- AMX or AVX512-BF16 CPUs, CUDA GPUs "
     "-- else float32).")]
+McMasksOpt = Annotated[str, typer.Option(
+    "--mc-masks", help="MC dropout (drop-*): the posterior samples when scoring pairs: fixed "
+    "(sample s is the network under mask s for every pair, so each sample is one reward "
+    "function) or per-pair (the paper's code: every pair draws its own masks).")]
+
+
 def _apply_preset(ctx: typer.Context, value: Optional[str]) -> Optional[str]:
     """``--preset NAME`` (eager: parsed before the other options): the preset's values for this
     command become the defaults of its options, so an option given on the command line still

@@ -12,7 +12,7 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit,
                                  log, read_input_path)
-from oprl_cli.cli.common import DeviceOpt, PrecisionOpt, preset_opt
+from oprl_cli.cli.common import DeviceOpt, McMasksOpt, PrecisionOpt, preset_opt
 from oprl_cli.device import use_device
 from oprl_cli.reward.model import use_precision
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
@@ -67,11 +67,7 @@ def learn_reward_cmd(
     budget_s: Annotated[Optional[float], typer.Option(
         "--budget-s", help="Anytime search budget per round, seconds.", show_default=False)]
     = None,
-    mc_masks: Annotated[str, typer.Option(
-        "--mc-masks", help="MC dropout (drop-*): the posterior samples when scoring pairs: "
-        "fixed (sample s is the network under mask s for every pair, so each sample is one "
-        "reward function) or per-pair (the paper's code: every pair draws its own masks).")]
-    = "fixed",
+    mc_masks: McMasksOpt = "fixed",
     length: Annotated[int, typer.Option("--length", help="Snippet steps (when a pool is "
                                         "made).")] = DEFAULT_LENGTH,
     snippets: Annotated[int, typer.Option("--snippets", help="Candidate snippets (when a pool "

@@ -11,7 +11,7 @@ from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
 from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console, emit,
                                  log, read_input_path)
-from oprl_cli.cli.common import DeviceOpt, PrecisionOpt, preset_opt
+from oprl_cli.cli.common import DeviceOpt, McMasksOpt, PrecisionOpt, preset_opt
 from oprl_cli.device import use_device
 from oprl_cli.reward.model import use_precision
 
@@ -61,11 +61,7 @@ def query_cmd(
     budget_s: Annotated[Optional[float], typer.Option(
         "--budget-s", help="Anytime search: stop scoring after about this many seconds and "
         "return the best pairs found so far.", show_default=False)] = None,
-    mc_masks: Annotated[str, typer.Option(
-        "--mc-masks", help="MC dropout (drop-*): the posterior samples when scoring pairs: "
-        "fixed (sample s is the network under mask s for every pair, so each sample is one "
-        "reward function) or per-pair (the paper's code: every pair draws its own masks).")]
-    = "fixed",
+    mc_masks: McMasksOpt = "fixed",
     output: OutputOpt = None,
     seed: SeedOpt = 0,
     force: ForceOpt = False,

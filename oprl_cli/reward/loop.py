@@ -178,12 +178,10 @@ class LoopConfig:
     mc_masks: str = "fixed"
 
     def validate(self) -> "LoopConfig":
-        from oprl_cli.reward.select import MC_MASKS
+        from oprl_cli.reward.select import check_mc_masks
 
         parse_acquisition(self.acq)
-        if self.mc_masks not in MC_MASKS:
-            raise OprlError(f"--mc-masks must be one of {', '.join(MC_MASKS)}, got "
-                            f"'{self.mc_masks}'")
+        check_mc_masks(self.mc_masks)
         if self.initial < 1:
             raise OprlError(f"--initial must be at least 1, got {self.initial}")
         if self.per_round < 1:

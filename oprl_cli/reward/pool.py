@@ -219,7 +219,6 @@ def _paper_pool(episode_starts, episode_ends, spec: PoolSpec, dataset: str,
     base = make_pool(episode_starts, episode_ends, base_spec, dataset, dataset_sha256)
     spec.notes.extend(n for n in base_spec.notes if "held-out" in n)
     L = int(spec.length)
-    ep_starts = np.asarray(episode_starts, np.int64)
     ep_ends = np.asarray(episode_ends, np.int64)
     T = int(base.dataset_steps)
     head = int(T * PAPER_HEAD_FRACTION)

@@ -43,6 +43,13 @@ MC_MASKS = ("fixed", "per-pair")
 MC_MASK_BANK = 1000
 
 
+def check_mc_masks(mc_masks: str) -> str:
+    """``mc_masks`` if it is one of :data:`MC_MASKS`, else a one-line OprlError."""
+    if mc_masks not in MC_MASKS:
+        raise OprlError(f"--mc-masks must be one of {', '.join(MC_MASKS)}, got '{mc_masks}'")
+    return mc_masks
+
+
 def parse_acquisition(acq: str) -> tuple[str | None, str | None]:
     """``(model kind, measure)`` of an acquisition name; OprlError listing the names."""
     a = get_acquisition(acq)
@@ -171,8 +178,7 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
     :data:`MC_MASK_BANK`), one mask per sample shared by the pair's two snippets.
     """
     t0 = time.perf_counter()
-    if mc_masks not in MC_MASKS:
-        raise OprlError(f"--mc-masks must be one of {', '.join(MC_MASKS)}, got '{mc_masks}'")
+    check_mc_masks(mc_masks)
     acquisition = get_acquisition(acq)
     kind = acquisition.posterior
     if n < 1:
