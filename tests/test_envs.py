@@ -327,6 +327,42 @@ def test_make_env_builds_the_evaluation_maze():
         make_env(None)
 
 
+def test_maze_envs_leave_no_xml_in_the_temp_folder(tmp_path, monkeypatch):
+    # gymnasium-robotics 1.4.2 writes each maze's XML beside its TemporaryDirectory, so the
+    # file outlived it (one per env built); oprl's env builders delete it once it is loaded
+    import tempfile
+    from types import SimpleNamespace
+
+    from oprl_cli.envs.compat import drop_maze_xml
+    from oprl_cli.rl.evaluate import _make_with_limit
+    from oprl_cli.rl.evaluate import make_env as eval_make_env
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    envs = [make_env(maze_eval_env_spec(MAZES["maze2d-umaze"])),
+            make_env({"id": "PointMaze_Medium-v3"}, render_mode="rgb_array"),
+            eval_make_env(None, "PointMaze_Open-v3"), _make_with_limit("PointMaze_UMaze-v3", 40)]
+    for env in envs:
+        assert env.unwrapped.tmp_xml_file_path.startswith(str(tmp_path))  # built in tmp_path
+        env.reset(seed=0)
+        _, r, *_ = env.step(env.action_space.sample())  # the loaded model still runs
+        assert np.isfinite(r)
+    assert envs[1].render().shape[-1] == 3
+    for env in envs:
+        env.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    # only the recorded maze file directly in the temp folder is removed
+    keep = tmp_path / "sub"
+    keep.mkdir()
+    other = keep / "ant_maze1.xml"
+    mine = tmp_path / "ant_maze2.xml"
+    for f in (other, mine):
+        f.write_text("<mujoco/>")
+    assert drop_maze_xml(SimpleNamespace(unwrapped=SimpleNamespace(tmp_xml_file_path=str(other))))
+    drop_maze_xml(SimpleNamespace(tmp_xml_file_path=str(mine)))
+    drop_maze_xml(SimpleNamespace())  # not a maze: untouched
+    assert other.exists() and not mine.exists()
+
+
 def test_imports_are_quiet(tmp_path):
     code = ("from oprl_cli.envs import quiet_import_robotics; quiet_import_robotics(); "
             "from oprl_cli.envs.rewards import make_env; "

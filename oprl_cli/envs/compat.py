@@ -7,9 +7,19 @@ inside ``in`` (``==`` still holds), so every hinge or slide joint fails the asse
 kitchen cannot even reset. :func:`fix_robotics_joint_types` replaces the four joint accessors of
 that module (``get/set_joint_qpos/qvel``) with copies that compare ``int(joint_type)``; it does
 nothing when the check works (mujoco < 3.12 or a fixed gymnasium-robotics), and edits no file.
+
+The mazes (PointMaze, AntMaze; gymnasium-robotics 1.4.2): ``Maze.make_maze`` writes the maze's
+MuJoCo XML to ``<tempdir>/ant_maze<time>.xml``, i.e. beside its ``TemporaryDirectory``, not in
+it, so the file outlives the directory and every environment built leaves one behind (a sweep
+of evaluations left hundreds in /tmp). :func:`drop_maze_xml` deletes that file once the
+environment is built: MuJoCo has parsed it into the model by then, and neither ``reset`` nor
+rendering reads it again.
 """
 
 from __future__ import annotations
+
+import os
+import tempfile
 
 import numpy as np
 
@@ -83,3 +93,23 @@ def fix_robotics_joint_types() -> bool:
         setattr(mujoco_utils, f.__name__, f)
     _FIXED = True
     return True
+
+
+def drop_maze_xml(env):
+    """Delete the maze XML that gymnasium-robotics left in the temp folder for ``env``.
+
+    Only a file named ``ant_maze*.xml`` directly in :func:`tempfile.gettempdir` and recorded as
+    the env's ``tmp_xml_file_path`` is removed; any other env is returned untouched. Returns
+    ``env``.
+    """
+    path = getattr(getattr(env, "unwrapped", env), "tmp_xml_file_path", None)
+    if isinstance(path, str):
+        name = os.path.basename(path)
+        folder = os.path.realpath(os.path.dirname(path))
+        if (name.startswith("ant_maze") and name.endswith(".xml")
+                and folder == os.path.realpath(tempfile.gettempdir())):
+            try:
+                os.remove(path)
+            except OSError:
+                pass  # already gone (another process's cleanup) or not ours to remove
+    return env

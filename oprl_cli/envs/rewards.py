@@ -251,7 +251,7 @@ def make_env(spec, **overrides):
     quiet_import_robotics()
     quiet_mujoco()
     register_oprl_envs()
-    from oprl_cli.envs.compat import fix_robotics_joint_types
+    from oprl_cli.envs.compat import drop_maze_xml, fix_robotics_joint_types
 
     fix_robotics_joint_types()  # FrankaKitchen-v1 under mujoco >= 3.12 (see envs/compat.py)
     kwargs = dict(spec.get("kwargs") or {})
@@ -261,14 +261,14 @@ def make_env(spec, **overrides):
         warnings.simplefilter("ignore")
         try:
             if entry is None:
-                return gym.make(spec["id"], max_episode_steps=spec.get("max_episode_steps"),
-                                **kwargs)
+                return drop_maze_xml(gym.make(
+                    spec["id"], max_episode_steps=spec.get("max_episode_steps"), **kwargs))
             es = EnvSpec(id=spec["id"], entry_point=entry,
                          max_episode_steps=spec.get("max_episode_steps"),
                          order_enforce=spec.get("order_enforce", True),
                          disable_env_checker=spec.get("disable_env_checker", False),
                          kwargs=kwargs)
-            return gym.make(es)
+            return drop_maze_xml(gym.make(es))
         except OprlError:
             raise
         except Exception as e:  # noqa: BLE001 - gymnasium raises many kinds

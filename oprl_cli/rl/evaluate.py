@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from oprl_cli.envs.compat import drop_maze_xml as _drop_maze_xml
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.eval_report import EvalReport, read_eval_report
 
@@ -143,7 +144,7 @@ def make_env(spec: dict | None = None, env_id: str | None = None):
         warnings.simplefilter("ignore")
         if env_id is not None:
             try:
-                return gym.make(env_id)
+                return _drop_maze_xml(gym.make(env_id))
             except Exception as e:  # noqa: BLE001 - gymnasium raises many kinds
                 raise OprlError(f"--env {env_id}: gymnasium cannot make it "
                                 f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
@@ -159,7 +160,7 @@ def make_env(spec: dict | None = None, env_id: str | None = None):
 
             keep = {k: spec[k] for k in ("id", "entry_point", "kwargs", "max_episode_steps")
                     if spec.get(k) is not None}
-            return gym.make(EnvSpec(**keep))
+            return _drop_maze_xml(gym.make(EnvSpec(**keep)))
         except OprlError:
             raise
         except Exception as e:  # noqa: BLE001
@@ -561,7 +562,7 @@ def _make_with_limit(env_id: str, steps: int):
     _register_envs()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return gym.make(env_id, max_episode_steps=steps)
+        return _drop_maze_xml(gym.make(env_id, max_episode_steps=steps))
 
 
 def _spec_json(env, spec: dict | None, env_id: str | None) -> dict:
