@@ -154,6 +154,10 @@ def test_info_summarises_policy_and_eval_report(cli, tmp_path):
     assert d["algo"] == "bc"
     assert d["training_length"] == {"units": 7, "total": 7, "unit": "step"}
     assert "reward-7.h5" in d["training_reward"] and "standard" in d["training_reward"]
+    from oprl_cli.formats.policy import read_policy
+
+    assert d["config"]["hidden"] == [8] and d["config"] == read_policy(pol).config  # as trained
+    assert "hidden=[8]" in " ".join(cli("info", str(pol)).err.split())
     res2 = train(ds, "bc", config={"hidden": [8]}, total=3, seed=1, threads=1)
     pol2 = save_policy(res2, tmp_path / "pol2.h5", Provenance.make(seed=1))
     rep = tmp_path / "eval.h5"

@@ -23,8 +23,8 @@ def info(path: InputArg = None, json_: JsonOpt = False,
     reward statistics; labels' answers by kind (A, B, equal, skipped), teachers, dataset and
     pool; a reward model's kind, members, architecture, what it was trained on (labels,
     epochs), train loss and accuracy and held-out accuracy; queries' acquisition and score
-    range; a pool's snippets and pairs; a policy's algorithm, training length and the reward
-    it was trained on; an eval report's score table.
+    range; a pool's snippets and pairs; a policy's algorithm, its full config, training length
+    and the reward it was trained on; an eval report's score table.
 
     PATH is a Minari dataset folder or id, a D4RL-style HDF5 file or any oprl file. The table
     goes to stderr; with --json a JSON object goes to stdout, otherwise stdout gets PATH (so

@@ -156,7 +156,9 @@ def describe(h5, path: str) -> dict:
            "dataset": str_attr(h5, "dataset"), "eval_env": env.get("id"),
            "trained": f"{tr.get('units')}/{tr.get('total')} {tr.get('unit')}s, seed "
                       f"{tr.get('seed')}, {tr.get('wall_s')} s",
-           "training_reward": rew.get("source") if isinstance(rew, dict) else rew}
+           "training_reward": rew.get("source") if isinstance(rew, dict) else rew,
+           # the algorithm's full config (defaults, --set fields and a preset's choices alike)
+           "config": json_attr(h5, "config", {}) or {}}
     ck = json_attr(h5, "checkpoint", None)
     if ck:
         out["checkpoint"] = f"at {ck.get('units')}/{ck.get('total')}"
