@@ -574,3 +574,37 @@ def test_blocks_encoding_round_trips():
                 fg, bg = g[:3], g[3:]
         assert x == 6
     assert np.array_equal(dec, img.astype(np.int64))
+
+
+def test_ctrl_c_caught_by_another_thread_still_ends_a_key_wait():
+    # the kernel may deliver a process-directed SIGINT to any thread that does not block it (a
+    # torch or renderer thread); that does not interrupt the main thread's select(), so a key
+    # wait must wake up on its own for Python to run the handler (terminal.SIGNAL_POLL_S)
+    import threading
+
+    from oprl_cli.interactive.terminal import Tty
+
+    master, slave = os.openpty()
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    tty = Tty(os.ttyname(slave))
+
+    def other_thread():
+        time.sleep(0.3)
+        signal.pthread_kill(threading.get_ident(), signal.SIGINT)  # to this thread, not main
+        time.sleep(3.0)
+        os.write(master, b"x\n")  # ends a wait that missed the signal
+
+    th = threading.Thread(target=other_thread, daemon=True)
+    try:
+        with tty:
+            th.start()
+            t0 = time.monotonic()
+            with pytest.raises(KeyboardInterrupt):
+                tty.read_key(None)
+            assert time.monotonic() - t0 < 2.0  # not when the key arrives at 3.3 s
+    finally:
+        signal.signal(signal.SIGINT, old)
+        th.join()
+        tty.close()
+        os.close(master)
+        os.close(slave)

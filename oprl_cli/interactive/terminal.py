@@ -41,6 +41,11 @@ from oprl_cli.errors import OprlError
 PROTOCOLS = ("kitty", "iterm", "sixel", "blocks", "none")
 
 ESC = "\x1b"
+#: the longest a key wait blocks in one select() call: a signal (Ctrl-C, SIGTERM) that the
+#: kernel delivers to another of the process's threads (torch's, a renderer's) does not
+#: interrupt the main thread's select(), and Python runs the handler only when the main thread
+#: next executes bytecode, so an unbounded wait could hold a Ctrl-C back forever
+SIGNAL_POLL_S = 0.2
 KEY_NAMES = {f"{ESC}[D": "left", f"{ESC}[C": "right", f"{ESC}[A": "up", f"{ESC}[B": "down",
              f"{ESC}OD": "left", f"{ESC}OC": "right", "\r": "enter", "\n": "enter",
              "\x7f": "backspace", "\x03": "ctrl-c", "\x04": "ctrl-d", ESC: "escape"}
@@ -143,6 +148,9 @@ class Tty:
 
     # ---- input -------------------------------------------------------------------------------
     def _read_available(self, timeout: float | None) -> bool:
+        """Read what the terminal has within ``timeout`` seconds (None: up to SIGNAL_POLL_S;
+        the callers loop); True when something was read."""
+        timeout = SIGNAL_POLL_S if timeout is None else min(timeout, SIGNAL_POLL_S)
         try:
             r, _, _ = select.select([self.fd], [], [], timeout)
         except InterruptedError:
