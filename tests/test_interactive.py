@@ -53,8 +53,12 @@ def spawn(args, cwd, **env_extra):
               "WEZTERM_EXECUTABLE", "OPRL_TTY"):
         env.pop(k, None)
     env.update(env_extra)
+    # the default SIGINT disposition in the child, as under an interactive shell: a test run
+    # started in the background of a non-interactive shell inherits SIGINT ignored, and Python
+    # then installs no KeyboardInterrupt handler, so Ctrl-C on the pty would do nothing
     return pexpect.spawn(PY, ["-m", "oprl_cli", *map(str, args)], cwd=str(cwd), env=env,
-                         encoding="utf-8", timeout=60, dimensions=(40, 160))
+                         encoding="utf-8", timeout=60, dimensions=(40, 160),
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def answer(c, pair: int, total: int, key: str):
