@@ -25,8 +25,8 @@
 # The "task" row tells the two gaps apart: learnt reward vs task row = what the reward learning
 # loses; task row vs 100 % = what the offline RL cannot do even with the true reward. The only
 # route from the left half to the goal that avoids the region is the long one (the bottom-left
-# corridor, then up through cell (4,4) under the region). The task's goal term is exp(-the
-# corridor distance to the goal), which rises all along that route; with the straight-line
+# corridor, then up through cell (4,4) under the region). The task's goal term is exp(-D / 3),
+# D the corridor distance to the goal, which rises all along that route; with the straight-line
 # distance it used before, it fell twice (from cell (6,3) into (5,3), from (5,4) into (4,4)) and
 # the policies stopped at those local maxima (RESULTS.md section 4). --algo iql trains IQL.
 #

@@ -7,12 +7,13 @@
 #   examples/oprl_table.sh [--quick] [--out DIR] [--seeds N|A-B] [--datasets LIST] [--acqs LIST]
 #                          [--steps N] [--iterations N] [--eval-episodes N] [--rounds N]
 #                          [--preset NAME] [--keep-relabeled] [--curve-rounds LIST]
+#                          [--algo awr|iql] [--iql-steps N]
 #
 # Per dataset (the paper's schedules): maze2d-umaze 5 initial pairs + 5 rounds of 1,
 # maze2d-medium 5 + 10 rounds of 1, halfcheetah-random 50 + 15 rounds of 10. Per (dataset,
 # acquisition, seed s):
 #   oprl learn-reward DATA --acq ACQ --seed s      (oracle teacher on the dataset's GT reward)
-#   oprl relabel DATA --reward reward.h5 ; oprl train-policy --algo awr --seed s
+#   oprl relabel DATA --reward reward.h5 ; oprl train-policy --algo awr --seed s (or --algo)
 # and per seed the GT-reward policy at the same budget (oprl train-policy DATA --seed s);
 # every policy of seed s is evaluated with evaluation seed s, scored against the uniform
 # random policy's return (--random-return) and that seed's GT-reward policy (--gt-return).
@@ -29,6 +30,9 @@
 #   --steps N          steps collected per dataset (default: each dataset's, 1,000,000)
 #   --iterations N     AWR iterations, the same for the GT-reward and the learned-reward
 #                      policies (default: 400 for the mazes, 1,000 for halfcheetah, the paper's)
+#   --algo awr|iql     the offline RL of every policy, the GT-reward ones included (awr, the
+#                      paper's; iql is oprl's addition, not in the paper's table)
+#   --iql-steps N      IQL gradient steps (default: oprl's, 100,000); --iterations is AWR's
 #   --eval-episodes N  evaluation episodes per policy (10)
 #   --rounds N         active rounds instead of the dataset's schedule
 #   --preset NAME      passed to learn-reward and train-policy (e.g. paper)
@@ -52,6 +56,8 @@ datasets=maze2d-umaze,maze2d-medium,halfcheetah-random
 acqs=random,ensem-dis,ensem-info,drop-dis,drop-info
 steps=""
 iterations=""
+algo=awr
+iql_steps=""
 episodes=10
 rounds=""
 preset=""
@@ -73,6 +79,8 @@ while [[ $# -gt 0 ]]; do
     --acqs) need "$@"; acqs=$2; shift 2 ;;
     --steps) need "$@"; steps=$2; shift 2 ;;
     --iterations) need "$@"; iterations=$2; shift 2 ;;
+    --algo) need "$@"; algo=$2; shift 2 ;;
+    --iql-steps) need "$@"; iql_steps=$2; shift 2 ;;
     --eval-episodes) need "$@"; episodes=$2; shift 2 ;;
     --rounds) need "$@"; rounds=$2; shift 2 ;;
     --preset) need "$@"; preset=$2; shift 2 ;;
@@ -85,12 +93,20 @@ done
 if [[ $quick == 1 ]]; then
   # quick: the whole chain at a toy size (each command's overhead dominates)
   [[ $seeds_given == 1 ]] || seeds=1
-  datasets=maze2d-umaze; steps=${steps:-3000}; iterations=${iterations:-2}
+  datasets=maze2d-umaze; steps=${steps:-3000}
+  [[ $algo == awr ]] && iterations=${iterations:-2}
   episodes=2; rounds=${rounds:-2}
   [[ $acqs == random,ensem-dis,ensem-info,drop-dis,drop-info ]] && acqs=random,ensem-dis
   learn_opts="--members 3 --hidden 32,32 --snippets 40 --pairs 300 --heldout 100 $learn_opts"
-  train_opts="--set actor_steps=20 --set critic_steps=10 $train_opts"
+  if [[ $algo == iql ]]; then
+    iql_steps=${iql_steps:-20}; train_opts="--hidden 32,32 $train_opts"
+  else
+    train_opts="--set actor_steps=20 --set critic_steps=10 $train_opts"
+  fi
 fi
+[[ $algo == awr || $algo == iql ]] || die "--algo must be awr or iql, not '$algo'"
+[[ $algo == iql || -z $iql_steps ]] || die "--iql-steps is for --algo iql (AWR: --iterations)"
+[[ $algo == awr || -z $iterations ]] || die "--iterations is AWR's (--algo iql: --iql-steps)"
 [[ $episodes =~ ^[1-9][0-9]*$ ]] || die "--eval-episodes must be a positive integer"
 if [[ $seeds =~ ^[1-9][0-9]*$ ]]; then
   first=0 last=$((seeds - 1))
@@ -100,7 +116,7 @@ else
   die "--seeds must be a positive count N (seeds 0..N-1) or a range A-B with A <= B, not '$seeds'"
 fi
 [[ -z $curve || $curve =~ ^[0-9]+(,[0-9]+)*$ ]] || die "--curve-rounds must be like 0,2"
-for v in steps iterations rounds; do
+for v in steps iterations iql_steps rounds; do
   [[ -z ${!v} || ${!v} =~ ^[0-9]+$ ]] || die "--$v must be an integer"
 done
 
@@ -122,6 +138,7 @@ mkdir -p "$out"
 sizes="steps=${steps:-default} iterations=${iterations:-default} episodes=$episodes"
 sizes+=" rounds=${rounds:-default} preset=${preset:-none} learn_opts=$learn_opts"
 sizes+=" train_opts=$train_opts curve_rounds=${curve:-none}"
+[[ $algo == awr ]] || sizes+=" algo=$algo iql_steps=${iql_steps:-default}"
 if [[ -f $out/sizes.txt ]]; then
   [[ $(cat "$out/sizes.txt") == "$sizes" ]] || die "$out was made with other sizes \
 ($(cat "$out/sizes.txt")); use another --out or remove it"
@@ -154,7 +171,13 @@ for ds in "${ds_list[@]}"; do
   for c in "${curve_list[@]}"; do
     [[ $c -lt $n_rounds ]] || die "--curve-rounds $curve: round $c is not before the last ($n_rounds)"
   done
-  iters=${iterations:-$(default_iterations "$ds")}
+  if [[ $algo == awr ]]; then
+    iters=${iterations:-$(default_iterations "$ds")}
+    len=(--algo awr --iterations "$iters") what="AWR $iters iterations"
+  else
+    len=(--algo "$algo" ${iql_steps:+--steps "$iql_steps"})
+    what="${algo^^} ${iql_steps:-its default number of} steps"
+  fi
   data=$out/data/$ds.h5
   d=$out/$ds
   say "$ds: collect ${steps:-its default number of} steps"
@@ -167,8 +190,8 @@ for ds in "${ds_list[@]}"; do
 
   for s in $(seq "$first" "$last"); do
     g=$d/gt/seed$s
-    say "$ds seed $s: the GT-reward policy (score 100), AWR $iters iterations"
-    step "$g/policy.h5" oprl train-policy "$data" --algo awr --iterations "$iters" --seed "$s" \
+    say "$ds seed $s: the GT-reward policy (score 100), $what"
+    step "$g/policy.h5" oprl train-policy "$data" "${len[@]}" --seed "$s" \
       "${preset_opt[@]}" "${train_extra[@]}" -o "$g/policy.h5"
     step "$g/eval.h5" oprl eval "$g/policy.h5" --episodes "$episodes" --seeds "$s" \
       -o "$g/eval.h5"
@@ -183,7 +206,7 @@ for ds in "${ds_list[@]}"; do
         step "$r/relabeled.h5" oprl relabel "$data" --reward "$r/reward/reward.h5" \
           -o "$r/relabeled.h5"
       fi
-      step "$r/policy.h5" oprl train-policy "$r/relabeled.h5" --algo awr --iterations "$iters" \
+      step "$r/policy.h5" oprl train-policy "$r/relabeled.h5" "${len[@]}" \
         --seed "$s" "${preset_opt[@]}" "${train_extra[@]}" -o "$r/policy.h5"
       [[ $keep == 1 ]] || rm -f "$r/relabeled.h5"
       policies=("$r/policy.h5")
@@ -193,8 +216,8 @@ for ds in "${ds_list[@]}"; do
           step "$r/relabeled-r$cc.h5" oprl relabel "$data" --reward "$r/reward/reward-$cc.h5" \
             -o "$r/relabeled-r$cc.h5"
         fi
-        step "$r/policy-r$cc.h5" oprl train-policy "$r/relabeled-r$cc.h5" --algo awr \
-          --iterations "$iters" --seed "$s" "${preset_opt[@]}" "${train_extra[@]}" \
+        step "$r/policy-r$cc.h5" oprl train-policy "$r/relabeled-r$cc.h5" "${len[@]}" \
+          --seed "$s" "${preset_opt[@]}" "${train_extra[@]}" \
           -o "$r/policy-r$cc.h5"
         [[ $keep == 1 ]] || rm -f "$r/relabeled-r$cc.h5"
         policies+=("$r/policy-r$cc.h5")

@@ -100,3 +100,25 @@ def test_degradation_table_quick(tmp_path):
     md = (out / "tables" / "degradation.md").read_text()
     assert "| maze2d-umaze | AWR |" in md and "| maze2d-umaze | IQL |" in md
     assert "| Task | Algo | GT | Avg | Zero | Random | Degr. % (range) | Degr. % (abs(GT)) |" in md
+
+
+def test_oprl_table_quick_iql(tmp_path):
+    """--algo iql trains every policy (the GT-reward reference too) with IQL, keeps its sizes
+    apart from AWR's, and refuses AWR's length option."""
+    out = tmp_path / "oprl-iql"
+    p = run_example("oprl_table.sh", out, "--algo", "iql", "--acqs", "ensem-dis")
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "IQL 20 steps" in p.stderr
+    assert "algo=iql iql_steps=20" in (out / "sizes.txt").read_text()
+    d = out / "maze2d-umaze"
+    for pol in (d / "gt" / "seed0" / "policy.h5", d / "ensem-dis" / "seed0" / "policy.h5"):
+        info = subprocess.run([str(Path(sys.executable).parent / "oprl"), "info", str(pol),
+                               "--json"], capture_output=True, text=True, timeout=120)
+        assert info.returncode == 0, info.stderr[-2000:]
+        assert json.loads(info.stdout)["algo"] == "iql"
+    (row,) = json.loads((out / "tables" / "oprl.json").read_text())["rows"]
+    assert finite(row["gt_return"]) and finite(row["cells"]["ensem-dis"]["mean"])
+    bad = run_example("oprl_table.sh", tmp_path / "x", "--algo", "iql", "--iterations", "3")
+    assert bad.returncode == 2 and "--iterations is AWR's" in bad.stderr
+    bad = run_example("oprl_table.sh", tmp_path / "y", "--algo", "cql")
+    assert bad.returncode == 2 and "--algo must be awr or iql" in bad.stderr

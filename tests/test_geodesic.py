@@ -127,6 +127,25 @@ def test_the_penalty_and_the_default_layout():
     inside = np.array([[0.0, 0.5, 0, 0], [-0.5, 0.2, 0, 0]])
     r = b.medium_constrained(inside, None, inside, {"goal": list(G)})
     d = geodesic_distance(inside, L, G)
-    assert r == pytest.approx(np.exp(-d) - b.CONSTRAINT_PENALTY, abs=1e-6)
+    assert r == pytest.approx(np.exp(-d / b.GOAL_REACH) - b.CONSTRAINT_PENALTY, abs=1e-6)
     # without a maze_map in the metadata the medium maze is used
     assert np.array_equal(r, b.medium_constrained(inside, None, inside, META))
+
+
+def test_the_goal_term_reaches_the_far_end_of_the_route():
+    """GOAL_REACH: far from the goal the reward still rises by a visible amount per cell (with
+    exp(-D), the task before, the whole bottom-left corridor (6,1)-(6,3) scored below 0.01 and
+    rose by less than 0.01 across it), and any step in the region still scores below any step
+    outside it."""
+    d = geodesic_distance(centre(*ROUTE), L, G)
+    s = np.concatenate([centre(*ROUTE), np.zeros((len(ROUTE), 2))], 1)
+    r = b.medium_constrained(s, None, s, META).astype(np.float64)
+    assert np.exp(-d[:3]).max() < 0.01 and np.exp(-d[2]) - np.exp(-d[0]) < 0.01
+    assert r[0] > 0.1 and (np.diff(r) > 0.01).all()
+    assert r[2] - r[0] > 0.05
+    rng = np.random.default_rng(1)
+    pts = _points_in(free_cells(L), rng, 4000)
+    s = np.concatenate([pts, np.zeros_like(pts)], 1)
+    r = b.medium_constrained(s, None, s, META)
+    inside = b.in_region(s)
+    assert inside.any() and r[inside].max() < r[~inside].min()

@@ -10,7 +10,7 @@ Rewards (``fn(obs, actions, next_obs, meta) -> (T,) float32``, scoring the state
 step, like every oprl task reward) are functions of the state alone (position and velocity), so
 that the state-only reward model can represent them.
 
-* ``medium-constrained`` (maze2d-medium): the goal reward ``exp(-D(p))``, with ``D`` the
+* ``medium-constrained`` (maze2d-medium): the goal reward ``exp(-D(p) / GOAL_REACH)``, with ``D`` the
   *geodesic* (corridor) distance from the ball to the goal -- the length of the shortest path
   through the free cells (:mod:`oprl_cli.envs.geodesic`; equal to the straight-line distance
   where the straight line to the goal is free) -- minus ``CONSTRAINT_PENALTY`` while the ball is
@@ -20,7 +20,12 @@ that the state-only reward model can represent them.
   round-about, but more preferred, path"). The goal term follows the corridors, as a person
   judging progress would: with the straight-line ``exp(-||p - goal||)`` that long way has two
   local maxima, cells (6, 3) and (5, 4), closer to the goal in straight line than the cells
-  that lead on (RESULTS.md section 4); along the corridors it rises all the way. Metric: share
+  that lead on (RESULTS.md section 4); along the corridors it rises all the way. ``GOAL_REACH``
+  (3 cells) makes it rise visibly far from the goal too: with ``exp(-D)`` the bottom-left
+  corridor, 5-7 cells from the goal, scored 0.001-0.009, too flat for the teacher's answers or
+  for AWR on the true reward to favour the long route (AWR 50 iterations on the true reward
+  reached the goal in 0.50 of episodes, with ``GOAL_REACH = 3`` in 0.80; RESULTS.md section 4).
+  The penalty still outweighs the goal term everywhere (``exp(.) <= 1``). Metric: share
   of steps inside the region and final (straight-line) distance to the goal, beside the eval
   report's own success rate (came within 0.5 of the goal). The maze layout is the dataset's
   ``meta["maze_map"]`` (maze2d-medium's when absent), the goal ``meta["goal"]``.
@@ -56,6 +61,8 @@ import numpy as np
 #: (x_min, x_max, y_min, y_max) of the medium maze's constraint region (cells (3,3) and (3,4))
 MEDIUM_CONSTRAINT_REGION = (-1.0, 1.0, 0.0, 1.0)
 CONSTRAINT_PENALTY = 1.0
+#: length scale (maze cells) of medium-constrained's goal term exp(-D / GOAL_REACH)
+GOAL_REACH = 3.0
 ORBIT_MIN_RADIUS = 0.5
 ORBIT_SPEED_CLIP = 3.0
 SHAPE_SIGMA = 0.35
@@ -111,7 +118,7 @@ def corridor_distance(states, meta) -> np.ndarray:
 
 def medium_constrained(obs, actions, next_obs, meta) -> np.ndarray:
     d = corridor_distance(next_obs, meta)
-    return (np.exp(-d) - CONSTRAINT_PENALTY * in_region(next_obs)).astype(np.float32)
+    return (np.exp(-d / GOAL_REACH) - CONSTRAINT_PENALTY * in_region(next_obs)).astype(np.float32)
 
 
 def goal_metrics(states, meta) -> dict[str, float]:

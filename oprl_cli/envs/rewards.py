@@ -140,9 +140,10 @@ def _behaviour_tasks() -> list[TaskReward]:
     shape = {n: " -> ".join(f"({x:g}, {y:g})" for x, y in b.SHAPE_PATHS[n])
              for n in ("z-shape", "digit-2")}
     return [
-        TaskReward("medium-constrained", "maze2d-medium: exp(-geodesic distance to the goal "
+        TaskReward("medium-constrained", "maze2d-medium: exp(-D / "
+                   f"{b.GOAL_REACH:g}), D = geodesic distance to the goal "
                    "(the shortest path through the free cells; the straight line where that is "
-                   f"free)) - {b.CONSTRAINT_PENALTY:g} while inside the middle region {x0:g} <= x "
+                   f"free), - {b.CONSTRAINT_PENALTY:g} while inside the middle region {x0:g} <= x "
                    f"<= {x1:g}, {y0:g} <= y <= {y1:g}; metric: share of steps in the region (and "
                    "the report's success rate)",
                    b.medium_constrained, b.constrained_metrics),
