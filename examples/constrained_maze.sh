@@ -8,7 +8,7 @@
 #
 #   examples/constrained_maze.sh [--quick] [--out DIR] [--seeds N] [--steps S] [--rounds R]
 #                                [--per-round P] [--initial K] [--algo awr|iql] [--length L]
-#                                [--hidden H] [--episodes E]
+#                                [--hidden H] [--episodes E] [--snippet-steps N]
 #
 # For each seed s = 0..N-1:
 #   oprl learn-reward   K random + R rounds of P active (ensem-dis) queries (P = 1 unless
@@ -33,7 +33,9 @@
 # Sizes: default = 1M-step maze2d-medium data, 5 + 25 queries (the paper's 25 active queries
 # for this task), AWR 100 iterations (--length; --algo iql: 100,000 gradient steps, oprl's
 # default), the algorithm's own networks (--hidden 128,64 gives IQL AWR's sizes, about 2.5x
-# faster here), 20 evaluation episodes, 3 seeds. --quick: 3,000 steps, 3 + 1 queries on a tiny
+# faster here), 20 evaluation episodes, 3 seeds, queries over snippets of 50 steps
+# (--snippet-steps N: the pool's snippet length; 25 keeps out of the region on more seeds,
+# RESULTS.md section 4; outputs learn-K+R[xP]-lenN). --quick: 3,000 steps, 3 + 1 queries on a tiny
 # pool and model, a few tiny training steps, 2 episodes of 60 steps, 1 seed (checks the chain,
 # not the science). Outputs are named after their sizes (learn-K+R or learn-K+RxP, ALGO-L), so reruns skip the steps
 # whose outputs exist and other sizes do not reuse them. Progress goes to stderr; the table's
@@ -42,6 +44,7 @@ set -euo pipefail
 
 out=examples-out/constrained_maze
 seeds=3 steps=1000000 rounds=25 per_round=1 initial=5 algo=awr length="" hidden="" episodes=20 quick=0
+snippet=50
 while [ $# -gt 0 ]; do
   case "$1" in
     --quick) quick=1 ;;
@@ -55,6 +58,7 @@ while [ $# -gt 0 ]; do
     --length|--iterations) length=$2; shift ;;
     --hidden) hidden=$2; shift ;;
     --episodes) episodes=$2; shift ;;
+    --snippet-steps) snippet=$2; shift ;;
     -h|--help) awk 'NR > 1 && /^#/ {sub(/^# ?/, ""); print; next} NR > 1 {exit}' "$0"; exit 0 ;;
     *) echo "constrained_maze.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
@@ -65,6 +69,8 @@ case "$algo" in
   awr) len_flag=--iterations; [ -n "$length" ] || length=100 ;;
   *) echo "constrained_maze.sh: --algo must be awr or iql, not $algo" >&2; exit 2 ;;
 esac
+[[ $snippet =~ ^[1-9][0-9]*$ ]] || {
+  echo "constrained_maze.sh: --snippet-steps must be a positive whole number of steps, not '$snippet'" >&2; exit 2; }
 learn_opts=() train_opts=() eval_opts=()
 if [ "$quick" = 1 ]; then
   steps=3000 seeds=1 rounds=1 initial=3 episodes=2
@@ -89,6 +95,8 @@ fi
 [ -z "$hidden" ] || train_opts+=(--hidden "$hidden")
 tag=$algo$length${hidden:+-h$hidden} q=$initial+$rounds
 [ "$per_round" = 1 ] || q=$initial+${rounds}x$per_round
+# snippets of other than 50 steps: the pool's --length, and a key of their own
+[ "$snippet" = 50 ] || { learn_opts+=(--length "$snippet"); q=$q-len$snippet; }
 train() {  # train DATA OUT SEED WHAT
   if [ ! -e "$2" ]; then
     say "seed $3: train-policy $algo on $4 ($length ${len_flag#--})"
@@ -145,6 +153,7 @@ fi
 # units 0..N-1 of the report are the constrained policies, N..2N-1 the task ones, then GT
 jq -n --slurpfile ev "$ev.json" --slurpfile data "$out/data.json" --argjson seeds "$seeds" \
   --argjson steps "$steps" --argjson rounds "$rounds" --argjson initial "$initial" --argjson per_round "$per_round" \
+  --argjson snippet "$snippet" \
   --arg algo "$algo" --argjson length "$length" --arg unit "${len_flag#--}" \
   --arg hidden "$hidden" '
   def ms($v): ($v | length) as $n | ($v | add / $n) as $m |
@@ -165,6 +174,7 @@ jq -n --slurpfile ev "$ev.json" --slurpfile data "$out/data.json" --argjson seed
           task_return: $data[0].task_metrics.return.mean},
    sizes: {dataset_steps: $steps, seeds: $seeds, queries: ($initial + $rounds * $per_round),
            initial: $initial, rounds: $rounds, per_round: $per_round, acquisition: "ensem-dis",
+           snippet_steps: $snippet,
            algo: $algo, length: $length, length_unit: $unit, hidden: $hidden,
            eval_episodes: $s.episodes_per_unit}}' \
   > "$out/table.json.tmp"
@@ -178,7 +188,8 @@ mv "$out/table.json.tmp" "$out/table.json"
     ", \(.seeds) seed(s); the constrained " +
     "one on a reward from " +
     "\(.queries) simulated preferences (\(.initial) random + \(.rounds)" +
-    (if .per_round == 1 then "" else " x \(.per_round)" end) + " \(.acquisition)). " +
+    (if .per_round == 1 then "" else " x \(.per_round)" end) + " \(.acquisition)" +
+    ", snippets of \(.snippet_steps) steps). " +
     "Mean ± SE over seeds."' "$out/table.json"
   echo
   echo "| policy | success | share of steps in the region | task return | final distance |"

@@ -41,3 +41,28 @@ def test_constrained_maze_quick(tmp_path):
     assert img.shape == (info["height"], info["width"], 3) and info["width"] > 2 * 300
     # the true panel shows the region's penalty: its minimum is below the goal reward's
     assert info["panels"][1]["min"] < -0.5 < 0 < info["panels"][1]["max"]
+
+
+def test_constrained_maze_quick_snippet_steps(tmp_path):
+    """--snippet-steps sets the pool's snippet length, and its outputs get a key of their own."""
+    from oprl_cli.formats.pool import read_pool
+
+    out = tmp_path / "cm"
+    p = run_script("constrained_maze.sh", out, "--quick", "--snippet-steps", "20")
+    assert p.returncode == 0, p.stderr[-2000:]
+    t = json.loads((out / "table.json").read_text())
+    assert t["sizes"]["snippet_steps"] == 20
+    assert "snippets of 20 steps" in (out / "table.md").read_text()
+    learn = out / "seed0" / "learn-3+1-len20"
+    pool = read_pool(learn / "pool.h5")
+    assert pool.snippet_length == 20 and set(pool.lengths.tolist()) == {20}
+    assert not (out / "seed0" / "learn-3+1").exists()
+    assert (out / "reward-map-seed0-3+1-len20-awr1.png").exists()
+
+
+def test_constrained_maze_rejects_a_bad_snippet_length(tmp_path):
+    p = run_script("constrained_maze.sh", tmp_path / "cm", "--quick", "--snippet-steps", "0")
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines() == [
+        "constrained_maze.sh: --snippet-steps must be a positive whole number of steps, not '0'"]
+    assert not (tmp_path / "cm").exists()
