@@ -117,7 +117,7 @@ else
 fi
 [[ -z $curve || $curve =~ ^[0-9]+(,[0-9]+)*$ ]] || die "--curve-rounds must be like 0,2"
 for v in steps iterations iql_steps rounds; do
-  [[ -z ${!v} || ${!v} =~ ^[0-9]+$ ]] || die "--$v must be an integer"
+  [[ -z ${!v} || ${!v} =~ ^[0-9]+$ ]] || die "--${v//_/-} must be an integer"
 done
 
 preset_opt=()

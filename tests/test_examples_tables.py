@@ -122,3 +122,5 @@ def test_oprl_table_quick_iql(tmp_path):
     assert bad.returncode == 2 and "--iterations is AWR's" in bad.stderr
     bad = run_example("oprl_table.sh", tmp_path / "y", "--algo", "cql")
     assert bad.returncode == 2 and "--algo must be awr or iql" in bad.stderr
+    bad = run_example("oprl_table.sh", tmp_path / "z", "--algo", "iql", "--iql-steps", "x")
+    assert bad.returncode == 2 and "--iql-steps must be an integer" in bad.stderr
