@@ -58,7 +58,9 @@ def _episode_lengths(episodes: int, steps: int, rng) -> list[int]:
 def _write(dataset_id, buffers, env, eval_env, obs_space, act_space, **kw):
     import minari
 
-    with warnings.catch_warnings():
+    from oprl_cli.envs.compat import maze_xml_sandbox  # Minari builds maze envs: no XML left
+
+    with warnings.catch_warnings(), maze_xml_sandbox():
         warnings.simplefilter("ignore")
         minari.create_dataset_from_buffers(
             dataset_id, buffers, env=env, eval_env=eval_env, observation_space=obs_space,

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from oprl_cli.collect import COLLECTORS, collect
+from oprl_cli.envs.compat import drop_maze_xml
 from oprl_cli.envs.tasks import MAZES, MUJOCO_TASKS
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.dataset import read_dataset
@@ -40,7 +41,7 @@ def test_collect_every_name_through_the_cli(cli, tmp_path, name):
     mds = _minari().MinariDataset(str(out / "data"))
     assert mds.total_steps == SMALL[name]
     for ev in (False, True):
-        env = mds.recover_environment(eval_env=ev)
+        env = drop_maze_xml(mds.recover_environment(eval_env=ev))  # (no maze XML left behind)
         env.reset(seed=0)
         env.close()
     # oprl reads it back

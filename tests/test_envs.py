@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -361,6 +362,32 @@ def test_maze_envs_leave_no_xml_in_the_temp_folder(tmp_path, monkeypatch):
     drop_maze_xml(SimpleNamespace(tmp_xml_file_path=str(mine)))
     drop_maze_xml(SimpleNamespace())  # not a maze: untouched
     assert other.exists() and not mine.exists()
+
+
+def test_minari_maze_datasets_leave_no_xml_in_the_temp_folder(tmp_path, monkeypatch):
+    # Minari's create_dataset_from_buffers builds the env and the eval env from their specs
+    # itself (two maze XMLs per dataset written); the writer runs it in a private temp folder
+    import tempfile
+
+    from oprl_cli import api
+    from oprl_cli.envs.compat import maze_xml_sandbox
+    from oprl_cli.formats.dataset import read_dataset
+
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    out = tmp_path / "umaze"
+    api.collect("maze2d-umaze", out, steps=600)
+    assert sorted(p.name for p in temp.iterdir()) == []  # nothing left, maze XML or folder
+    assert len(read_dataset(out)) == 600
+    assert tempfile.tempdir == str(temp)  # restored
+    # the sandbox restores tempfile's folder on an error too, and removes its own
+    with pytest.raises(RuntimeError):
+        with maze_xml_sandbox() as d:
+            assert tempfile.gettempdir() == d and d.startswith(str(temp))
+            (Path(d) / "ant_maze9.xml").write_text("<mujoco/>")
+            raise RuntimeError("boom")
+    assert tempfile.tempdir == str(temp) and not Path(d).exists()
 
 
 def test_imports_are_quiet(tmp_path):

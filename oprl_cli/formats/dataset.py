@@ -1047,6 +1047,8 @@ def _write_minari(ds: Dataset, dest: Path, prov: Provenance) -> None:
         warnings.simplefilter("ignore")
         import minari
         from minari.data_collector import EpisodeBuffer
+    from oprl_cli.envs.compat import maze_xml_sandbox  # Minari builds the maze envs itself
+
     dataset_id = minari_dataset_id(dest)
     obs_space = _gym_space(ds.meta.get("observation_space"), ds.observations, False)
     act_space = _gym_space(ds.meta.get("action_space"), ds.actions, ds.discrete)
@@ -1063,7 +1065,7 @@ def _write_minari(ds: Dataset, dest: Path, prov: Provenance) -> None:
     old_env = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(root)
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), maze_xml_sandbox():
             warnings.simplefilter("ignore")
             minari.create_dataset_from_buffers(
                 dataset_id, buffers, env=_env_spec(ds.meta.get("env_spec")),
