@@ -2,14 +2,15 @@
 # Teach behaviours the open-maze data never shows: orbits and drawn shapes from <= 25 answers.
 #
 #   examples/open_maze_shapes.sh [--quick] [--out DIR] [--seeds N] [--tasks LIST]
-#                                [--steps N] [--initial N] [--rounds N] [--algo A]
-#                                [--train-steps N] [--hidden LIST] [--episodes N]
+#                                [--steps N] [--initial N] [--rounds N] [--per-round N]
+#                                [--algo A] [--train-steps N] [--hidden LIST] [--episodes N]
 #
 # For each task (default: orbit-ccw, orbit-cw, stay-top, z-shape, digit-2) and each seed:
 #
 #   oprl collect maze2d-open                       (once; data seed 0, shared by every task)
 #   oprl learn-reward --task TASK --acq ensem-dis  (a simulated teacher answering by the task's
-#                                                   reward: --initial random + --rounds active)
+#                                                   reward: --initial random + --rounds rounds
+#                                                   of --per-round active queries)
 #   oprl relabel --reward reward.h5 --normalize standard
 #   oprl train-policy --algo iql                   (offline, on the learned reward)
 #   oprl eval --task TASK --max-steps 300          (the task's return and behaviour metric)
@@ -23,12 +24,16 @@
 # reports) lands in DIR; its path is the only line on stdout. Progress goes to stderr. A rerun
 # skips every step whose output exists (delete a file to redo it).
 #
-# Full size (the default): 300,000 steps of data, 3 seeds, 5 + 20 = 25 queries, IQL for
-# 30,000 steps (hidden 64,64), 10 evaluation episodes of 300 steps. --quick: a tiny size for
-# the test suite (orbit-ccw only, 1 seed, 20,000 steps of data, 3 + 2 queries, 200
+# Full size (the default): 300,000 steps of data, 3 seeds, 5 + 20 = 25 queries (rounds of 1),
+# IQL for 30,000 steps (hidden 64,64), 10 evaluation episodes of 300 steps. With --per-round
+# P > 1 (e.g. --rounds 19 --per-round 5: 100 answers, what the drawn shapes need; RESULTS.md
+# section 5) the learned reward's outputs and the table are named after the schedule
+# (learn-s0-5+19x5/, learned-s0-5+19x5.*, map-s0-5+19x5.png, table-5+19x5.md), so they neither
+# reuse nor overwrite the 25-answer ones; the task-reward policies are shared. --quick: a tiny
+# size for the test suite (orbit-ccw only, 1 seed, 20,000 steps of data, 3 + 2 queries, 200
 # training steps, 1 episode): it checks the plumbing, not the result.
-# Sizes can also come from the environment: SEEDS, TASKS, STEPS, INITIAL, ROUNDS, ALGO,
-# TRAIN_STEPS, HIDDEN, EPISODES; OPRL is the command to run (default: oprl).
+# Sizes can also come from the environment: SEEDS, TASKS, STEPS, INITIAL, ROUNDS, PER_ROUND,
+# ALGO, TRAIN_STEPS, HIDDEN, EPISODES; OPRL is the command to run (default: oprl).
 set -euo pipefail
 
 oprl=${OPRL:-oprl}
@@ -39,6 +44,7 @@ tasks=${TASKS:-}
 steps=${STEPS:-}
 initial=${INITIAL:-}
 rounds=${ROUNDS:-}
+per_round=${PER_ROUND:-1}
 algo=${ALGO:-iql}
 train_steps=${TRAIN_STEPS:-}
 hidden=${HIDDEN:-64,64}
@@ -55,6 +61,7 @@ while [[ $# -gt 0 ]]; do
         --steps) steps=${2:?--steps needs a number}; shift ;;
         --initial) initial=${2:?--initial needs a number}; shift ;;
         --rounds) rounds=${2:?--rounds needs a number}; shift ;;
+        --per-round) per_round=${2:?--per-round needs a number}; shift ;;
         --algo) algo=${2:?--algo needs a name}; shift ;;
         --train-steps) train_steps=${2:?--train-steps needs a number}; shift ;;
         --hidden) hidden=${2:?--hidden needs sizes}; shift ;;
@@ -73,6 +80,13 @@ else
     : "${initial:=5}" "${rounds:=20}" "${train_steps:=30000}" "${episodes:=10}"
     lr_opts=()
 fi
+[[ $per_round =~ ^[1-9][0-9]*$ ]] || {
+    echo "open_maze_shapes.sh: --per-round must be a positive whole number of queries, not '$per_round'" >&2
+    exit 2; }
+# the learned reward's outputs carry the schedule unless it is the default rounds of 1
+key=""
+labels=$((initial + rounds * per_round))
+[[ $per_round == 1 ]] || key=-$initial+${rounds}x$per_round
 out=${out:-examples-out/open_maze_shapes}
 IFS=, read -r -a task_list <<< "$tasks"
 mkdir -p "$out"
@@ -103,18 +117,19 @@ for task in "${task_list[@]}"; do
         evaluate "$d/task-s$s" "$task" "$s"
     done
     for s in $(seq 0 $((seeds - 1))); do
-        say "$task seed $s: $((initial + rounds)) oracle answers -> learned reward -> policy"
-        lr=$d/learn-s$s
+        say "$task seed $s: $labels oracle answers -> learned reward -> policy"
+        lr=$d/learn-s$s$key l=$d/learned-s$s$key
         step "$lr/reward.h5" $oprl learn-reward "$data" --task "$task" --acq ensem-dis \
-            --initial "$initial" --rounds "$rounds" --seed "$s" "${lr_opts[@]}" -o "$lr"
-        step "$d/learned-s$s.h5" $oprl relabel "$data" --reward "$lr/reward.h5" \
-            --normalize standard -o "$d/learned-s$s.h5"
-        step "$d/learned-s$s.policy.h5" $oprl train-policy "$d/learned-s$s.h5" --algo "$algo" \
-            --steps "$train_steps" --hidden "$hidden" --seed "$s" -o "$d/learned-s$s.policy.h5"
-        evaluate "$d/learned-s$s" "$task" "$s"
-        step "$d/map-s$s.png" $oprl reward-map "$data" --model "$lr/reward.h5" --task "$task" \
-            --policy "$d/learned-s$s.policy.h5" --episodes 2 --max-steps "$max_steps" \
-            --seed "$s" -o "$d/map-s$s.png"
+            --initial "$initial" --rounds "$rounds" --per-round "$per_round" --seed "$s" \
+            "${lr_opts[@]}" -o "$lr"
+        step "$l.h5" $oprl relabel "$data" --reward "$lr/reward.h5" \
+            --normalize standard -o "$l.h5"
+        step "$l.policy.h5" $oprl train-policy "$l.h5" --algo "$algo" \
+            --steps "$train_steps" --hidden "$hidden" --seed "$s" -o "$l.policy.h5"
+        evaluate "$l" "$task" "$s"
+        step "$d/map-s$s$key.png" $oprl reward-map "$data" --model "$lr/reward.h5" --task "$task" \
+            --policy "$l.policy.h5" --episodes 2 --max-steps "$max_steps" \
+            --seed "$s" -o "$d/map-s$s$key.png"
     done
 done
 
@@ -139,12 +154,12 @@ num() {  # a top-level number "KEY": X of a JSON object (learn-reward's summary.
         else printf '%s' "${BASH_REMATCH[1]}"; fi
     else printf 'n/a'; fi
 }
-table=$out/table.md
+table=$out/table$key.md
 {
     echo "# Open-maze shapes: learned reward vs the task's own reward"
     echo
-    echo "maze2d-open, $steps steps of data (seed 0); $((initial + rounds)) oracle answers"
-    echo "(ensem-dis: $initial random + $rounds active); $algo, $train_steps steps, hidden $hidden;"
+    echo "maze2d-open, $steps steps of data (seed 0); $labels oracle answers"
+    echo "(ensem-dis: $initial random + $rounds rounds of $per_round active); $algo, $train_steps steps, hidden $hidden;"
     echo "eval: $episodes episodes of $max_steps steps, evaluation seed = training seed."
     echo
     echo "| task | reward | seed | task return | labels / held-out accuracy |" \
@@ -153,14 +168,16 @@ table=$out/table.md
     for task in "${task_list[@]}"; do
         for kind in task learned; do
             for s in $(seq 0 $((seeds - 1))); do
-                j=$(< "$out/$task/$kind-s$s.eval.json")
+                k=""
+                [[ $kind == task ]] || k=$key
+                j=$(< "$out/$task/$kind-s$s$k.eval.json")
                 m=""
                 while IFS== read -r k v; do
                     [[ -n $k ]] && m+="$k $(printf '%.3f' "$v"), "
                 done < <(metrics "$j")
                 acc=-
                 if [[ $kind == learned ]]; then
-                    sj=$(< "$out/$task/learn-s$s/summary.json")
+                    sj=$(< "$out/$task/learn-s$s$key/summary.json")
                     acc="$(num "$sj" labels) / $(num "$sj" final_heldout_accuracy)"
                 fi
                 echo "| $task | $kind | $s | $(field "$j" return) | $acc | ${m%, } |"
@@ -171,7 +188,7 @@ table=$out/table.md
     echo "Pictures (learned reward | true task reward, 2 rollouts of the learned policy):"
     for task in "${task_list[@]}"; do
         for s in $(seq 0 $((seeds - 1))); do
-            echo "- $task seed $s: [$task/map-s$s.png]($task/map-s$s.png)"
+            echo "- $task seed $s: [$task/map-s$s$key.png]($task/map-s$s$key.png)"
         done
     done
 } > "$table.tmp"

@@ -65,3 +65,30 @@ def test_open_maze_shapes_rejects_an_unknown_flag(tmp_path):
     p = _run("--bogus", "--out", tmp_path)
     assert p.returncode == 2
     assert "unknown argument '--bogus'" in p.stderr
+
+
+def test_open_maze_shapes_per_round_names_its_outputs_after_the_schedule(tmp_path):
+    out = tmp_path / "shapes"
+    p = _run("--quick", "--out", out, "--rounds", "1", "--per-round", "2")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines() == [str(out / "table-3+1x2.md")]
+    d = out / "orbit-ccw"
+    summary = json.loads((d / "learn-s0-3+1x2" / "summary.json").read_text())
+    assert summary["labels"] == 3 + 1 * 2 and (summary["rounds"], summary["per_round"]) == (1, 2)
+    assert [h["labels"] for h in summary["history"]] == [3, 5]
+    for f in ("learned-s0-3+1x2.policy.h5", "learned-s0-3+1x2.eval.json", "map-s0-3+1x2.png",
+              "task-s0.eval.json"):
+        assert (d / f).exists(), f
+    # the default schedule's names are left alone: nothing of rounds of 1 was made
+    assert not (d / "learn-s0").exists() and not (d / "learned-s0.policy.h5").exists()
+    table = (out / "table-3+1x2.md").read_text()
+    assert "5 oracle answers" in table and "3 random + 1 rounds of 2 active" in table
+    learned_row = next(r for r in table.splitlines() if r.startswith("| orbit-ccw | learned |"))
+    assert learned_row.split(" | ")[4] == f"5 / {summary['final_heldout_accuracy']:.3f}"
+    assert "(orbit-ccw/map-s0-3+1x2.png)" in table
+
+
+def test_open_maze_shapes_rejects_a_bad_per_round(tmp_path):
+    p = _run("--quick", "--out", tmp_path, "--per-round", "0")
+    assert p.returncode == 2 and p.stdout == ""
+    assert "--per-round must be a positive whole number" in p.stderr
