@@ -25,11 +25,12 @@
 # skips every step whose output exists (delete a file to redo it).
 #
 # Full size (the default): 300,000 steps of data, 3 seeds, 5 + 20 = 25 queries (rounds of 1),
-# IQL for 30,000 steps (hidden 64,64), 10 evaluation episodes of 300 steps. With --per-round
-# P > 1 (e.g. --rounds 19 --per-round 5: 100 answers, what the drawn shapes need; RESULTS.md
-# section 5) the learned reward's outputs and the table are named after the schedule
-# (learn-s0-5+19x5/, learned-s0-5+19x5.*, map-s0-5+19x5.png, table-5+19x5.md), so they neither
-# reuse nor overwrite the 25-answer ones; the task-reward policies are shared. --quick: a tiny
+# IQL for 30,000 steps (hidden 64,64), 10 evaluation episodes of 300 steps. Another schedule
+# of answers (--initial, --rounds, --per-round; e.g. --rounds 19 --per-round 5: 100 answers,
+# what the drawn shapes need, RESULTS.md section 5) names the learned reward's outputs and the
+# table after it (learn-s0-5+19x5/, learned-s0-5+19x5.*, map-s0-5+19x5.png, table-5+19x5.md;
+# in rounds of 1: learn-s0-5+10/ and so on), so they neither reuse nor overwrite the default
+# schedule's; the task-reward policies are shared. --quick: a tiny
 # size for the test suite (orbit-ccw only, 1 seed, 20,000 steps of data, 3 + 2 queries, 200
 # training steps, 1 episode): it checks the plumbing, not the result.
 # Sizes can also come from the environment: SEEDS, TASKS, STEPS, INITIAL, ROUNDS, PER_ROUND,
@@ -74,19 +75,24 @@ done
 if [[ $quick == 1 ]]; then
     : "${seeds:=1}" "${tasks:=orbit-ccw}" "${steps:=20000}" "${initial:=3}"
     : "${rounds:=2}" "${train_steps:=200}" "${episodes:=1}"
+    default_schedule=3+2
     lr_opts=(--snippets 100 --pairs 500 --heldout 50 --members 2 --hidden 32,32)
 else
     : "${seeds:=3}" "${tasks:=orbit-ccw,orbit-cw,stay-top,z-shape,digit-2}" "${steps:=300000}"
     : "${initial:=5}" "${rounds:=20}" "${train_steps:=30000}" "${episodes:=10}"
+    default_schedule=5+20
     lr_opts=()
 fi
 [[ $per_round =~ ^[1-9][0-9]*$ ]] || {
     echo "open_maze_shapes.sh: --per-round must be a positive whole number of queries, not '$per_round'" >&2
     exit 2; }
-# the learned reward's outputs carry the schedule unless it is the default rounds of 1
-key=""
+# the learned reward's outputs carry the schedule (INITIAL+ROUNDS, xPER_ROUND unless 1) unless
+# it is the size's default, so a rerun at another schedule neither reuses nor overwrites them
 labels=$((initial + rounds * per_round))
-[[ $per_round == 1 ]] || key=-$initial+${rounds}x$per_round
+schedule=$initial+$rounds
+[[ $per_round == 1 ]] || schedule+=x$per_round
+key=""
+[[ $schedule == "$default_schedule" ]] || key=-$schedule
 out=${out:-examples-out/open_maze_shapes}
 IFS=, read -r -a task_list <<< "$tasks"
 mkdir -p "$out"

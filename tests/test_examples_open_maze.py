@@ -67,7 +67,7 @@ def test_open_maze_shapes_rejects_an_unknown_flag(tmp_path):
     assert "unknown argument '--bogus'" in p.stderr
 
 
-def test_open_maze_shapes_per_round_names_its_outputs_after_the_schedule(tmp_path):
+def test_open_maze_shapes_names_another_schedules_outputs_after_it(tmp_path):
     out = tmp_path / "shapes"
     p = _run("--quick", "--out", out, "--rounds", "1", "--per-round", "2")
     assert p.returncode == 0, p.stderr
@@ -86,6 +86,16 @@ def test_open_maze_shapes_per_round_names_its_outputs_after_the_schedule(tmp_pat
     learned_row = next(r for r in table.splitlines() if r.startswith("| orbit-ccw | learned |"))
     assert learned_row.split(" | ")[4] == f"5 / {summary['final_heldout_accuracy']:.3f}"
     assert "(orbit-ccw/map-s0-3+1x2.png)" in table
+    # another schedule in rounds of 1 is keyed too: it neither reuses nor touches the above
+    before = {f: f.stat().st_mtime_ns for f in out.rglob("*3+1x2*")}
+    p2 = _run("--quick", "--out", out, "--rounds", "1")
+    assert p2.returncode == 0, p2.stderr
+    assert p2.stdout.strip().splitlines() == [str(out / "table-3+1.md")]
+    s2 = json.loads((d / "learn-s0-3+1" / "summary.json").read_text())
+    assert s2["labels"] == 4 and [h["labels"] for h in s2["history"]] == [3, 4]
+    assert (d / "learned-s0-3+1.eval.json").exists()
+    assert {f: f.stat().st_mtime_ns for f in out.rglob("*3+1x2*")} == before
+    assert not (d / "learn-s0").exists()
 
 
 def test_open_maze_shapes_rejects_a_bad_per_round(tmp_path):
