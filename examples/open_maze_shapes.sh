@@ -30,9 +30,9 @@
 # what the drawn shapes need, RESULTS.md section 5) names the learned reward's outputs and the
 # table after it (learn-s0-5+19x5/, learned-s0-5+19x5.*, map-s0-5+19x5.png, table-5+19x5.md;
 # in rounds of 1: learn-s0-5+10/ and so on), so they neither reuse nor overwrite the default
-# schedule's; the task-reward policies are shared. --quick: a tiny
-# size for the test suite (orbit-ccw only, 1 seed, 20,000 steps of data, 3 + 2 queries, 200
-# training steps, 1 episode): it checks the plumbing, not the result.
+# schedule's; the task-reward policies are shared. --quick: a tiny size for the test suite
+# (orbit-ccw only, 1 seed, 20,000 steps of data, 3 + 2 queries, 200 training steps, 1
+# episode): it checks the plumbing, not the result.
 # Sizes can also come from the environment: SEEDS, TASKS, STEPS, INITIAL, ROUNDS, PER_ROUND,
 # ALGO, TRAIN_STEPS, HIDDEN, EPISODES; OPRL is the command to run (default: oprl).
 set -euo pipefail
@@ -174,9 +174,9 @@ table=$out/table$key.md
     for task in "${task_list[@]}"; do
         for kind in task learned; do
             for s in $(seq 0 $((seeds - 1))); do
-                k=""
-                [[ $kind == task ]] || k=$key
-                j=$(< "$out/$task/$kind-s$s$k.eval.json")
+                stem=$out/$task/$kind-s$s
+                [[ $kind == task ]] || stem+=$key  # the task-reward policies are shared
+                j=$(< "$stem.eval.json")
                 m=""
                 while IFS== read -r k v; do
                     [[ -n $k ]] && m+="$k $(printf '%.3f' "$v"), "
