@@ -29,6 +29,8 @@
 # D the corridor distance to the goal, which rises all along that route; with the straight-line
 # distance it used before, it fell twice (from cell (6,3) into (5,3), from (5,4) into (4,4)) and
 # the policies stopped at those local maxima (RESULTS.md section 4). --algo iql trains IQL.
+# The setting that meets the must-show on 12 seeds (RESULTS.md section 4, its first subsection):
+#   --seeds 12 --rounds 19 --per-round 5 --snippet-steps 25 --algo iql --length 30000 --hidden 128,64
 #
 # Sizes: default = 1M-step maze2d-medium data, 5 + 25 queries (the paper's 25 active queries
 # for this task), AWR 100 iterations (--length; --algo iql: 100,000 gradient steps, oprl's

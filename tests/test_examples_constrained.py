@@ -66,3 +66,31 @@ def test_constrained_maze_rejects_a_bad_snippet_length(tmp_path):
     assert p.stderr.strip().splitlines() == [
         "constrained_maze.sh: --snippet-steps must be a positive whole number of steps, not '0'"]
     assert not (tmp_path / "cm").exists()
+
+
+def test_constrained_maze_quick_in_the_setting_that_meets_the_must_show(tmp_path):
+    """RESULTS.md section 4's IQL setting (--per-round, --snippet-steps, --algo iql, --hidden) at
+    --quick size: every policy is IQL with the given networks, and the outputs carry the key."""
+    import h5py
+
+    out = tmp_path / "cm"
+    p = run_script("constrained_maze.sh", out, "--quick", "--per-round", "2",
+                   "--snippet-steps", "20", "--algo", "iql", "--hidden", "16,16")
+    assert p.returncode == 0, p.stderr[-2000:]
+    t = json.loads((out / "table.json").read_text())
+    assert {k: t["sizes"][k] for k in (
+        "algo", "length", "length_unit", "hidden", "per_round", "snippet_steps", "queries")} == {
+        "algo": "iql", "length": 20, "length_unit": "steps", "hidden": "16,16", "per_round": 2,
+        "snippet_steps": 20, "queries": 5}
+    md = (out / "table.md").read_text()
+    assert "IQL 20 steps (hidden 16,16)" in md and "1 x 2 ensem-dis" in md
+    tag = "iql20-h16,16"
+    policies = [out / "seed0" / f"constrained-3+1x2-len20-{tag}.policy.h5",
+                out / "seed0" / f"task-{tag}.policy.h5", out / "seed0" / f"gt-{tag}.policy.h5"]
+    for path in policies:
+        with h5py.File(path, "r") as f:
+            assert json.loads(f.attrs["config"])["hidden"] == [16, 16], path
+    assert (out / f"reward-map-seed0-3+1x2-len20-{tag}.png").exists()
+    from oprl_cli.formats.labels import read_labels
+
+    assert len(read_labels(out / "seed0" / "learn-3+1x2-len20" / "labels.h5")) == 5
