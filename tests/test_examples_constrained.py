@@ -7,6 +7,8 @@ import json
 import numpy as np
 from PIL import Image
 
+from oprl_cli.formats.labels import read_labels
+from oprl_cli.formats.policy import read_policy
 from test_examples_cartpole import run_script
 
 
@@ -71,8 +73,6 @@ def test_constrained_maze_rejects_a_bad_snippet_length(tmp_path):
 def test_constrained_maze_quick_in_the_setting_that_meets_the_must_show(tmp_path):
     """RESULTS.md section 4's IQL setting (--per-round, --snippet-steps, --algo iql, --hidden) at
     --quick size: every policy is IQL with the given networks, and the outputs carry the key."""
-    import h5py
-
     out = tmp_path / "cm"
     p = run_script("constrained_maze.sh", out, "--quick", "--per-round", "2",
                    "--snippet-steps", "20", "--algo", "iql", "--hidden", "16,16")
@@ -88,9 +88,6 @@ def test_constrained_maze_quick_in_the_setting_that_meets_the_must_show(tmp_path
     policies = [out / "seed0" / f"constrained-3+1x2-len20-{tag}.policy.h5",
                 out / "seed0" / f"task-{tag}.policy.h5", out / "seed0" / f"gt-{tag}.policy.h5"]
     for path in policies:
-        with h5py.File(path, "r") as f:
-            assert json.loads(f.attrs["config"])["hidden"] == [16, 16], path
+        assert read_policy(path).config["hidden"] == [16, 16], path
     assert (out / f"reward-map-seed0-3+1x2-len20-{tag}.png").exists()
-    from oprl_cli.formats.labels import read_labels
-
     assert len(read_labels(out / "seed0" / "learn-3+1x2-len20" / "labels.h5")) == 5
