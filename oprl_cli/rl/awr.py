@@ -12,7 +12,7 @@ halfcheetah):
 4. ``actor_steps`` SGD steps on ``-mean(w * log pi(a | s))`` plus the action-bound penalty.
 
 Steps 3-4 of iteration k and step 2 of iteration k+1 depend only on the critic of step 2 of
-iteration k: the fast path (:class:`~oprl_cli.rl.batched.AWREngine`, used by the training
+iteration k: the fast path (:class:`~oprl_cli.rl.awr_batched.AWREngine`, used by the training
 driver; the code below is its autograd reference) runs them side by side. Each phase draws its
 batches from its own :class:`torch.Generator` (``critic_gen``, ``actor_gen``, seeded from the
 run's seed), one ``(steps, batch)`` draw per phase, so the order of the phases cannot change
@@ -125,7 +125,7 @@ class AWR(Algorithm):
         self.actor_gen = torch.Generator().manual_seed(int(s[1]))
         self.counters.update(critic_iters=0, actor_iters=0)
         self._vg: tuple[np.ndarray, np.ndarray] | None = None  # (V, G) of the current critic
-        self._engine = None  # the fast path (oprl_cli.rl.batched.AWREngine), built on first use
+        self._engine = None  # the fast path (oprl_cli.rl.awr_batched.AWREngine), built on first use
         self.total_units: int | None = None  # set by the driver: no critic phase past the end
         self.use_engine = True  # False: the autograd reference below
 
@@ -223,7 +223,7 @@ class AWR(Algorithm):
 
     def train_unit(self, buffer: ReplayBuffer) -> dict[str, float]:
         """One AWR iteration (see the module docstring)."""
-        from oprl_cli.rl.batched import AWREngine, supports
+        from oprl_cli.rl.awr_batched import AWREngine, supports
 
         if self.use_engine and supports(self):
             if self._engine is None:

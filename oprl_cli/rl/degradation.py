@@ -17,7 +17,7 @@ folder, so an interrupted experiment started again skips finished jobs and resum
 ones from their checkpoints.
 
 AWR jobs train ``batch_runs`` at a time as one batched model
-(:func:`oprl_cli.rl.batched.train_awr_batch`; default: all of a worker's jobs in one batch, one
+(:func:`oprl_cli.rl.awr_batched.train_awr_batch`; default: all of a worker's jobs in one batch, one
 worker, whose actor phase runs in a worker process beside its critic phase), each with the policy file, checkpoint
 and result it would have alone. Only jobs whose checkpoints are at the same iteration share a
 batch, so an interrupted batch resumes as one.
@@ -165,12 +165,12 @@ def run_job(job: Job, threads: int | None = 1) -> dict:
 
 def run_batch(jobs: list[Job], threads: int | None = 1) -> list[dict]:
     """Train AWR jobs (one config and length, datasets of one size) as one batched model
-    (:func:`oprl_cli.rl.batched.train_awr_batch`: each run with its own seed, data order,
+    (:func:`oprl_cli.rl.awr_batched.train_awr_batch`: each run with its own seed, data order,
     normaliser, optimiser state, checkpoint), then save and evaluate each as :func:`run_job`
     does. Finished jobs are reused."""
     from oprl_cli.formats.dataset import read_dataset
     from oprl_cli.relabel import relabel
-    from oprl_cli.rl.batched import train_awr_batch
+    from oprl_cli.rl.awr_batched import train_awr_batch
 
     out: dict[str, dict] = {}
     todo = []

@@ -1,4 +1,4 @@
-"""Batched AWR (oprl_cli.rl.batched): K runs in one batch equal the same runs trained alone;
+"""Batched AWR (oprl_cli.rl.awr_batched): K runs in one batch equal the same runs trained alone;
 overlapped phases equal the sequential order; the same seed gives the same result."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from oprl_cli.formats.dataset import Dataset
-from oprl_cli.rl.batched import td_lambda_returns, train_awr_batch
+from oprl_cli.rl.awr_batched import td_lambda_returns, train_awr_batch
 from oprl_cli.rl.common import td_lambda_reference
 from oprl_cli.rl.train import train
 from rl_fixtures import bandit, chain
@@ -119,7 +119,7 @@ def test_each_way_of_overlapping_gives_the_sequential_result_bit_for_bit(sets, m
 
 
 def engine_of(sets, seeds, overlap, split=None):
-    from oprl_cli.rl.batched import AWREngine
+    from oprl_cli.rl.awr_batched import AWREngine
     from oprl_cli.rl.common import ReplayBuffer
     from oprl_cli.rl.train import build, make_config
 
@@ -177,7 +177,7 @@ def test_a_dead_actor_worker_is_a_clear_error_and_training_leaves_no_process(set
     try:
         with pytest.raises(OprlError, match="actor worker"):
             e.train_unit(10)
-        from oprl_cli.rl.batched import _send
+        from oprl_cli.rl.awr_batched import _send
         import multiprocessing as mp2
         a, b = mp2.Pipe()
         b.close()
