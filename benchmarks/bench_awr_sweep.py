@@ -57,7 +57,8 @@ def main() -> None:
     from oprl_cli.formats.dataset import read_dataset
     from oprl_cli.relabel import relabel
     from oprl_cli.rl.awr_batched import AWREngine
-    from oprl_cli.rl.common import ReplayBuffer, set_threads, tune_allocator
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.runtime import set_threads, tune_allocator
     from oprl_cli.rl.train import build, make_config
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -91,7 +91,7 @@ def make_stepper(algo: str, ds, precision: str | None = None):
     """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks)."""
     import torch
 
-    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.data import ReplayBuffer
     from oprl_cli.rl.train import build, make_config
 
     torch.manual_seed(0)
@@ -145,7 +145,7 @@ def steps_per_second(algo: str, ds, seconds: float, repeats: int,
 
 def awr_full_run(path: str | None, iterations: int) -> dict:
     from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.data import ReplayBuffer
     from oprl_cli.rl.train import build, make_config
 
     if path:
@@ -193,7 +193,7 @@ def main() -> None:
                     help="`precision` of BC, IQL and CQL (default float32); both: one row each")
     args = ap.parse_args()
 
-    from oprl_cli.rl.common import set_threads, tune_allocator
+    from oprl_cli.runtime import set_threads, tune_allocator
     from oprl_cli.rl.train import default_threads
 
     tune_allocator()  # as `oprl train-policy` does

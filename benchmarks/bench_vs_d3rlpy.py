@@ -136,7 +136,7 @@ def oprl_settings(algo: str, precision: str | None) -> dict:
     """The oprl config the stepper builds, as printed beside the numbers."""
     from bench_rl import overrides
 
-    from oprl_cli.rl.common import config_to_dict
+    from oprl_cli.rl.base import config_to_dict
     from oprl_cli.rl.train import make_config
 
     d = config_to_dict(make_config(algo, overrides(algo, precision)))
@@ -221,7 +221,7 @@ def main() -> None:
 
     import torch
 
-    from oprl_cli.rl.common import set_threads, tune_allocator
+    from oprl_cli.runtime import set_threads, tune_allocator
 
     tune_allocator()  # as `oprl train-policy` does
     set_threads(args.threads)

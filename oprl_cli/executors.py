@@ -47,7 +47,7 @@ def _init_worker(q, threads: int) -> None:
     global _SINK
     _SINK = q
     os.environ["OMP_NUM_THREADS"] = str(threads)
-    from oprl_cli.rl.runtime import set_threads
+    from oprl_cli.runtime import set_threads
 
     set_threads(threads)
 
@@ -150,7 +150,7 @@ def _probe(address: str, timeout: float = 5.0) -> None:
 def _ray_task(fn, job, threads):
     """Body of every Ray task: one torch thread, then the job."""
     os.environ["OMP_NUM_THREADS"] = str(threads)
-    from oprl_cli.rl.runtime import set_threads
+    from oprl_cli.runtime import set_threads
 
     set_threads(threads)
     return fn(job)

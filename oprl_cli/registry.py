@@ -1,11 +1,12 @@
 """Self-describing registries of oprl's extension points, and entry-point plugins.
 
-Each extension point is one :class:`Registry`: algorithms (:data:`oprl_cli.rl.ALGORITHM_REGISTRY`),
-acquisition functions (:data:`oprl_cli.reward.acquisition.ACQUISITION_REGISTRY`), task rewards
-(:data:`oprl_cli.envs.rewards.TASK_REGISTRY`) and environment families
-(:data:`oprl_cli.envs.families.FAMILY_REGISTRY`). A registry holds name -> entry, where an
-entry is the object itself or a ``"module:attribute"`` string imported on first use, so that
-listing names (help texts, error messages) never imports torch or gymnasium.
+Each extension point is one :class:`Registry`, made and filled by the domain that owns it (this
+module knows none of them): algorithms (``oprl_cli.rl.ALGORITHM_REGISTRY``), acquisition
+functions (``oprl_cli.reward.acquisition.ACQUISITION_REGISTRY``), task rewards
+(``oprl_cli.envs.task_rewards.TASK_REGISTRY``) and environment families
+(``oprl_cli.envs.families.FAMILY_REGISTRY``). A registry holds name -> entry, where an entry is
+the object itself or a ``"module:attribute"`` string imported on first use, so that listing
+names (help texts, error messages) never imports torch or gymnasium.
 
 Installed packages add entries through Python entry points (the ecosystem's convention, as
 pytest and Jupyter use), without editing oprl::
@@ -29,16 +30,18 @@ from __future__ import annotations
 
 import importlib
 import threading
+import weakref
 from typing import Any, Callable, Iterator
 
 from oprl_cli.errors import OprlError
 
-#: entry-point groups read by oprl
-PLUGIN_GROUPS = ("oprl.tasks", "oprl.acquisitions", "oprl.algorithms")
+#: every registry made in this process (for :func:`reset_plugins`)
+_REGISTRIES: "weakref.WeakSet[Registry]" = weakref.WeakSet()
 
 
 class Registry:
-    """name -> entry, built-ins first, then the entry points of ``group``.
+    """name -> entry, the in-process entries first (built-ins, in the order registered), then
+    the entry points of ``group``.
 
     ``kind`` names what the registry holds in messages ("task reward"). ``adapt(name, obj)``
     turns what a plugin's entry point (or a lazy built-in string) gives into an entry, raising
@@ -51,11 +54,11 @@ class Registry:
         self.group = group
         self.option = option  # the CLI option that takes these names, for messages
         self._entries: dict[str, Any] = dict(builtins or {})
-        self._builtin = set(self._entries)
         self._adapt = adapt
         self._plugins: dict[str, Any] | None = None  # name -> EntryPoint, read once
         self._loaded: dict[str, Any] = {}
         self._lock = threading.RLock()
+        _REGISTRIES.add(self)
 
     # ---- registration ---------------------------------------------------------------------
     def register(self, name: str, entry: Any, replace: bool = False) -> Any:
@@ -71,7 +74,6 @@ class Registry:
         with self._lock:
             self._entries.pop(name, None)
             self._loaded.pop(name, None)
-            self._builtin.discard(name)
 
     def reset_plugins(self) -> None:
         """Forget the entry points read so far (tests that change ``sys.path`` call this)."""
@@ -86,6 +88,8 @@ class Registry:
             if self._plugins is None:
                 self._plugins = {}
                 if self.group:
+                    # lazy: importlib.metadata costs ~15 ms of start-up, and help texts list
+                    # only the built-in names
                     from importlib.metadata import entry_points
 
                     for ep in entry_points(group=self.group):
@@ -107,7 +111,8 @@ class Registry:
         return out
 
     def builtin_names(self) -> list[str]:
-        return [n for n in self._entries if n in self._builtin]
+        """The in-process names (built in or registered by code), without the plugins'."""
+        return list(self._entries)
 
     def __contains__(self, name: object) -> bool:
         return isinstance(name, str) and (name in self._entries or name in self._entry_points())
@@ -167,10 +172,5 @@ def _import_target(target: str) -> Any:
 
 def reset_plugins() -> None:
     """Re-read the entry points of every registry on next use."""
-    from oprl_cli.envs.families import FAMILY_REGISTRY
-    from oprl_cli.envs.rewards import TASK_REGISTRY
-    from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY
-    from oprl_cli.rl import ALGORITHM_REGISTRY
-
-    for r in (ALGORITHM_REGISTRY, ACQUISITION_REGISTRY, TASK_REGISTRY, FAMILY_REGISTRY):
+    for r in list(_REGISTRIES):
         r.reset_plugins()

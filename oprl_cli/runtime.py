@@ -24,14 +24,20 @@ What is chosen:
   (:func:`oprl_cli.rl.train.default_threads`, ``--threads``).
 * glibc's allocator (:func:`tune_allocator`): freed large blocks are kept
   for reuse instead of being unmapped after every training step.
+
+Also here, because every layer needs them: :func:`set_threads` (torch's intra-op threads for
+one training) and :func:`deferred_interrupt` (Ctrl-C held back while a file is written).
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import platform
+import signal
 import sys
+import threading
 from dataclasses import asdict, dataclass
 
 #: shared libraries tried, in order, to see whether a GL platform is present
@@ -180,3 +186,39 @@ def tune_allocator() -> bool:
         return False
     _ALLOCATOR_TUNED = ok
     return ok
+
+
+def set_threads(n: int | None = None) -> int:
+    """Set torch's intra-op threads: ``n``, or min(cores, 4) when ``n`` is None or <= 0.
+
+    (The training driver picks per algorithm, see :func:`oprl_cli.rl.train.default_threads`.)
+    Returns the number set.
+    """
+    import torch  # lazy: this module is imported by `oprl --help`, which must not load torch
+
+    if n is None or n <= 0:
+        n = max(1, min(os.cpu_count() or 1, 4))
+    torch.set_num_threads(int(n))
+    return int(n)
+
+
+@contextlib.contextmanager
+def deferred_interrupt():
+    """Hold back Ctrl-C (SIGINT) until the block is done, then raise KeyboardInterrupt.
+
+    So that a file being written (an answer, a policy, a checkpoint) is written whole: a
+    KeyboardInterrupt inside h5py's write could also leave HDF5 in a state that hangs at exit.
+    A no-op outside the main thread and when SIGINT is ignored or not Python's to handle.
+    """
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, signal.SIG_DFL, None):
+        yield
+        return
+    got: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        if got:
+            raise KeyboardInterrupt

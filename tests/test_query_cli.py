@@ -171,8 +171,8 @@ def test_queries_round_trip(tmp_path):
 
 
 def test_queries_rejections(tmp_path):
-    with pytest.raises(FormatError, match="unknown acquisition"):
-        write_queries(_q(acquisition="bald"), tmp_path / "x.h5", Provenance.make([]))
+    with pytest.raises(FormatError, match="names no acquisition"):
+        write_queries(_q(acquisition=""), tmp_path / "x.h5", Provenance.make([]))
     p = write_queries(_q(), tmp_path / "q.h5", Provenance.make([]))
     bad = tmp_path / "bad.h5"
     bad.write_bytes(p.read_bytes())

@@ -16,17 +16,19 @@ from reward_helpers import synthetic_dataset
 # ---- algorithms ---------------------------------------------------------------------------------
 
 def test_builtin_algorithms_describe_themselves():
-    from oprl_cli.rl import ALGORITHMS, algorithm_names, check_algorithm_class, get_algorithm
-    from oprl_cli.rl.train import DEFAULT_CHECKPOINT_EVERY, DEFAULT_UNITS, algorithm_classes
+    from oprl_cli.rl import (ALGORITHM_REGISTRY, algorithm_class, algorithm_names,
+                             check_algorithm_class, get_algorithm)
+    from oprl_cli.rl.train import make_config
 
-    assert algorithm_names()[:len(ALGORITHMS)] == list(ALGORITHMS)
-    for name in ALGORITHMS:
+    builtins = ALGORITHM_REGISTRY.builtin_names()
+    assert builtins == ["awr", "iql", "cql", "bc", "bcq", "bear"]
+    assert algorithm_names()[:len(builtins)] == builtins
+    for name in builtins:
         cls = get_algorithm(name)
         check_algorithm_class(name, cls)
-        assert cls.name == name and cls.__module__ == ALGORITHMS[name]
-        assert algorithm_classes(name) == (cls, cls.config_class)
-        assert DEFAULT_UNITS[name] == cls.default_length
-        assert DEFAULT_CHECKPOINT_EVERY[name] == cls.checkpoint_every
+        assert cls.name == name and cls.__module__ == f"oprl_cli.rl.{name}"
+        assert algorithm_class(name) is cls and algorithm_class(cls) is cls
+        assert type(make_config(name)) is type(make_config(cls)) is cls.config_class
     assert get_algorithm("awr").unit == "iteration" and get_algorithm("iql").unit == "step"
     assert get_algorithm("bcq").policy_class.__name__ == "BCQPolicy"
     with pytest.raises(OprlError, match="unknown --algo 'sac'"):
@@ -87,9 +89,10 @@ def test_a_registered_algorithm_drives_train_policy_and_eval(cli, tmp_path, iter
 def test_acquisition_table_and_the_generic_score_path():
     from oprl_cli.reward.acquisition import (Acquisition, disagreement, get_acquisition,
                                              info_gain, score_pairs)
-    from oprl_cli.reward.select import ACQ_SPEC
+    from oprl_cli.reward.select import parse_acquisition
 
-    assert ACQ_SPEC["drop-info"] == ("dropout", "info") and ACQ_SPEC["random"] == (None, None)
+    assert parse_acquisition("drop-info") == ("dropout", "info")
+    assert parse_acquisition("random") == (None, None)
     assert not get_acquisition("random").needs_model
     rng = np.random.default_rng(0)
     returns = rng.normal(size=(5, 30)).astype(np.float32)

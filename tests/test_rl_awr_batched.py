@@ -9,7 +9,7 @@ import torch
 
 from oprl_cli.formats.dataset import Dataset
 from oprl_cli.rl.awr_batched import td_lambda_returns, train_awr_batch
-from oprl_cli.rl.common import td_lambda_reference
+from oprl_cli.rl.data import td_lambda_reference
 from oprl_cli.rl.train import train
 from rl_fixtures import bandit, chain
 
@@ -120,7 +120,7 @@ def test_each_way_of_overlapping_gives_the_sequential_result_bit_for_bit(sets, m
 
 def engine_of(sets, seeds, overlap, split=None):
     from oprl_cli.rl.awr_batched import AWREngine
-    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.data import ReplayBuffer
     from oprl_cli.rl.train import build, make_config
 
     cfg = make_config("awr", CFG)

@@ -10,8 +10,9 @@ import torch
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.policy import read_policy
-from oprl_cli.rl.common import (EnsembleMLP, Normalization, Spaces, flatten_state,
-                                td_lambda_reference, td_lambda_returns, unflatten_state)
+from oprl_cli.rl.base import flatten_state, unflatten_state
+from oprl_cli.rl.data import Normalization, Spaces, td_lambda_reference, td_lambda_returns
+from oprl_cli.rl.nets import EnsembleMLP
 from oprl_cli.rl.degradation import degradation_pct
 from oprl_cli.rl.evaluate import iqm, summarize
 from oprl_cli.rl.train import save_policy, train
@@ -148,7 +149,7 @@ def _two_behaviours(T_old: int = 3000, T_new: int = 600):
 
 
 def test_recent_window_keeps_whole_last_episodes():
-    from oprl_cli.rl.common import ReplayBuffer, recent_start
+    from oprl_cli.rl.data import recent_start, ReplayBuffer
     from rl_fixtures import chain
 
     ds = chain(episodes=300, length=10)  # 3,000 rows, episodes start every 10
@@ -181,7 +182,8 @@ def test_awr_recent_transitions_trains_on_the_recent_behaviour_only():
 
 
 def test_fused_adam_equals_torch_adam_bit_for_bit():
-    from oprl_cli.rl.common import FusedAdam, mlp
+    from oprl_cli.rl.nets import mlp
+    from oprl_cli.rl.optim import FusedAdam
 
     out = []
     for cls in (torch.optim.Adam, FusedAdam):
@@ -211,7 +213,7 @@ def test_fused_adam_equals_torch_adam_bit_for_bit():
 
 def test_mixed_precision_keeps_outputs_float32_and_close():
     from oprl_cli.errors import OprlError
-    from oprl_cli.rl.common import check_precision, mixed_precision, mlp
+    from oprl_cli.rl.nets import check_precision, mixed_precision, mlp
 
     torch.manual_seed(0)
     net, q = mlp(5, (64, 64), 3), EnsembleMLP(2, 5, (64, 64), 1)
@@ -243,7 +245,7 @@ def test_mixed_precision_keeps_outputs_float32_and_close():
 
 def test_cql_chunked_critic_loss_equals_one_evaluation(monkeypatch):
     import oprl_cli.rl.cql as cql
-    from oprl_cli.rl.common import ReplayBuffer
+    from oprl_cli.rl.data import ReplayBuffer
     from oprl_cli.rl.train import build, make_config
 
     ds = bandit(T=300)

@@ -103,7 +103,7 @@ def test_bear_bandit_finds_the_best_supported_action():
 
 def _tanh_mean(res, ds, n=300):
     """The constrained actor's own action (the exported policy picks among its samples)."""
-    from oprl_cli.rl.common import Actor
+    from oprl_cli.rl.nets import Actor
 
     a = res.algo.actor
     with torch.no_grad():

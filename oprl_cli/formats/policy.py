@@ -76,7 +76,7 @@ class PolicyFile:
     training: dict
     actor_state: dict[str, np.ndarray]  # includes the NORM_FIELDS buffers
     train_state: dict[str, np.ndarray] | None = None
-    train_meta: dict | None = None  # JSON description of train_state (see rl.common.flatten_state)
+    train_meta: dict | None = None  # JSON description of train_state (see rl.base.flatten_state)
     checkpoint: dict | None = None
     provenance: dict = field(default_factory=dict)
     path: str = ""

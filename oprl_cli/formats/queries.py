@@ -18,8 +18,6 @@ from oprl_cli.formats.common import (Provenance, create_h5, json_attr, open_kind
                                      str_attr)
 from oprl_cli.formats.schema import Attr, Field, Schema
 
-ACQUISITIONS = ("random", "ensem-dis", "ensem-info", "drop-dis", "drop-info")
-
 SCHEMA = Schema(
     kind="queries",
     version=1,
@@ -36,9 +34,9 @@ SCHEMA = Schema(
         Attr("pool_sha256", "str", "SHA-256 of that pool file"),
         Attr("dataset", "str", "the dataset's path or Minari id"),
         Attr("dataset_sha256", "str", "SHA-256 of the dataset's data file"),
-        Attr("acquisition", "str", "acquisition actually used: one of " +
-             ", ".join(f"`{a}`" for a in ACQUISITIONS) + " or a plugin's (`oprl.acquisitions` "
-             "entry point)"),
+        Attr("acquisition", "str", "acquisition actually used: a name of `oprl query --acq` "
+             "(`oprl query --help` lists the built-in ones) or a plugin's "
+             "(`oprl.acquisitions` entry point)"),
         Attr("requested_acquisition", "str", "acquisition asked for (differs from `acquisition` "
              "when a first round without labels fell back to `random`)"),
         Attr("model", "str", "reward model used for scoring (path, `fitted from <labels>`, or "
@@ -87,13 +85,12 @@ class Queries:
         if K and (self.length.min() < 1 or min(self.start_a.min(), self.start_b.min()) < 0):
             raise FormatError(where, "negative start or non-positive length",
                               "re-create the queries with `oprl query`")
-        from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY
-
+        # the names themselves are the reward domain's (its registry checks them where an
+        # acquisition is run); a file only has to name one
         for name in ("acquisition", "requested_acquisition"):
-            if getattr(self, name) not in ACQUISITION_REGISTRY:
-                raise FormatError(where, f"unknown {name} '{getattr(self, name)}'",
-                                  f"expected one of {', '.join(ACQUISITION_REGISTRY.names())} "
-                                  "(or install the plugin that provides it)")
+            if not getattr(self, name).strip():
+                raise FormatError(where, f"names no {name}",
+                                  "re-create the queries with `oprl query`")
 
 
 def write_queries(q: Queries, path: str | os.PathLike, prov: Provenance) -> Path:

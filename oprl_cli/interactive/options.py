@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from oprl_cli.formats.queries import ACQUISITIONS
+from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY
 
 InteractiveOpt = Annotated[bool, typer.Option(
     "--interactive", "-i", help="A person answers at a prompt on the terminal (keys 1/a = A, "
@@ -26,8 +26,8 @@ ModelOpt = Annotated[Optional[str], typer.Option(
     "usable answer and asks random pairs until then (the rule `oprl query` follows).",
     show_default=False)]
 AcqOpt = Annotated[str, typer.Option(
-    "--acq", help="Acquisition for --active: " + ", ".join(ACQUISITIONS) + " or an installed "
-    "plugin's (entry points oprl.acquisitions).")]
+    "--acq", help="Acquisition for --active: " + ", ".join(ACQUISITION_REGISTRY.builtin_names())
+    + " or an installed plugin's (entry points oprl.acquisitions).")]
 NOpt = Annotated[int, typer.Option("-n", "--queries-n", help="Labels to ask for with --active.")]
 ViewerOpt = Annotated[Optional[str], typer.Option(
     "--viewer", help="Open each pair's GIF with this command (e.g. 'eog', 'open', 'xdg-open'; "

@@ -88,26 +88,6 @@ def _fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
-@contextlib.contextmanager
-def deferred_interrupt():
-    """Hold back Ctrl-C (SIGINT) until the block is done, so an answer being written is
-    written whole; the interrupt is raised right after. A no-op outside the main thread."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    got = []
-    old = signal.signal(signal.SIGINT, lambda *a: got.append(a))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-        if got:
-            raise KeyboardInterrupt
-
-
 class LabelStore:
     """The output labels file, kept in memory and rewritten whole after every change."""
 

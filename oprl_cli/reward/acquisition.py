@@ -236,11 +236,3 @@ ACQUISITION_REGISTRY = Registry("acquisition", "oprl.acquisitions", _builtins(),
 def get_acquisition(name: str) -> Acquisition:
     """The acquisition called ``name``; OprlError listing the names when unknown."""
     return ACQUISITION_REGISTRY.get(name)
-
-
-def acquisition_names() -> list[str]:
-    return ACQUISITION_REGISTRY.names()
-
-
-def register_acquisition(acq: Acquisition, replace: bool = False) -> Acquisition:
-    return ACQUISITION_REGISTRY.register(acq.name, _adapt(acq.name, acq), replace=replace)

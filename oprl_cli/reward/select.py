@@ -27,15 +27,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from oprl_cli.errors import OprlError
-from oprl_cli.formats.queries import ACQUISITIONS
 from oprl_cli.reward.acquisition import (ACQUISITION_REGISTRY, get_acquisition,
                                          snippet_returns)
 
-#: built-in acquisition -> (posterior kind needed, measure) (compatibility view of the registry)
-ACQ_SPEC: dict[str, tuple[str | None, str | None]] = {
-    n: (get_acquisition(n).posterior, get_acquisition(n).measure)
-    for n in ACQUISITION_REGISTRY.builtin_names()}
-assert set(ACQ_SPEC) == set(ACQUISITIONS)
 BLOCK_ROWS = 1 << 15
 #: ``search(mc_masks=...)``: the posterior samples of MC dropout when scoring pairs
 MC_MASKS = ("fixed", "per-pair")

@@ -5,9 +5,8 @@
   :mod:`~oprl_cli.rl.nets` -- MLPs (plain and fused ensembles), bfloat16 hidden layers, the
   policy network every algorithm exports; :mod:`~oprl_cli.rl.optim` -- fused Adam, Polyak
   averaging; :mod:`~oprl_cli.rl.base` -- the algorithm interface, config and state
-  (de)serialisation; :mod:`~oprl_cli.rl.runtime` -- threads and allocator tuning;
-  :mod:`~oprl_cli.rl.policy` -- rebuilding an exported policy
-  (:mod:`~oprl_cli.rl.common` re-exports them all).
+  (de)serialisation; threads and allocator tuning are :mod:`oprl_cli.runtime`'s;
+  :mod:`~oprl_cli.rl.policy` -- rebuilding an exported policy.
 * :mod:`oprl_cli.rl.awr`, :mod:`~oprl_cli.rl.iql`, :mod:`~oprl_cli.rl.cql`,
   :mod:`~oprl_cli.rl.bc`, :mod:`~oprl_cli.rl.bcq`, :mod:`~oprl_cli.rl.bear` -- the algorithms
   (config dataclass, networks, pure losses,
@@ -20,26 +19,14 @@
   parallel worker processes.
 
 Algorithms are registered in :data:`ALGORITHM_REGISTRY` (:func:`get_algorithm`,
-:func:`algorithm_names`); a new one is one file with an :class:`~oprl_cli.rl.common.Algorithm`
+:func:`algorithm_names`); a new one is one file with an :class:`~oprl_cli.rl.base.Algorithm`
 subclass that describes itself (:func:`check_algorithm_class`) plus one line in
-:data:`ALGORITHMS` -- or an ``oprl.algorithms`` entry point of an installed package.
+:data:`ALGORITHM_REGISTRY` -- or an ``oprl.algorithms`` entry point of an installed package.
 """
 
 from __future__ import annotations
 
-#: built-in algorithm name -> module implementing it (kept for compatibility; the registry
-#: below is the source of truth and also holds plugins' algorithms)
-ALGORITHMS: dict[str, str] = {
-    "awr": "oprl_cli.rl.awr",
-    "iql": "oprl_cli.rl.iql",
-    "cql": "oprl_cli.rl.cql",
-    "bc": "oprl_cli.rl.bc",
-    "bcq": "oprl_cli.rl.bcq",
-    "bear": "oprl_cli.rl.bear",
-}
-
-_CLASS_NAMES = {"awr": "AWR", "iql": "IQL", "cql": "CQL", "bc": "BC", "bcq": "BCQ",
-                "bear": "BEAR"}
+from oprl_cli.registry import Registry
 
 #: what an algorithm class must carry (see :func:`check_algorithm_class`)
 REQUIRED_ATTRIBUTES = ("name", "config_class", "unit", "default_length", "checkpoint_every",
@@ -50,7 +37,7 @@ UNITS = ("iteration", "step")
 def check_algorithm_class(name: str, cls):
     """``cls`` if it is a usable algorithm class, else TypeError saying what is missing.
 
-    An algorithm class (a subclass of :class:`oprl_cli.rl.common.Algorithm`) describes itself:
+    An algorithm class (a subclass of :class:`oprl_cli.rl.base.Algorithm`) describes itself:
     ``config_class`` (its config dataclass), ``unit`` ("iteration" or "step": what
     ``train_unit`` does once), ``default_length`` (units of a default training),
     ``checkpoint_every`` (units between checkpoints), ``policy_class`` (the exported policy
@@ -78,22 +65,27 @@ def _adapt(name, obj):
     return check_algorithm_class(name, obj)
 
 
-def _registry():
-    from oprl_cli.registry import Registry
-
-    return Registry("algorithm", "oprl.algorithms",
-                    {k: f"{m}:{_CLASS_NAMES[k]}" for k, m in ALGORITHMS.items()}, _adapt,
-                    option="--algo")
-
-
-#: name -> algorithm class (lazy: built-ins import their module on first use; plugins come
-#: from the ``oprl.algorithms`` entry points)
-ALGORITHM_REGISTRY = _registry()
+#: name -> algorithm class: the built-ins, one line each (``"module:Class"``, imported on
+#: first use), then the ``oprl.algorithms`` entry points of installed packages
+ALGORITHM_REGISTRY = Registry("algorithm", "oprl.algorithms", {
+    "awr": "oprl_cli.rl.awr:AWR",
+    "iql": "oprl_cli.rl.iql:IQL",
+    "cql": "oprl_cli.rl.cql:CQL",
+    "bc": "oprl_cli.rl.bc:BC",
+    "bcq": "oprl_cli.rl.bcq:BCQ",
+    "bear": "oprl_cli.rl.bear:BEAR",
+}, _adapt, option="--algo")
 
 
 def get_algorithm(name: str):
     """The algorithm class called ``name`` (built in or a plugin's); OprlError if unknown."""
     return ALGORITHM_REGISTRY.get(name)
+
+
+def algorithm_class(algo):
+    """``algo`` if it is an algorithm class, else the class registered under that name: the
+    one place a name becomes a class on its way down."""
+    return algo if isinstance(algo, type) else get_algorithm(algo)
 
 
 def algorithm_names() -> list[str]:

@@ -4,7 +4,7 @@ One *iteration* (the training unit; ``--iterations``, paper: 400 for maze2d and 
 halfcheetah):
 
 1. evaluate the critic on every state of the dataset and compute TD(lambda) returns ``G`` of
-   every transition, per episode (:func:`~oprl_cli.rl.common.td_lambda_returns`);
+   every transition, per episode (:func:`~oprl_cli.rl.data.td_lambda_returns`);
 2. ``critic_steps`` SGD steps regressing ``V(s)`` on ``G`` (the critic predicts values in units
    of ``1 / (1 - discount)``, as the original code's value normaliser does);
 3. evaluate the critic again, recompute ``G``; advantages ``A = G - V(s)`` are standardised over

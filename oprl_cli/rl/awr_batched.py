@@ -7,7 +7,7 @@ than arithmetic. :class:`AWREngine` removes most of it:
 
 * **stacked runs**: the actor and critic MLPs of K runs are held as weight stacks ``(K, in,
   out)`` and evaluated with one ``baddbmm`` per layer (the trick of
-  :class:`~oprl_cli.rl.common.EnsembleMLP`), so K runs cost about as many kernel launches as
+  :class:`~oprl_cli.rl.nets.EnsembleMLP`), so K runs cost about as many kernel launches as
   one. Each run keeps its own initialisation, seed, data order (its own
   :class:`torch.Generator` per phase, the same ones :class:`~oprl_cli.rl.awr.AWR` uses alone),
   normaliser, optimiser state, rewards and outputs;
@@ -55,6 +55,13 @@ import torch
 from torch import nn
 
 from oprl_cli.errors import OprlError
+from oprl_cli.rl import algorithm_class
+from oprl_cli.rl.base import config_to_dict
+from oprl_cli.rl.data import ReplayBuffer
+from oprl_cli.rl.data import td_lambda_returns as scan
+from oprl_cli.rl.train import (CHECKPOINT_MAX_AGE_S, TrainResult, _resume, build, make_config,
+                               write_checkpoint)
+from oprl_cli.runtime import set_threads, tune_allocator
 
 
 # ---- TD(lambda) by episode columns ---------------------------------------------------------
@@ -62,7 +69,7 @@ from oprl_cli.errors import OprlError
 def td_lambda_returns(rewards: np.ndarray, next_values: np.ndarray, ends: np.ndarray,
                       terminals: np.ndarray, discount: float, lam: float,
                       breaks: np.ndarray | None = None) -> np.ndarray:
-    """The TD(lambda) returns of :func:`oprl_cli.rl.common.td_lambda_returns` (same recursion,
+    """The TD(lambda) returns of :func:`oprl_cli.rl.data.td_lambda_returns` (same recursion,
     float64), computed as one backward loop over the time steps of an episode, vectorised over
     the episodes laid side by side (a (longest episode, episodes) array, zero past each
     episode's end): O(T) work in L vector operations instead of the scan's O(T log L). Falls
@@ -70,7 +77,6 @@ def td_lambda_returns(rewards: np.ndarray, next_values: np.ndarray, ends: np.nda
 
     ``breaks``: indices after which the array is cut as if the data ended there (several runs'
     datasets one after the other, each computed as alone)."""
-    from oprl_cli.rl.common import td_lambda_returns as scan
 
     r = np.asarray(rewards, np.float64)
     v = np.asarray(next_values, np.float64)
@@ -400,7 +406,6 @@ class AWREngine:
 
     def __init__(self, algos: list, buffers: list, overlap: bool | None = None,
                  value_chunk: int | None = None):
-        from oprl_cli.rl.common import config_to_dict
 
         if not algos or len(algos) != len(buffers):
             raise OprlError("a batch needs one buffer per run")
@@ -930,19 +935,15 @@ def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int
     and an interrupted batch started again resumes from them (all runs must be at the same
     iteration). ``progress(k, done, total, metrics)`` reports run k.
     """
-    from oprl_cli.rl.common import ReplayBuffer, set_threads, tune_allocator
-    from oprl_cli.rl.train import (CHECKPOINT_MAX_AGE_S, DEFAULT_CHECKPOINT_EVERY, DEFAULT_UNITS,
-                                   TrainResult, _resume, build, make_config, write_checkpoint)
 
+    awr = algorithm_class("awr")  # by name: oprl_cli.rl.awr imports this module
     K = len(datasets)
     if K == 0 or len(seeds) != K:
         raise OprlError("a batch needs one seed per dataset")
     if config is None or isinstance(config, dict):
-        config = make_config("awr", config)
-    total = DEFAULT_UNITS["awr"] if total is None else int(total)
-    if total <= 0:
-        raise OprlError(f"the number of training iterations must be positive, got {total}")
-    every = DEFAULT_CHECKPOINT_EVERY["awr"] if checkpoint_every is None else int(checkpoint_every)
+        config = make_config(awr, config)
+    total = awr.default_length if total is None else int(total)
+    every = awr.checkpoint_every if checkpoint_every is None else int(checkpoint_every)
     refs = dataset_refs or [""] * K
     shas = dataset_sha256s or [""] * K
     ckpts = [None if p is None else Path(p) for p in (checkpoints or [None] * K)]
@@ -952,7 +953,7 @@ def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int
     for k in range(K):
         torch.manual_seed(seeds[k])
         np.random.seed(seeds[k] % (2 ** 32))
-        algo, spaces, norm = build("awr", datasets[k], config)
+        algo, spaces, norm = build(awr, datasets[k], config)
         buffers.append(ReplayBuffer(datasets[k], norm, spaces, config.recent_transitions))
         done, wall_before, resumed = 0, 0.0, None
         if ckpts[k] is not None and ckpts[k].exists() and resume:

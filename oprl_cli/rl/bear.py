@@ -27,7 +27,7 @@ MMD constraint keeps the actor as wide as the data, so its tanh mean can be far 
 samples (halfcheetah-random, same weights after 14,000 steps: return -0.7 with the tanh mean,
 192 with best-of-10).
 ``eval_samples = 0`` exports the tanh mean as a plain "tanh-gaussian"
-:class:`~oprl_cli.rl.common.Actor` instead.
+:class:`~oprl_cli.rl.nets.Actor` instead.
 
 All losses come from the current parameters and are minimised with one backward pass and one
 fused Adam step (their parameter sets are disjoint: the actor loss sees the critics frozen, the

@@ -16,7 +16,7 @@ Per gradient step, on one batch (following the authors' code and CORL):
 All sampled actions at ``s`` and ``s'`` come from one actor evaluation; the critic loss's
 Q-values from fused twin-critic evaluations over chunks of the batch's states, each
 back-propagated at once (cache-sized; see :meth:`CQL.update`). ``precision="bfloat16"`` runs the
-networks' hidden layers in bfloat16 (:func:`oprl_cli.rl.common.mixed_precision`).
+networks' hidden layers in bfloat16 (:func:`oprl_cli.rl.nets.mixed_precision`).
 """
 
 from __future__ import annotations

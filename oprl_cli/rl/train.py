@@ -11,9 +11,6 @@ algorithm, config and seed resumes from it and gives the same result as an unint
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Mapping
-import signal
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,39 +22,16 @@ import torch
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.policy import PolicyFile, read_policy, write_policy
-from oprl_cli.rl import algorithm_names, get_algorithm
+from oprl_cli.rl import algorithm_class, algorithm_names, get_algorithm
 from oprl_cli.rl.base import (Algorithm, config_from_dict, config_to_dict, flatten_state,
                               unflatten_state)
 from oprl_cli.rl.data import Normalization, ReplayBuffer, Spaces
-from oprl_cli.rl.runtime import set_threads, tune_allocator
+from oprl_cli.runtime import deferred_interrupt, set_threads, tune_allocator
 
-class _AlgorithmAttribute(Mapping):
-    """Read-only ``name -> getattr(algorithm class, attr)`` over every registered algorithm."""
-
-    def __init__(self, attr: str):
-        self.attr = attr
-
-    def __getitem__(self, name: str):
-        try:
-            return getattr(get_algorithm(name), self.attr)
-        except OprlError:
-            raise KeyError(name) from None
-
-    def __iter__(self):
-        return iter(algorithm_names())
-
-    def __len__(self) -> int:
-        return len(algorithm_names())
-
-
-#: default training length per algorithm (its class's ``default_length``; compatibility view)
-DEFAULT_UNITS = _AlgorithmAttribute("default_length")
-#: default checkpoint interval in units (its class's ``checkpoint_every``; compatibility view)
-DEFAULT_CHECKPOINT_EVERY = _AlgorithmAttribute("checkpoint_every")
 CHECKPOINT_MAX_AGE_S = 300.0
 
 
-def default_threads(name: str) -> int:
+def default_threads(algo=None) -> int:
     """torch threads for training ``name`` when none are asked for: 1.
 
     The networks here are small (batch 256, 64-400 units): a step is many short kernels, and
@@ -70,19 +44,15 @@ def default_threads(name: str) -> int:
     """
     return 1
 
-def algorithm_classes(name: str):
-    """(algorithm class, config class) for an algorithm name."""
-    cls = get_algorithm(name)
-    return cls, cls.config_class
+def make_config(algo, overrides: dict | None = None):
+    """The config dataclass of ``algo`` (a class or a name) with ``overrides``."""
+    return config_from_dict(algorithm_class(algo).config_class, overrides)
 
 
-def make_config(name: str, overrides: dict | None = None):
-    _, cfg_cls = algorithm_classes(name)
-    return config_from_dict(cfg_cls, overrides)
-
-
-def build(name: str, ds, config) -> tuple[Algorithm, Spaces, Normalization]:
-    algo_cls, _ = algorithm_classes(name)
+def build(algo, ds, config) -> tuple[Algorithm, Spaces, Normalization]:
+    """The algorithm ``algo`` (a class or a name) built for dataset ``ds`` with ``config``."""
+    algo_cls = algorithm_class(algo)
+    name = algo_cls.name
     spaces = Spaces.from_dataset(ds)
     if spaces.discrete and not algo_cls.discrete_ok:
         ok = ", ".join(k for k in algorithm_names() if get_algorithm(k).discrete_ok)
@@ -128,19 +98,20 @@ class TrainResult:
 ProgressFn = Callable[[int, int, dict], None]
 
 
-def train(ds, name: str, *, device=None, **kw) -> TrainResult:
-    """Train algorithm ``name`` on dataset ``ds`` on ``device`` (``auto`` / ``cpu`` / ``cuda[:N]``;
+def train(ds, algo, *, device=None, **kw) -> TrainResult:
+    """Train algorithm ``algo`` (its class; a name is looked up once here) on dataset ``ds`` on ``device`` (``auto`` / ``cpu`` / ``cuda[:N]``;
     default the process's, :func:`oprl_cli.device.current_device`); the keywords are
     :func:`_train`'s. Off the CPU, tensors made during training default to the device and the
     dataset's tensors are moved there; the files written are the same CPU arrays either way.
     (CUDA runs have not been measured or tested: no GPU was available.)"""
     from oprl_cli.device import current_device
 
+    cls = algorithm_class(algo)
     dev = current_device(device)
     if dev.type == "cpu":
-        return _train(ds, name, **kw)
+        return _train(ds, cls, **kw)
     with torch.device(dev):
-        return _train(ds, name, _device=dev, **kw)
+        return _train(ds, cls, _device=dev, **kw)
 
 
 def _move_to(dev, algo: Algorithm, buffer: ReplayBuffer) -> None:
@@ -151,32 +122,30 @@ def _move_to(dev, algo: Algorithm, buffer: ReplayBuffer) -> None:
             setattr(buffer, k, v.to(dev))
 
 
-def _train(ds, name: str, *, config=None, total: int | None = None, seed: int = 0,
+def _train(ds, cls: type, *, config=None, total: int | None = None, seed: int = 0,
           threads: int | None = None, checkpoint: str | Path | None = None,
           checkpoint_every: int | None = None, resume: bool = True,
           dataset_ref: str = "", dataset_sha256: str = "",
           progress: ProgressFn | None = None, report_every_s: float = 0.25,
           on_unit: Callable[[int, dict], None] | None = None,
           on_build: Callable[[Algorithm], None] | None = None, _device=None) -> TrainResult:
-    """Train algorithm ``name`` on dataset ``ds``; see the module docstring.
+    """Train the algorithm class ``cls`` on dataset ``ds``; see the module docstring.
 
     ``config``: a config dataclass or dict of overrides. ``progress(units_done, total, metrics)``
     is called about every ``report_every_s`` seconds. ``on_unit(units_done, metrics)`` after
     every unit (tests use it to interrupt a run). ``on_build(algorithm)`` once the algorithm is
     built (``benchmarks/awr_curve.py`` uses it to evaluate the actor during training).
     """
+    name = cls.name
     if config is None or isinstance(config, dict):
-        config = make_config(name, config)
-    cls = get_algorithm(name)
+        config = make_config(cls, config)
     total = cls.default_length if total is None else int(total)
-    if total <= 0:
-        raise OprlError(f"the number of training {cls.unit}s must be positive, got {total}")
     every = cls.checkpoint_every if checkpoint_every is None else int(checkpoint_every)
-    n_threads = set_threads(default_threads(name) if threads is None else threads)
+    n_threads = set_threads(default_threads(cls) if threads is None else threads)
     tune_allocator()
     torch.manual_seed(seed)
     np.random.seed(seed % (2 ** 32))
-    algo, spaces, norm = build(name, ds, config)
+    algo, spaces, norm = build(cls, ds, config)
     if on_build is not None:
         on_build(algo)
     buffer = ReplayBuffer(ds, norm, spaces, getattr(config, "recent_transitions", 0))
@@ -259,28 +228,8 @@ def _policy_file(res: TrainResult, with_state: bool) -> PolicyFile:
 
 def save_policy(res: TrainResult, path: str | Path, prov: Provenance) -> Path:
     pf = _policy_file(res, False)
-    with _defer_sigint():
+    with deferred_interrupt():
         return write_policy(pf, path, prov)
-
-
-@contextlib.contextmanager
-def _defer_sigint():
-    """Hold Ctrl-C back while a file is written; raise it right after.
-
-    A KeyboardInterrupt inside h5py's write could leave HDF5 in a state that hangs at exit.
-    """
-    if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, signal.SIG_DFL, None):
-        yield
-        return
-    got: list[int] = []
-    old = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-        if got:
-            raise KeyboardInterrupt
 
 
 def write_checkpoint(res: TrainResult, path: str | Path) -> Path:
@@ -288,7 +237,7 @@ def write_checkpoint(res: TrainResult, path: str | Path) -> Path:
     if res.dataset_sha256:
         prov.inputs = {res.dataset: res.dataset_sha256}
     pf = _policy_file(res, True)
-    with _defer_sigint():
+    with deferred_interrupt():
         return write_policy(pf, path, prov)
 
 

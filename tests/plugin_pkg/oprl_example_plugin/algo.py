@@ -6,8 +6,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from oprl_cli.rl.common import (Actor, ActorConfig, Algorithm, Batch, Normalization, Spaces,
-                                adam)
+from oprl_cli.rl.base import Algorithm
+from oprl_cli.rl.data import Batch, Normalization, Spaces
+from oprl_cli.rl.nets import Actor, ActorConfig
+from oprl_cli.rl.optim import adam
 
 
 @dataclass
