@@ -267,11 +267,11 @@ def teacher(task: str = "gt", beta: float = float("inf"), gamma: float = 1.0,
             mistake: float = 0.0, skip_below: float | None = None,
             equal_within: float | None = None):
     """A simulated teacher (:class:`~oprl_cli.reward.teachers.TeacherConfig`), validated; its
-    ``task`` is ``gt`` or a task reward of :data:`oprl_cli.envs.rewards.TASK_REGISTRY`."""
+    ``task`` is ``gt`` or a task reward of :data:`oprl_cli.envs.task_rewards.TASK_REGISTRY`."""
     from oprl_cli.reward.teachers import TeacherConfig
 
     if task != "gt":
-        from oprl_cli.envs.rewards import get_task_reward
+        from oprl_cli.envs.task_rewards import get_task_reward
 
         get_task_reward(task)  # one-line error listing the names when unknown
     return TeacherConfig(reward=task, beta=beta, gamma=gamma, mistake=mistake,
@@ -683,7 +683,7 @@ def evaluate(policies: Sequence[PathLike] | PathLike, output: PathLike | None = 
              progress: Callable[[int], None] | None = None) -> EvalResult:
     """Roll policy files out (deterministic actions) and write an eval report.
 
-    ``task``: a task reward (:data:`oprl_cli.envs.rewards.TASK_REGISTRY`) to sum instead of
+    ``task``: a task reward (:data:`oprl_cli.envs.task_rewards.TASK_REGISTRY`) to sum instead of
     the dataset's ground truth; ``env``: a gymnasium id to evaluate in instead of the recorded
     evaluation env; ``uniform_random``: evaluate a seeded uniform random policy in the env of
     the one policy or dataset given. ``random_return`` / ``gt_return``: the paper's score 0 /
@@ -780,7 +780,7 @@ def reward_map(dataset: PathLike, output: PathLike | None = None, *, model=None,
     task_name = task or (ds.meta.get("gt_reward") if ds.meta.get("gt_reward") not in
                          (None, "env", "environment") else None)
     if task_name and task_name != "none":
-        from oprl_cli.envs.rewards import get_task_reward
+        from oprl_cli.envs.task_rewards import get_task_reward
 
         tr = get_task_reward(task_name)
         o = st.observations

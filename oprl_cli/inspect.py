@@ -58,7 +58,7 @@ def task_summary(ds, task: str) -> dict:
     (mean, standard error, min, max over episodes): what the data itself shows, the "data"
     column beside an evaluated policy (``oprl eval --task`` counts the same way: the reward of
     each step's next state; the metric over the first state and every next state)."""
-    from oprl_cli.envs.rewards import get_task_reward
+    from oprl_cli.envs.task_rewards import get_task_reward
 
     tr = get_task_reward(task)
     rets, mets = [], {}

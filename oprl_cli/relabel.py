@@ -10,7 +10,7 @@ Reward sources (``reward`` argument of :func:`relabel`):
 * ``random``: a randomly initialised reward network (seeded), the no-information baseline;
 * ``gt``: the ground truth: the stored rewards, or -- when the dataset was relabelled before --
   recomputed with the TASK_REWARDS function named by ``meta.gt_reward``;
-* ``task:NAME``: a named task reward (``oprl_cli.envs.rewards``, e.g. ``task:orbit-ccw``)
+* ``task:NAME``: a named task reward (``oprl_cli.envs.task_rewards``, e.g. ``task:orbit-ccw``)
   computed from every transition: the reward a policy trained on the task itself sees (the
   ceiling a learned reward for that task is compared with).
 
@@ -97,7 +97,7 @@ def ground_truth_rewards(ds: Dataset | DatasetReader,
 
 def task_rewards(ds: Dataset | DatasetReader, name: str, chunk: int = CHUNK) -> np.ndarray:
     """The task reward ``name`` of every transition of ``ds``, ``chunk`` rows at a time."""
-    from oprl_cli.envs.rewards import get_task_reward
+    from oprl_cli.envs.task_rewards import get_task_reward
 
     tr = get_task_reward(name)
     T = len(ds)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from oprl_cli.envs import behaviours as b
-from oprl_cli.envs.rewards import get_task_reward, task_reward_names
+from oprl_cli.envs.task_rewards import get_task_reward, task_reward_names
 from oprl_cli.formats.eval_report import read_eval_report
 
 

@@ -88,7 +88,7 @@ def test_collect_every_name_through_the_cli(cli, tmp_path, name):
         assert ds.discrete and ds.actions.shape == (n,) and ds.act_dim == 2
         assert (lens == 200).all() and not ds.terminals.any()
         assert m["eval_env_spec"]["id"] == "oprl/CartPoleFree-v0"
-        from oprl_cli.envs.rewards import get_task_reward
+        from oprl_cli.envs.task_rewards import get_task_reward
 
         bal = get_task_reward("cartpole-balance")(ds.observations, ds.actions,
                                                   ds.next_observations)

@@ -16,7 +16,7 @@ from oprl_cli.envs import quiet_import_robotics
 from oprl_cli.envs.cartpole import CartPoleFreeEnv, cartpole_step, collect_cartpole
 from oprl_cli.envs.maze import ShortestPaths, WaypointController, collect_maze, controller_episode
 from oprl_cli.envs.mujoco_random import collect_mujoco
-from oprl_cli.envs.rewards import TASK_REWARDS, get_task_reward, make_env
+from oprl_cli.envs.task_rewards import TASK_REWARDS, get_task_reward, make_env
 from oprl_cli.envs.tasks import (CARTPOLE_ID, MAZES, MUJOCO_TASKS, cell_xy, maze_eval_env_spec,
                                  xy_cell)
 from oprl_cli.errors import OprlError
@@ -392,7 +392,7 @@ def test_minari_maze_datasets_leave_no_xml_in_the_temp_folder(tmp_path, monkeypa
 
 def test_imports_are_quiet(tmp_path):
     code = ("from oprl_cli.envs import quiet_import_robotics; quiet_import_robotics(); "
-            "from oprl_cli.envs.rewards import make_env; "
+            "from oprl_cli.envs.task_rewards import make_env; "
             "make_env({'id': 'HalfCheetah-v5'}).reset(seed=0); "
             "make_env({'id': 'PointMaze_UMaze-v3'}).reset(seed=0)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -9,7 +9,7 @@ import pytest
 
 from oprl_cli.envs import behaviours as b
 from oprl_cli.envs.geodesic import exact_distance, geodesic_distance
-from oprl_cli.envs.rewards import get_task_reward, maze_dense
+from oprl_cli.envs.task_rewards import get_task_reward, maze_dense
 from oprl_cli.envs.tasks import MAZES, cell_xy, free_cells
 
 M = MAZES["maze2d-medium"]

@@ -151,7 +151,7 @@ def test_frankakitchen_builds_and_steps_under_new_mujoco():
     import mujoco
 
     from oprl_cli.envs import compat
-    from oprl_cli.envs.rewards import make_env
+    from oprl_cli.envs.task_rewards import make_env
 
     env = make_env({"id": "FrankaKitchen-v1", "max_episode_steps": 280,
                     "kwargs": {"tasks_to_complete": ["microwave", "kettle"]}})

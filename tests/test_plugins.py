@@ -116,7 +116,7 @@ def test_plugin_extensions_work_through_the_cli(cli, installed, tmp_path):
 
 
 def test_plugin_names_are_listed_without_importing_them(installed):
-    from oprl_cli.envs.rewards import TASK_REGISTRY
+    from oprl_cli.envs.task_rewards import TASK_REGISTRY
     from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY
     from oprl_cli.rl import algorithm_names
 

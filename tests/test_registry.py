@@ -113,7 +113,7 @@ def test_acquisition_table_and_the_generic_score_path():
 # ---- task rewards and environment families ------------------------------------------------------
 
 def test_task_registry_accepts_functions_and_rejects_other_things():
-    from oprl_cli.envs.rewards import TASK_REGISTRY, TASK_REWARDS, _adapt, get_task_reward
+    from oprl_cli.envs.task_rewards import TASK_REGISTRY, TASK_REWARDS, _adapt, get_task_reward
 
     assert TASK_REGISTRY.builtin_names() == list(TASK_REWARDS)
 

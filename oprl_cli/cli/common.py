@@ -98,7 +98,7 @@ def builtin_names(what: str) -> str:
     elif what == "acquisition":
         from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY as reg
     else:
-        from oprl_cli.envs.rewards import TASK_REGISTRY as reg
+        from oprl_cli.envs.task_rewards import TASK_REGISTRY as reg
     return ", ".join(reg.builtin_names())
 
 

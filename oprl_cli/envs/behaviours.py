@@ -94,7 +94,7 @@ def in_region(states, region=MEDIUM_CONSTRAINT_REGION) -> np.ndarray:
 
 
 def _goal(meta: dict) -> np.ndarray:
-    from oprl_cli.envs.rewards import _goal as goal_of
+    from oprl_cli.envs.task_rewards import _goal as goal_of
 
     return goal_of(meta)
 

@@ -9,7 +9,7 @@ Minari's ``recover_environment`` can rebuild it from the spec alone).
 
 :func:`cartpole_step` advances any number of states at once (numpy); the env uses the same
 function on one state, and a test checks both against Gymnasium's own ``CartPoleEnv``.
-The env's reward is a task reward (``task`` kwarg, a :data:`~oprl_cli.envs.rewards.TASK_REWARDS`
+The env's reward is a task reward (``task`` kwarg, a :data:`~oprl_cli.envs.task_rewards.TASK_REWARDS`
 name, default ``cartpole-balance``) of the observation after the step, so evaluation can count
 any behaviour.
 
@@ -85,7 +85,7 @@ class CartPoleFreeEnv(gym.Env):
 
     def __init__(self, task: str = "cartpole-balance", render_mode: str | None = None,
                  angle: str = "raw"):
-        from oprl_cli.envs.rewards import get_task_reward
+        from oprl_cli.envs.task_rewards import get_task_reward
 
         if angle not in CARTPOLE_ANGLES:
             raise OprlError(f"CartPoleFree angle must be one of {', '.join(CARTPOLE_ANGLES)}, "
@@ -161,7 +161,7 @@ def collect_cartpole(steps: int | None = None, seed: int = 0,
     """Random trajectories of exactly 200 steps (``steps`` in all, a multiple of 200); the
     observations' theta raw or wrapped (``angle``, see the module doc; the same trajectories
     either way). ``infos["state"]`` keeps the raw state."""
-    from oprl_cli.envs.rewards import get_task_reward
+    from oprl_cli.envs.task_rewards import get_task_reward
     from oprl_cli.formats.dataset import Dataset
 
     T = CARTPOLE_STEPS

@@ -42,7 +42,7 @@ def collect_mujoco(task: MujocoTask, steps: int, seed: int = 0,
                    progress: Callable[[int, int], None] | None = None):
     import mujoco
 
-    from oprl_cli.envs.rewards import make_env
+    from oprl_cli.envs.task_rewards import make_env
     from oprl_cli.formats.dataset import Dataset
 
     if steps <= 0:

@@ -1,7 +1,7 @@
 """Simulated teachers (B-Pref, Lee et al. 2021): answer queries from a known reward.
 
 A teacher compares the returns of snippets A and B under a reward: the dataset's own
-(ground-truth) rewards, or a named task reward from :mod:`oprl_cli.envs.rewards`. B-Pref's
+(ground-truth) rewards, or a named task reward from :mod:`oprl_cli.envs.task_rewards`. B-Pref's
 knobs, applied in B-Pref's order:
 
 1. ``skip_below``: when both undiscounted returns are below it, the teacher skips (label -1);
@@ -33,7 +33,7 @@ from oprl_cli.formats.labels import LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP
 class TeacherConfig:
     """A simulated teacher (B-Pref's knobs; see the module doc).
 
-    reward: ``gt`` (the dataset's rewards) or a task-reward name (``oprl_cli.envs.rewards``).
+    reward: ``gt`` (the dataset's rewards) or a task-reward name (``oprl_cli.envs.task_rewards``).
     beta: Boltzmann rationality; ``inf`` = perfectly rational.
     gamma: myopic discount in (0, 1]; step t of L weighs ``gamma ** (L - 1 - t)``.
     mistake: probability of flipping an A/B answer.
@@ -112,7 +112,7 @@ def teacher_rewards(ds, cfg: TeacherConfig, rows: np.ndarray | None = None) -> n
     if cfg.reward == "gt":
         return np.asarray(ds.rewards, np.float64)
     try:
-        from oprl_cli.envs.rewards import get_task_reward
+        from oprl_cli.envs.task_rewards import get_task_reward
     except ImportError as e:  # pragma: no cover - the task registry ships with oprl
         raise OprlError(f"task rewards are unavailable ({e}); use --task gt") from e
     task = get_task_reward(cfg.reward)

@@ -2,7 +2,7 @@
 
 * The environment is rebuilt from the ``eval_env_spec`` the policy file recorded from its
   dataset -- or, when the dataset has none, its ``env_spec`` (Minari's convention, with that
-  spec's ``max_episode_steps``) -- (through :func:`oprl_cli.envs.rewards.make_env`, which knows oprl's own envs), or a
+  spec's ``max_episode_steps``) -- (through :func:`oprl_cli.envs.task_rewards.make_env`, which knows oprl's own envs), or a
   gymnasium id given with ``env_id``. Episodes last ``eval_episode_steps`` from the dataset's
   metadata (maze2d: 300 / 600 / 800), else the spec's ``max_episode_steps``; a longer
   ``max_steps`` raises the env's time limit to it (the episode is not cut at the old limit).
@@ -150,7 +150,7 @@ def make_env(spec: dict | None = None, env_id: str | None = None):
                                 f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
                                 "; check the id (e.g. PointMaze_UMaze-v3)") from e
         try:
-            from oprl_cli.envs.rewards import make_env as oprl_make_env
+            from oprl_cli.envs.task_rewards import make_env as oprl_make_env
         except ImportError:
             oprl_make_env = None
         try:
@@ -395,12 +395,12 @@ def resolve_reward(task: str | None, meta: dict):
         if not name or name in ("env", "environment"):  # the dataset's GT is the env reward
             return "env", None
     try:
-        from oprl_cli.envs.rewards import get_task_reward
+        from oprl_cli.envs.task_rewards import get_task_reward
     except ImportError as e:
         if task is None:
             return "env", None
         raise OprlError(f"--task {task}: task rewards are not available in this installation "
-                        "(oprl_cli.envs.rewards is missing)") from e
+                        "(oprl_cli.envs.task_rewards is missing)") from e
     tr = get_task_reward(name)
     return f"task:{name}", tr.fn
 
@@ -409,7 +409,7 @@ def resolve_metric(reward_label: str):
     """The behaviour metric of the task a report sums (``task:<name>``), or None."""
     if not reward_label.startswith("task:"):
         return None
-    from oprl_cli.envs.rewards import get_task_reward
+    from oprl_cli.envs.task_rewards import get_task_reward
 
     return getattr(get_task_reward(reward_label[5:]), "metric", None)
 
