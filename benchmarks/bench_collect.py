@@ -36,7 +36,7 @@ from oprl_cli import runtime  # noqa: E402
 runtime.configure()  # the process settings `oprl` chooses, before torch is imported
 
 from oprl_cli.envs.maze import ShortestPaths, controller_episode  # noqa: E402
-from oprl_cli.envs.task_rewards import make_env  # noqa: E402
+from oprl_cli.envs.make import make_env  # noqa: E402
 from oprl_cli.envs.tasks import MAZES, maze_eval_env_spec  # noqa: E402
 
 REQUIRED = ("maze2d-umaze", "maze2d-medium")

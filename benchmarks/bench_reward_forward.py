@@ -73,7 +73,7 @@ def load_dataset(args):
         print(f"dataset: maze2d-umaze collected, {len(ds)} steps in "
               f"{time.perf_counter() - t:.1f} s")
         return ds
-    from oprl_cli.formats.dataset import Dataset
+    from oprl_cli.formats.dataset_type import Dataset
 
     rng = np.random.default_rng(0)
     T = args.steps

@@ -48,7 +48,7 @@ D3RLPY_NAME = {"bc": "BC", "iql": "IQL", "awr": "AWAC", "cql": "CQL", "bcq": "BC
 
 
 def synthetic(T: int, obs_dim: int, act_dim: int, ep_len: int, seed: int = 0):
-    from oprl_cli.formats.dataset import Dataset
+    from oprl_cli.formats.dataset_type import Dataset
 
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(T, obs_dim)).astype(np.float32)

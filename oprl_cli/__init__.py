@@ -4,8 +4,7 @@
 # threads, allocator) are chosen by oprl_cli.runtime.configure(), which `oprl` calls first thing
 # and Python-API users call themselves (before importing torch).
 from oprl_cli.runtime import configure  # noqa: E402,F401
-
-__version__ = "0.1.0"
+from oprl_cli.version import __version__  # noqa: F401
 
 #: the public Python API (:mod:`oprl_cli.api`), imported on first use so that ``import
 #: oprl_cli`` stays cheap: ``import oprl_cli as oprl; oprl.choose_queries(...)``

@@ -80,7 +80,7 @@ def collect(name: str, output: PathLike | None = None, *, steps: int | None = No
     if write:
         from oprl_cli.formats.dataset import output_format
 
-        from oprl_cli.formats.dataset import minari_id_output
+        from oprl_cli.formats.minari import minari_id_output
 
         if output is None:
             out = Path(name + (".h5" if format == "hdf5" else ""))
@@ -502,7 +502,7 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
                          labels_path=labels_ref, on_epoch=on_epoch)
     if out is not None:
         from oprl_cli.formats.common import Provenance
-        from oprl_cli.formats.dataset import dataset_hash_path
+        from oprl_cli.formats.sources import dataset_hash_path
         from oprl_cli.reward.model import save_reward_model
 
         inputs = provenance_inputs
@@ -545,7 +545,8 @@ def relabel(dataset: PathLike, reward: PathLike, output: PathLike | None = None,
     ``output`` ending in .h5 writes oprl HDF5; a Minari id writes into the local Minari root);
     the dataset is read chunk by chunk. ``write=False`` returns the relabelled Dataset (read
     whole) without writing."""
-    from oprl_cli.formats.dataset import minari_id_output, open_dataset, read_dataset
+    from oprl_cli.formats.dataset import open_dataset, read_dataset
+    from oprl_cli.formats.minari import minari_id_output
     from oprl_cli.relabel import output_format_for, relabel as rel, relabel_file
 
     src = str(dataset)
@@ -624,7 +625,8 @@ def train_policy(dataset: PathLike, algo: str = "awr", output: PathLike | None =
     ``keep_checkpoint``. ``progress(done, total, metrics)`` is called now and then.
     """
     from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import dataset_hash_path, dataset_sha256, read_dataset
+    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+    from oprl_cli.formats.sources import dataset_hash_path
     from oprl_cli.rl import get_algorithm
     from oprl_cli.rl.train import checkpoint_path_for, make_config, save_policy, train
 
@@ -661,7 +663,9 @@ class EvalResult:
 def uniform_random_target(path: PathLike):
     """The uniform-random policy in the env of a policy file or a dataset."""
     from oprl_cli.formats.common import peek_kind
-    from oprl_cli.formats.dataset import evaluation_env_spec, read_dataset, resolve_source
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.formats.dataset_type import evaluation_env_spec
+    from oprl_cli.formats.sources import resolve_source
     from oprl_cli.rl.evaluate import load_policy, uniform_policy
 
     path = str(path)

@@ -9,7 +9,8 @@ import numpy as np
 from oprl_cli.errors import FormatError
 from oprl_cli.formats import KIND_MODULES, kind_module
 from oprl_cli.formats.common import open_h5, read_provenance
-from oprl_cli.formats.dataset import read_dataset, resolve_source
+from oprl_cli.formats.dataset import read_dataset
+from oprl_cli.formats.sources import resolve_source
 from oprl_cli.formats.schema import validate
 
 

@@ -1,4 +1,6 @@
-"""Derived output names: where a command (or an API call) writes when no ``-o`` is given.
+"""Paths: derived output names, and a private temporary folder for third-party calls.
+
+Derived output names: where a command (or an API call) writes when no ``-o`` is given.
 
 One place for the rule: beside the input, ``<input-stem>.<tag><ext>``, with the previous
 stage's tag (``.pool``, ``.queries``, ...) dropped from the stem, numbered (``-2``, ``-3``...)
@@ -7,9 +9,13 @@ rather than overwriting; an explicit output must not exist unless ``force``.
 
 from __future__ import annotations
 
+import contextlib
+import shutil
+import tempfile
 from pathlib import Path
 
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.sources import is_minari_id
 
 
 def _strip_suffixes(p: Path) -> str:
@@ -35,8 +41,6 @@ def derive_output(out: Path | None, input_path: str | Path | None, tag: str, ext
         return out
     base = Path(input_path) if input_path is not None else Path.cwd() / "oprl"
     if input_path is not None and not base.exists():
-        from oprl_cli.formats.dataset import is_minari_id
-
         if is_minari_id(input_path):  # a dataset in the Minari root: write here, by its name
             base = Path.cwd() / base.name
     base = base.parent / _strip_suffixes(base) if base.name else base
@@ -51,3 +55,23 @@ def derive_output(out: Path | None, input_path: str | Path | None, tag: str, ext
     while (base.parent / f"{stem}.{tag}-{i}{ext}").exists():
         i += 1
     return base.parent / f"{stem}.{tag}-{i}{ext}"
+
+
+@contextlib.contextmanager
+def maze_xml_sandbox():
+    """Within the block, :mod:`tempfile` makes its files in a private folder, removed on exit.
+
+    For third-party calls that build maze environments themselves (see
+    :mod:`oprl_cli.envs.compat`): the maze XML they leave "beside" their
+    ``TemporaryDirectory`` lands in that private folder and goes with it. Sets the process-wide ``tempfile.tempdir`` for the block's duration (restored
+    after, also on an exception), so use it around one call, not around threads. Yields the
+    folder's path.
+    """
+    old = tempfile.tempdir
+    folder = tempfile.mkdtemp(prefix="oprl-env-")
+    tempfile.tempdir = folder
+    try:
+        yield folder
+    finally:
+        tempfile.tempdir = old
+        shutil.rmtree(folder, ignore_errors=True)

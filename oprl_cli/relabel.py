@@ -43,8 +43,9 @@ import numpy as np
 
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance, sha256_file
-from oprl_cli.formats.dataset import (Dataset, DatasetReader, dataset_hash_path, open_dataset,
-                                      write_dataset, write_with_rewards)
+from oprl_cli.formats.dataset import DatasetReader, open_dataset, write_dataset, write_with_rewards
+from oprl_cli.formats.dataset_type import Dataset
+from oprl_cli.formats.sources import dataset_hash_path
 
 TRIVIAL = ("zero", "avg", "random", "gt")
 TASK_PREFIX = "task:"

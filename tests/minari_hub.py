@@ -58,7 +58,7 @@ def _episode_lengths(episodes: int, steps: int, rng) -> list[int]:
 def _write(dataset_id, buffers, env, eval_env, obs_space, act_space, **kw):
     import minari
 
-    from oprl_cli.envs.compat import maze_xml_sandbox  # Minari builds maze envs: no XML left
+    from oprl_cli.paths import maze_xml_sandbox  # Minari builds maze envs: no XML left
 
     with warnings.catch_warnings(), maze_xml_sandbox():
         warnings.simplefilter("ignore")

@@ -11,7 +11,7 @@ def synthetic_dataset(n_episodes: int = 40, mean_len: int = 250, obs_dim: int = 
                       seed: int = 0, goal=(1.0, 1.0)):
     """A point mass doing a smooth random walk; reward exp(-||(x, y) - goal||) of the next
     state, like maze2d's dense reward. Episodes of varying length (some shorter than 50)."""
-    from oprl_cli.formats.dataset import Dataset
+    from oprl_cli.formats.dataset_type import Dataset
 
     rng = np.random.default_rng(seed)
     lens = np.maximum(5, rng.poisson(mean_len, n_episodes))

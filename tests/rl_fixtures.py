@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from oprl_cli.formats.dataset import Dataset
+from oprl_cli.formats.dataset_type import Dataset
 
 BOX1 = {"type": "box", "shape": [1], "low": [-1.0], "high": [1.0]}
 

@@ -16,8 +16,8 @@ import pytest
 
 import oprl_cli.formats.dataset as fd
 from oprl_cli.formats.common import Provenance
-from oprl_cli.formats.dataset import (FIELDS, open_dataset, read_dataset, write_dataset,
-                                      write_hdf5_chunks)
+from oprl_cli.formats.dataset import open_dataset, read_dataset, write_dataset, write_hdf5_chunks
+from oprl_cli.formats.dataset_type import FIELDS
 from oprl_cli.relabel import relabel
 from rl_fixtures import chain, pendulum
 

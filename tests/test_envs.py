@@ -16,7 +16,8 @@ from oprl_cli.envs import quiet_import_robotics
 from oprl_cli.envs.cartpole import CartPoleFreeEnv, cartpole_step, collect_cartpole
 from oprl_cli.envs.maze import ShortestPaths, WaypointController, collect_maze, controller_episode
 from oprl_cli.envs.mujoco_random import collect_mujoco
-from oprl_cli.envs.task_rewards import TASK_REWARDS, get_task_reward, make_env
+from oprl_cli.envs.make import make_env
+from oprl_cli.envs.task_rewards import TASK_REWARDS, get_task_reward
 from oprl_cli.envs.tasks import (CARTPOLE_ID, MAZES, MUJOCO_TASKS, cell_xy, maze_eval_env_spec,
                                  xy_cell)
 from oprl_cli.errors import OprlError
@@ -335,19 +336,19 @@ def test_maze_envs_leave_no_xml_in_the_temp_folder(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
     from oprl_cli.envs.compat import drop_maze_xml
-    from oprl_cli.rl.evaluate import _make_with_limit
-    from oprl_cli.rl.evaluate import make_env as eval_make_env
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     envs = [make_env(maze_eval_env_spec(MAZES["maze2d-umaze"])),
             make_env({"id": "PointMaze_Medium-v3"}, render_mode="rgb_array"),
-            eval_make_env(None, "PointMaze_Open-v3"), _make_with_limit("PointMaze_UMaze-v3", 40)]
+            make_env(None, "PointMaze_Open-v3"),
+            make_env(env_id="PointMaze_UMaze-v3", max_episode_steps=40)]
     for env in envs:
         assert env.unwrapped.tmp_xml_file_path.startswith(str(tmp_path))  # built in tmp_path
         env.reset(seed=0)
         _, r, *_ = env.step(env.action_space.sample())  # the loaded model still runs
         assert np.isfinite(r)
     assert envs[1].render().shape[-1] == 3
+    assert envs[3].spec.max_episode_steps == 40  # an id's time limit replaced
     for env in envs:
         env.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == []
@@ -370,7 +371,7 @@ def test_minari_maze_datasets_leave_no_xml_in_the_temp_folder(tmp_path, monkeypa
     import tempfile
 
     from oprl_cli import api
-    from oprl_cli.envs.compat import maze_xml_sandbox
+    from oprl_cli.paths import maze_xml_sandbox
     from oprl_cli.formats.dataset import read_dataset
 
     temp = tmp_path / "temp"
@@ -392,7 +393,7 @@ def test_minari_maze_datasets_leave_no_xml_in_the_temp_folder(tmp_path, monkeypa
 
 def test_imports_are_quiet(tmp_path):
     code = ("from oprl_cli.envs import quiet_import_robotics; quiet_import_robotics(); "
-            "from oprl_cli.envs.task_rewards import make_env; "
+            "from oprl_cli.envs.make import make_env; "
             "make_env({'id': 'HalfCheetah-v5'}).reset(seed=0); "
             "make_env({'id': 'PointMaze_UMaze-v3'}).reset(seed=0)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

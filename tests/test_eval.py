@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from oprl_cli.formats.common import Provenance
-from oprl_cli.formats.dataset import Dataset, write_dataset
+from oprl_cli.formats.dataset import write_dataset
+from oprl_cli.formats.dataset_type import Dataset
 from oprl_cli.formats.eval_report import read_eval_report
 from oprl_cli.formats.policy import read_policy
 from oprl_cli.rl.evaluate import ActionSpace, rollout
@@ -180,7 +181,8 @@ def test_maze_d4rl_score_and_success_rate_through_the_cli(cli, tmp_path):
     references (68.54 / 193.66: oprl's maze reward is the dense one) and the success rate (the
     ball within 0.5 of the goal at some step, the start included), checked against a replay of
     the episodes written here."""
-    from oprl_cli.rl.evaluate import episode_seed, flat_obs, load_policy, make_env
+    from oprl_cli.envs.make import make_env
+    from oprl_cli.rl.evaluate import episode_seed, flat_obs, load_policy
 
     ds = tmp_path / "umaze.h5"
     r = cli("collect", "maze2d-umaze", "--steps", "2000", "--seed", "0", "-o", ds)

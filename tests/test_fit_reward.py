@@ -11,7 +11,8 @@ import torch
 
 from oprl_cli.errors import FormatError, OprlError
 from oprl_cli.formats.common import Provenance
-from oprl_cli.formats.dataset import Dataset, dataset_sha256, write_dataset
+from oprl_cli.formats.dataset import dataset_sha256, write_dataset
+from oprl_cli.formats.dataset_type import Dataset
 from oprl_cli.formats.labels import Labels, write_labels
 from oprl_cli.reward.fit import bt_loss, fit_reward, labels_to_pairs, pair_accuracy, true_returns
 from oprl_cli.reward.model import RewardConfig, RewardModel, load_reward_model, save_reward_model

@@ -12,7 +12,8 @@ import pytest
 
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import Provenance, sha256_file
-from oprl_cli.formats.dataset import Dataset, read_dataset, write_dataset
+from oprl_cli.formats.dataset import read_dataset, write_dataset
+from oprl_cli.formats.dataset_type import Dataset
 
 
 def make_ds(T=30, discrete=False, seed=0) -> Dataset:

@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 import minari_hub as mh
-from oprl_cli.formats.dataset import (evaluation_env_spec, is_minari_id, minari_id_output,
-                                      open_dataset, read_dataset)
+from oprl_cli.formats.dataset import open_dataset, read_dataset
+from oprl_cli.formats.minari import minari_id_output
+from oprl_cli.formats.dataset_type import evaluation_env_spec
+from oprl_cli.formats.sources import is_minari_id
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +153,7 @@ def test_frankakitchen_builds_and_steps_under_new_mujoco():
     import mujoco
 
     from oprl_cli.envs import compat
-    from oprl_cli.envs.task_rewards import make_env
+    from oprl_cli.envs.make import make_env
 
     env = make_env({"id": "FrankaKitchen-v1", "max_episode_steps": 280,
                     "kwargs": {"tasks_to_complete": ["microwave", "kettle"]}})

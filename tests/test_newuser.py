@@ -22,7 +22,7 @@ def test_settotalmass_warning_silenced_where_eval_builds_the_env(tmp_path):
     MuJoCo printed its settotalmass deprecation and wrote MUJOCO_LOG.TXT. Other MuJoCo
     warnings still reach stderr."""
     p = _py("""
-        from oprl_cli.rl.evaluate import make_env
+        from oprl_cli.envs.make import make_env
         env = make_env(env_id="HalfCheetah-v5")
         env.reset(seed=0)
         import mujoco

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from oprl_cli.formats.dataset import Dataset
+from oprl_cli.formats.dataset_type import Dataset
 from oprl_cli.render import render_pair, renderer_for, renderer_kind
 from oprl_cli.render.compose import (COLOR_A, COLOR_B, LABEL_H, pair_layout, read_gif_frames,
                                      side_by_side)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from oprl_cli.formats.dataset import Dataset
+from oprl_cli.formats.dataset_type import Dataset
 from oprl_cli.rl.awr_batched import td_lambda_returns, train_awr_batch
 from oprl_cli.rl.data import td_lambda_reference
 from oprl_cli.rl.train import train

@@ -136,7 +136,7 @@ def test_policy_file_round_trip_and_rejects_damage(tmp_path):
 
 def _two_behaviours(T_old: int = 3000, T_new: int = 600):
     """One-step episodes: the old part acts at -0.5, the most recent T_new rows at +0.5."""
-    from oprl_cli.formats.dataset import Dataset
+    from oprl_cli.formats.dataset_type import Dataset
     from rl_fixtures import BOX1
 
     rng = np.random.default_rng(0)

@@ -120,7 +120,7 @@ def test_renders_mujoco_with_osmesa_when_egl_is_missing():
             pass
         import gymnasium as gym
         from oprl_cli.errors import OprlError
-        from oprl_cli.formats.dataset import Dataset
+        from oprl_cli.formats.dataset_type import Dataset
         from oprl_cli.render import renderer_for
         env = gym.make("HalfCheetah-v5")
         env.reset(seed=0)

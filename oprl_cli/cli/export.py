@@ -35,7 +35,7 @@ def export_cmd(
     """
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.d4rl import dataset_meta, iter_chunks, write_d4rl
-    from oprl_cli.formats.dataset import dataset_hash_path
+    from oprl_cli.formats.sources import dataset_hash_path
 
     if fmt != "d4rl":
         raise OprlError(f"--format {fmt}: unknown; oprl exports d4rl (write Minari or oprl "

@@ -65,7 +65,8 @@ def import_cmd(
     layout in every label's teacher. Prints the labels file's path.
     """
     from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import dataset_hash_path, dataset_sha256, read_dataset
+    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+    from oprl_cli.formats.sources import dataset_hash_path
     from oprl_cli.formats.foreign_labels import read_foreign, to_labels
     from oprl_cli.formats.labels import write_labels
 

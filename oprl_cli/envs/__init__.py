@@ -5,7 +5,8 @@
 * :mod:`oprl_cli.envs.maze` - shortest-path waypoint controller and the fast PointMaze collector;
 * :mod:`oprl_cli.envs.mujoco_random` - random-policy HalfCheetah / Hopper data;
 * :mod:`oprl_cli.envs.cartpole` - CartPole without termination (``oprl/CartPoleFree-v0``);
-* :mod:`oprl_cli.envs.task_rewards` - task rewards (``TASK_REWARDS``) and ``make_env``.
+* :mod:`oprl_cli.envs.task_rewards` - task rewards (``TASK_REWARDS``, ``TASK_REGISTRY``);
+* :mod:`oprl_cli.envs.make` - ``make_env``, the one way an environment is built.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def quiet_mujoco() -> None:
 def register_oprl_envs() -> None:
     """Register oprl's own environments with gymnasium (idempotent).
 
-    Called by :func:`oprl_cli.envs.task_rewards.make_env` and when :mod:`oprl_cli.envs.cartpole` is
+    Called by :func:`oprl_cli.envs.make.make_env` and when :mod:`oprl_cli.envs.cartpole` is
     imported (not at package import, which stays free of gymnasium so that the CLI starts
     fast). Specs written by oprl carry the entry point, so Minari needs no registration.
     """

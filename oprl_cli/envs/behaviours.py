@@ -56,6 +56,9 @@ import math
 
 import numpy as np
 
+from oprl_cli.envs.geodesic import geodesic_distance
+from oprl_cli.envs.tasks import MAZES, goal_of, maze_map_for
+
 # ---- constants (documented in the module docstring and in each task's help) -------------------
 
 #: (x_min, x_max, y_min, y_max) of the medium maze's constraint region (cells (3,3) and (3,4))
@@ -93,27 +96,17 @@ def in_region(states, region=MEDIUM_CONSTRAINT_REGION) -> np.ndarray:
     return (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
 
 
-def _goal(meta: dict) -> np.ndarray:
-    from oprl_cli.envs.task_rewards import _goal as goal_of
-
-    return goal_of(meta)
-
-
 def _layout(meta: dict) -> tuple[str, ...]:
     """The dataset's maze layout (``meta["maze_map"]``, or the known layout its name gives);
     maze2d-medium's when neither is there."""
-    from oprl_cli.envs.tasks import MAZES
-    from oprl_cli.render.maze import maze_map_for
-
     return tuple(maze_map_for(meta or {}) or MAZES["maze2d-medium"].layout)
 
 
 def corridor_distance(states, meta) -> np.ndarray:
     """Geodesic distance ``(N,)`` from each state's (x, y) to the goal, through the maze's free
     cells (:func:`oprl_cli.envs.geodesic.geodesic_distance`)."""
-    from oprl_cli.envs.geodesic import geodesic_distance
 
-    return geodesic_distance(_xy(states), _layout(meta), _goal(meta))
+    return geodesic_distance(_xy(states), _layout(meta), goal_of(meta))
 
 
 def medium_constrained(obs, actions, next_obs, meta) -> np.ndarray:
@@ -125,7 +118,7 @@ def goal_metrics(states, meta) -> dict[str, float]:
     """Distance to the goal at the episode's end. (Success -- the ball within
     ``SUCCESS_RADIUS`` of the goal at some step -- is the eval report's own ``success_rate``,
     reported for every maze.)"""
-    d = np.sqrt(((_xy(states) - _goal(meta)) ** 2).sum(axis=1))
+    d = np.sqrt(((_xy(states) - goal_of(meta)) ** 2).sum(axis=1))
     return {"final_distance": float(d[-1]) if d.size else float("nan")}
 
 

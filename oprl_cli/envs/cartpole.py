@@ -162,7 +162,7 @@ def collect_cartpole(steps: int | None = None, seed: int = 0,
     observations' theta raw or wrapped (``angle``, see the module doc; the same trajectories
     either way). ``infos["state"]`` keeps the raw state."""
     from oprl_cli.envs.task_rewards import get_task_reward
-    from oprl_cli.formats.dataset import Dataset
+    from oprl_cli.formats.dataset_type import Dataset
 
     T = CARTPOLE_STEPS
     steps = CARTPOLE_TRAJECTORIES * T if steps is None else int(steps)

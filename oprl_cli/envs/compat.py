@@ -16,15 +16,13 @@ environment is built: MuJoCo has parsed it into the model by then, and neither `
 rendering reads it again. Environments that other libraries build inside their own functions
 (Minari's ``create_dataset_from_buffers`` makes the env and the eval env from their specs, so
 every maze dataset written as Minari left two) are out of reach of :func:`drop_maze_xml`: run
-such calls inside :func:`maze_xml_sandbox`, which points :mod:`tempfile` at a private folder
+such calls inside :func:`oprl_cli.paths.maze_xml_sandbox`, which points :mod:`tempfile` at a private folder
 for the call and removes that folder after it.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
-import shutil
 import tempfile
 
 import numpy as np
@@ -121,21 +119,3 @@ def drop_maze_xml(env):
     return env
 
 
-@contextlib.contextmanager
-def maze_xml_sandbox():
-    """Within the block, :mod:`tempfile` makes its files in a private folder, removed on exit.
-
-    For third-party calls that build maze environments themselves (see the module's doc): the
-    maze XML they leave "beside" their ``TemporaryDirectory`` lands in that private folder and
-    goes with it. Sets the process-wide ``tempfile.tempdir`` for the block's duration (restored
-    after, also on an exception), so use it around one call, not around threads. Yields the
-    folder's path.
-    """
-    old = tempfile.tempdir
-    folder = tempfile.mkdtemp(prefix="oprl-env-")
-    tempfile.tempdir = folder
-    try:
-        yield folder
-    finally:
-        tempfile.tempdir = old
-        shutil.rmtree(folder, ignore_errors=True)

@@ -183,7 +183,7 @@ class WaypointController:
 
 
 def _env_model(spec: dict):
-    from oprl_cli.envs.task_rewards import make_env
+    from oprl_cli.envs.make import make_env
 
     env = make_env(spec)
     u = env.unwrapped
@@ -197,7 +197,7 @@ def collect_maze(task: MazeTask, steps: int, seed: int = 0, noise: float = 0.0,
     import mujoco
 
     from oprl_cli.envs.task_rewards import get_task_reward
-    from oprl_cli.formats.dataset import Dataset
+    from oprl_cli.formats.dataset_type import Dataset
 
     if steps <= 0:
         raise OprlError(f"--steps must be positive, got {steps}")

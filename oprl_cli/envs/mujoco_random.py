@@ -42,8 +42,8 @@ def collect_mujoco(task: MujocoTask, steps: int, seed: int = 0,
                    progress: Callable[[int, int], None] | None = None):
     import mujoco
 
-    from oprl_cli.envs.task_rewards import make_env
-    from oprl_cli.formats.dataset import Dataset
+    from oprl_cli.envs.make import make_env
+    from oprl_cli.formats.dataset_type import Dataset
 
     if steps <= 0:
         raise OprlError(f"--steps must be positive, got {steps}")

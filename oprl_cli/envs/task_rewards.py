@@ -1,4 +1,4 @@
-"""Task rewards (ground truth for simulated teachers, relabelling and evaluation) and `make_env`.
+"""Task rewards: ground truth for simulated teachers, relabelling and evaluation.
 
 A task reward is a pure function of arrays: ``fn(obs, actions, next_obs, meta) -> (T,) float32``.
 Like the environments themselves, each scores the state *after* the transition
@@ -25,15 +25,16 @@ which a behaviour is shown):
 
 from __future__ import annotations
 
-import json
 import math
-import warnings
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
+from oprl_cli.envs import behaviours as b
+from oprl_cli.envs.tasks import goal_of
 from oprl_cli.errors import OprlError
+from oprl_cli.registry import Registry
 
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray, dict], np.ndarray]
 
@@ -57,16 +58,8 @@ class TaskReward:
 MAZE_SPARSE_RADIUS = 0.5  # D4RL's maze2d sparse reward (Gymnasium-Robotics uses 0.45)
 
 
-def _goal(meta: dict) -> np.ndarray:
-    g = (meta or {}).get("goal")
-    if g is None or len(g) != 2:
-        raise OprlError("this reward needs the maze goal (x, y) in the dataset metadata "
-                        "('goal'); re-create the dataset with `oprl collect maze2d-...`")
-    return np.asarray(g, np.float64)
-
-
 def _goal_distance(next_obs: np.ndarray, meta: dict) -> np.ndarray:
-    d = next_obs[:, :2].astype(np.float64) - _goal(meta)
+    d = next_obs[:, :2].astype(np.float64) - goal_of(meta)
     return np.sqrt((d * d).sum(axis=1))
 
 
@@ -134,7 +127,6 @@ TASK_REWARDS: dict[str, TaskReward] = {
 def _behaviour_tasks() -> list[TaskReward]:
     """The named preference tasks of :mod:`oprl_cli.envs.behaviours`, and the metrics of the
     tasks above."""
-    from oprl_cli.envs import behaviours as b
 
     x0, x1, y0, y1 = b.MEDIUM_CONSTRAINT_REGION
     shape = {n: " -> ".join(f"({x:g}, {y:g})" for x, y in b.SHAPE_PATHS[n])
@@ -171,7 +163,6 @@ def _behaviour_tasks() -> list[TaskReward]:
 def _with_metrics() -> None:
     from dataclasses import replace
 
-    from oprl_cli.envs import behaviours as b
 
     for name in ("maze-dense", "maze-sparse"):
         TASK_REWARDS[name] = replace(TASK_REWARDS[name], metric=b.goal_metrics)
@@ -199,16 +190,12 @@ def _adapt(name: str, obj) -> TaskReward:
                     f"{type(obj).__name__}")
 
 
-def _registry():
-    from oprl_cli.registry import Registry
-
-    return Registry("task reward", "oprl.tasks", TASK_REWARDS, _adapt)
 
 
 #: name -> :class:`TaskReward`: :data:`TASK_REWARDS` (built in), then the ``oprl.tasks`` entry
 #: points of installed plugins. ``label --oracle --task``, ``relabel --reward task:NAME`` and
 #: ``eval --task`` look names up here.
-TASK_REGISTRY = _registry()
+TASK_REGISTRY = Registry("task reward", "oprl.tasks", TASK_REWARDS, _adapt)
 
 
 def get_task_reward(name: str) -> TaskReward:
@@ -218,60 +205,3 @@ def get_task_reward(name: str) -> TaskReward:
 
 def task_reward_names() -> list[str]:
     return TASK_REGISTRY.names()
-
-
-def register_task_reward(reward: TaskReward, replace: bool = False) -> TaskReward:
-    return TASK_REGISTRY.register(reward.name, reward, replace=replace)
-
-
-# ---- environments ----------------------------------------------------------------------------
-
-def make_env(spec, **overrides):
-    """A gymnasium env from a dataset's ``env_spec`` / ``eval_env_spec`` (dict, JSON or id).
-
-    ``overrides`` replace entries of the spec's kwargs (e.g. ``render_mode="rgb_array"``,
-    ``task="cartpole-windmill-cw"``). gymnasium-robotics is imported quietly and oprl's own
-    envs are registered first. The spec's ``max_episode_steps`` (the evaluation length) applies.
-    """
-    import gymnasium as gym
-    from gymnasium.envs.registration import EnvSpec
-
-    from oprl_cli.envs import quiet_import_robotics, quiet_mujoco, register_oprl_envs
-
-    if spec is None:
-        raise OprlError("no environment spec: the dataset does not record its environment; "
-                        "re-create it with `oprl collect` or pass an env id")
-    if isinstance(spec, str):
-        s = spec.strip()
-        spec = json.loads(s) if s.startswith("{") else {"id": s}
-    if isinstance(spec, EnvSpec):
-        spec = json.loads(spec.to_json())
-    if not isinstance(spec, dict) or not spec.get("id"):
-        raise OprlError(f"bad environment spec {spec!r}: expected a gymnasium EnvSpec dict with "
-                        "an 'id'")
-    quiet_import_robotics()
-    quiet_mujoco()
-    register_oprl_envs()
-    from oprl_cli.envs.compat import drop_maze_xml, fix_robotics_joint_types
-
-    fix_robotics_joint_types()  # FrankaKitchen-v1 under mujoco >= 3.12 (see envs/compat.py)
-    kwargs = dict(spec.get("kwargs") or {})
-    kwargs.update(overrides)
-    entry = spec.get("entry_point")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            if entry is None:
-                return drop_maze_xml(gym.make(
-                    spec["id"], max_episode_steps=spec.get("max_episode_steps"), **kwargs))
-            es = EnvSpec(id=spec["id"], entry_point=entry,
-                         max_episode_steps=spec.get("max_episode_steps"),
-                         order_enforce=spec.get("order_enforce", True),
-                         disable_env_checker=spec.get("disable_env_checker", False),
-                         kwargs=kwargs)
-            return drop_maze_xml(gym.make(es))
-        except OprlError:
-            raise
-        except Exception as e:  # noqa: BLE001 - gymnasium raises many kinds
-            raise OprlError(f"cannot make environment '{spec['id']}': {type(e).__name__}: "
-                            f"{e}") from e

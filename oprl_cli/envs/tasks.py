@@ -24,6 +24,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from oprl_cli.errors import OprlError
+
 # ---- mazes -----------------------------------------------------------------------------------
 
 WALL, FREE, GOAL = "#", "O", "G"
@@ -91,7 +95,6 @@ def xy_cell(layout, x: float, y: float) -> tuple[int, int]:
 def xy_cells(layout, x, y):
     """:func:`xy_cell` of arrays of points: (rows, cols) as int64 arrays, clipped to the
     layout (a point just outside the maze gets its border cell)."""
-    import numpy as np
 
     H, W = len(layout), len(layout[0])
     r = np.floor(H / 2.0 - np.asarray(y, np.float64)).astype(np.int64)
@@ -115,6 +118,46 @@ MAZES: dict[str, MazeTask] = {
                  "PointMaze_OpenDense-v3", 150, 11.18, 27.17, "open 3x5 arena"),
     ]
 }
+
+def goal_of(meta: dict):
+    """The maze goal ``(x, y)`` a dataset's metadata records, as float64; OprlError without."""
+    g = (meta or {}).get("goal")
+    if g is None or len(g) != 2:
+        raise OprlError("this reward needs the maze goal (x, y) in the dataset metadata "
+                        "('goal'); re-create the dataset with `oprl collect maze2d-...`")
+    return np.asarray(g, np.float64)
+
+
+def normalize_map(m) -> list[str]:
+    """A maze map as strings: '#' wall, 'G' goal, 'O' free (accepts Gymnasium's int lists)."""
+    rows = []
+    for row in m:
+        if isinstance(row, str):
+            rows.append(row)
+            continue
+        s = ""
+        for c in row:
+            c = str(c)
+            s += "#" if c in ("1", "#") else ("G" if c.lower() == "g" else "O")
+        rows.append(s)
+    if not rows or len({len(r) for r in rows}) != 1:
+        raise OprlError("the dataset's maze_map is not a rectangle of cells; re-collect the "
+                        "dataset with `oprl collect`")
+    return rows
+
+
+def maze_map_for(meta: dict) -> list[str] | None:
+    """A dataset's maze layout: its ``meta["maze_map"]``, else the D4RL / Gymnasium-Robotics
+    layout its name gives (umaze, medium, large, open); None for other data."""
+    m = meta.get("maze_map")
+    if m:
+        return normalize_map(m)
+    name = f"{meta.get('task', '')} {meta.get('name', '')} {meta.get('minari_id', '')}".lower()
+    for key in ("umaze", "medium", "large", "open"):
+        if key in name:
+            return list(MAZES[f"maze2d-{key}"].layout)
+    return None
+
 
 MAZE_ENTRY_POINT = "gymnasium_robotics.envs.maze.point_maze:PointMazeEnv"
 

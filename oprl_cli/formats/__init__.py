@@ -11,7 +11,7 @@ import importlib
 
 # kind -> module that owns it
 KIND_MODULES: dict[str, str] = {
-    "dataset": "oprl_cli.formats.dataset",
+    "dataset": "oprl_cli.formats.dataset_type",
     "pool": "oprl_cli.formats.pool",
     "queries": "oprl_cli.formats.queries",
     "labels": "oprl_cli.formats.labels",

@@ -18,9 +18,10 @@ from typing import Iterator
 import h5py
 import numpy as np
 
-from oprl_cli import __version__
+from oprl_cli.version import __version__
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.schema import Schema, validate
+from oprl_cli.formats.sources import dataset_hash_path
 
 _HASH_CACHE: dict[tuple[str, int, int], str] = {}
 
@@ -29,8 +30,6 @@ def sha256_file(path: str | os.PathLike) -> str:
     """SHA-256 of a file (for a Minari folder or id: of its ``data/main_data.hdf5``)."""
     p = Path(path)
     if not p.exists():  # a dataset named by Minari id: the one place that resolves ids
-        from oprl_cli.formats.dataset import dataset_hash_path
-
         p = dataset_hash_path(path)
     if p.is_dir():
         p = p / "data" / "main_data.hdf5" if (p / "data").is_dir() else p / "main_data.hdf5"

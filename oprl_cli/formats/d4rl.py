@@ -23,16 +23,13 @@ import numpy as np
 
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import Provenance, atomic_path, jsonable, write_attrs
-
-CHUNK_ROWS = 1 << 16
-FIELDS = ("observations", "next_observations", "actions", "rewards", "terminals", "timeouts")
+from oprl_cli.formats.dataset import open_dataset
+from oprl_cli.formats.dataset_type import CHUNK_ROWS, FIELDS
 
 
 def iter_chunks(src: str | os.PathLike, rows: int = CHUNK_ROWS) -> Iterator[dict]:
     """The dataset ``src`` in chunks of ``rows`` transitions (dicts of arrays, ``infos`` a dict),
     through the chunked :class:`~oprl_cli.formats.dataset.DatasetReader`."""
-    from oprl_cli.formats.dataset import open_dataset
-
     with open_dataset(src) as rd:
         infos = [f"infos/{k}" for k in rd.infos_keys]
         for _, _, arr in rd.chunks(list(FIELDS) + infos, chunk=rows):
@@ -43,27 +40,8 @@ def iter_chunks(src: str | os.PathLike, rows: int = CHUNK_ROWS) -> Iterator[dict
 
 def dataset_meta(src: str | os.PathLike) -> dict:
     """The dataset's metadata without reading its arrays."""
-    from oprl_cli.formats.dataset import open_dataset
-
     with open_dataset(src) as rd:
         return dict(rd.meta)
-
-
-def _json_dataset(d) -> dict | None:
-    v = d[()]
-    v = v.decode() if isinstance(v, bytes) else str(v)
-    try:
-        out = json.loads(v)
-    except ValueError:
-        return None
-    return out if isinstance(out, dict) else None
-
-
-def read_oprl_meta(h5) -> dict | None:
-    """oprl's dataset metadata stored by :func:`write_d4rl` in ``metadata/oprl_meta``, if any."""
-    if "metadata" in h5 and isinstance(h5["metadata"], h5py.Group) and "oprl_meta" in h5["metadata"]:
-        return _json_dataset(h5["metadata"]["oprl_meta"])
-    return None
 
 
 def write_d4rl(chunks, path: str | os.PathLike, meta: dict, prov: Provenance,

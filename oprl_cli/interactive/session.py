@@ -33,6 +33,7 @@ import numpy as np
 from oprl_cli.errors import FormatError, OprlError
 from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, Labels,
                                      concat_labels, read_labels, write_labels)
+from oprl_cli.runtime import deferred_interrupt
 
 KEYMAP = {"1": "A", "a": "A", "A": "A", "left": "A",
           "2": "B", "b": "B", "B": "B", "right": "B",

@@ -16,18 +16,9 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
+from oprl_cli.envs.tasks import maze_map_for, normalize_map  # noqa: F401 - the envs' layouts
 from oprl_cli.errors import OprlError
 from oprl_cli.render.compose import COLOR_A, COLOR_B, font, legend_ab, with_title
-
-# D4RL / Gymnasium-Robotics layouts, used when a dataset carries no maze_map
-KNOWN_MAPS = {
-    "umaze": ["#####", "#GOO#", "###O#", "#OOO#", "#####"],
-    "medium": ["########", "#OO##OO#", "#OO#OOO#", "##OOO###", "#OO#OOO#", "#O#OO#O#",
-               "#OOO#OG#", "########"],
-    "large": ["############", "#OOOO#OOOOO#", "#O##O#O#O#O#", "#OOOOOO#OOO#", "#O####O###O#",
-              "#OO#O#OOOOO#", "##O#O#O#O###", "#OO#OOO#OGO#", "############"],
-    "open": ["#######", "#OOOOO#", "#OOGOO#", "#OOOOO#", "#######"],
-}
 
 WALL = (59, 59, 79)
 FREE = (244, 241, 234)
@@ -40,35 +31,6 @@ POS = (20, 20, 20)
 
 CROP = 0.7  # cells of the outer wall ring not shown
 TARGET_KEYS = ("target", "current_target", "desired_goal", "goal", "waypoint_target")
-
-
-def normalize_map(m) -> list[str]:
-    """A maze map as strings: '#' wall, 'G' goal, 'O' free (accepts Gymnasium's int lists)."""
-    rows = []
-    for row in m:
-        if isinstance(row, str):
-            rows.append(row)
-            continue
-        s = ""
-        for c in row:
-            c = str(c)
-            s += "#" if c in ("1", "#") else ("G" if c.lower() == "g" else "O")
-        rows.append(s)
-    if not rows or len({len(r) for r in rows}) != 1:
-        raise OprlError("the dataset's maze_map is not a rectangle of cells; re-collect the "
-                        "dataset with `oprl collect`")
-    return rows
-
-
-def maze_map_for(meta: dict) -> list[str] | None:
-    m = meta.get("maze_map")
-    if m:
-        return normalize_map(m)
-    name = f"{meta.get('task', '')} {meta.get('name', '')} {meta.get('minari_id', '')}".lower()
-    for key in ("umaze", "medium", "large", "open"):
-        if key in name:
-            return list(KNOWN_MAPS[key])
-    return None
 
 
 def target_info(infos: dict) -> np.ndarray | None:
@@ -199,4 +161,4 @@ class MazeRenderer:
         return out
 
 
-__all__ = ["MazeRenderer", "KNOWN_MAPS", "maze_map_for", "normalize_map"]
+__all__ = ["MazeRenderer", "maze_map_for", "normalize_map"]

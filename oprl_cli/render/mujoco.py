@@ -59,7 +59,7 @@ def env_spec_for(meta: dict) -> dict:
 def make_model_env(spec: dict):
     """A gymnasium env built from an env_spec dict (only its model and dt are used)."""
     try:
-        from oprl_cli.envs.task_rewards import make_env  # registers oprl's own envs too
+        from oprl_cli.envs.make import make_env  # registers oprl's own envs too
     except ImportError:
         make_env = None
     with warnings.catch_warnings():

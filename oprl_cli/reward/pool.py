@@ -347,7 +347,8 @@ def locate_dataset(ref: str, sha256: str | None, near: str | os.PathLike | None 
     Tries ``ref`` as given (path or Minari id), then relative to the folder of ``near`` (the
     referring file), then its basename there. With ``sha256``, a candidate must match it.
     """
-    from oprl_cli.formats.dataset import dataset_sha256, resolve_source
+    from oprl_cli.formats.dataset import dataset_sha256
+    from oprl_cli.formats.sources import resolve_source
 
     cands = [ref]
     if near is not None and not os.path.isabs(ref):

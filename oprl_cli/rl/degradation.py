@@ -323,7 +323,8 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3,
     ``executor`` (an :class:`oprl_cli.executors.Executor`; default: the local one with
     ``workers``) runs the independent trainings; each result is in the work folder as soon as
     its job finishes."""
-    from oprl_cli.formats.dataset import dataset_sha256, evaluation_env_spec, read_dataset
+    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+    from oprl_cli.formats.dataset_type import evaluation_env_spec
     from oprl_cli.relabel import ground_truth_rewards
     from oprl_cli.rl.evaluate import evaluate, stats, uniform_policy
     from oprl_cli.rl.train import make_config, build

@@ -2,7 +2,7 @@
 
 * The environment is rebuilt from the ``eval_env_spec`` the policy file recorded from its
   dataset -- or, when the dataset has none, its ``env_spec`` (Minari's convention, with that
-  spec's ``max_episode_steps``) -- (through :func:`oprl_cli.envs.task_rewards.make_env`, which knows oprl's own envs), or a
+  spec's ``max_episode_steps``) -- (through :func:`oprl_cli.envs.make.make_env`, which knows oprl's own envs), or a
   gymnasium id given with ``env_id``. Episodes last ``eval_episode_steps`` from the dataset's
   metadata (maze2d: 300 / 600 / 800), else the spec's ``max_episode_steps``; a longer
   ``max_steps`` raises the env's time limit to it (the episode is not cut at the old limit).
@@ -22,13 +22,12 @@
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from oprl_cli.envs.compat import drop_maze_xml as _drop_maze_xml
+from oprl_cli.envs.make import make_env
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.eval_report import EvalReport, read_eval_report
 
@@ -111,62 +110,6 @@ def reference_value(v: str | float | None, what: str) -> float | None:
 
 
 # ---- environments ----------------------------------------------------------------------------
-
-def _register_envs() -> None:
-    """Register oprl's and gymnasium-robotics' envs (quietly: the latter prints on import)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            from oprl_cli.envs import quiet_import_robotics, quiet_mujoco, register_oprl_envs
-
-            quiet_import_robotics()
-            quiet_mujoco()  # `eval --env ID` builds the env here, not through envs.make_env
-            register_oprl_envs()
-            return
-        except ImportError:
-            pass
-        try:
-            import contextlib
-            import io
-
-            with contextlib.redirect_stderr(io.StringIO()):
-                import gymnasium_robotics  # noqa: F401
-        except ImportError:
-            pass
-
-
-def make_env(spec: dict | None = None, env_id: str | None = None):
-    """An environment from a recorded EnvSpec (dict) or a gymnasium id."""
-    import gymnasium as gym
-
-    _register_envs()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        if env_id is not None:
-            try:
-                return _drop_maze_xml(gym.make(env_id))
-            except Exception as e:  # noqa: BLE001 - gymnasium raises many kinds
-                raise OprlError(f"--env {env_id}: gymnasium cannot make it "
-                                f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
-                                "; check the id (e.g. PointMaze_UMaze-v3)") from e
-        try:
-            from oprl_cli.envs.task_rewards import make_env as oprl_make_env
-        except ImportError:
-            oprl_make_env = None
-        try:
-            if oprl_make_env is not None:
-                return oprl_make_env(spec)
-            from gymnasium.envs.registration import EnvSpec
-
-            keep = {k: spec[k] for k in ("id", "entry_point", "kwargs", "max_episode_steps")
-                    if spec.get(k) is not None}
-            return _drop_maze_xml(gym.make(EnvSpec(**keep)))
-        except OprlError:
-            raise
-        except Exception as e:  # noqa: BLE001
-            raise OprlError(f"cannot build the evaluation env {spec.get('id')!r} recorded in "
-                            f"the dataset ({type(e).__name__}: {e}); pass --env ID") from e
-
 
 def flat_obs(o) -> np.ndarray:
     """Observations as the datasets store them: a Dict's ``observation`` entry, else flat."""
@@ -350,7 +293,7 @@ def rebuild_policy(algo: str, desc: dict):
 
 def load_policy(path: str | Path) -> Evaluated:
     from oprl_cli.formats.common import sha256_file
-    from oprl_cli.formats.dataset import evaluation_env_spec
+    from oprl_cli.formats.dataset_type import evaluation_env_spec
     from oprl_cli.formats.policy import read_policy
     from oprl_cli.formats.weights import to_torch_state
 
@@ -473,9 +416,7 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
         # the episode length is `steps`: the env's own time limit must not cut it short (an
         # open-maze policy evaluated for 300 steps in an env registered with 150)
         def make():
-            if env_id is not None:
-                return _make_with_limit(env_id, steps)
-            return make_env(dict(spec, max_episode_steps=steps), None)
+            return make_env(None if env_id else spec, env_id, max_episode_steps=steps)
     reward_label, reward_fn = resolve_reward(task, meta)
     metric_fn = resolve_metric(reward_label)
     goal = meta.get("goal") if env_id is None and _reports_success(meta) else None
@@ -544,7 +485,7 @@ def trajectories(target: Evaluated, *, episodes: int = 1, seed: int = 0,
                 or env_max or 1000)
     if env_max is not None and steps > env_max:  # as in evaluate: not cut at the env's limit
         def make():
-            return make_env(dict(spec, max_episode_steps=steps))
+            return make_env(spec, max_episode_steps=steps)
     reward_label, reward_fn = resolve_reward(task, meta)
     goal = meta.get("goal") if _reports_success(meta) else None
     out = rollout(target.act_fn, make, episodes, seed, steps, aspace, reward_fn, meta, goal,
@@ -553,16 +494,6 @@ def trajectories(target: Evaluated, *, episodes: int = 1, seed: int = 0,
     out["reward"] = reward_label
     out["episode_steps"] = steps
     return out
-
-
-def _make_with_limit(env_id: str, steps: int):
-    """``gym.make(env_id)`` with its time limit raised to ``steps``."""
-    import gymnasium as gym
-
-    _register_envs()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return _drop_maze_xml(gym.make(env_id, max_episode_steps=steps))
 
 
 def _spec_json(env, spec: dict | None, env_id: str | None) -> dict:
