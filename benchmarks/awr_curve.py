@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 
 def main() -> None:
     from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.relabel import relabel
+    from oprl_cli.relabelling import relabel
     from oprl_cli.rl.evaluate import Evaluated, evaluate
     from oprl_cli.rl.train import train
 

@@ -55,7 +55,7 @@ def main() -> None:
     import torch
 
     from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.relabel import relabel
+    from oprl_cli.relabelling import relabel
     from oprl_cli.rl.awr_batched import AWREngine
     from oprl_cli.rl.data import ReplayBuffer
     from oprl_cli.runtime import set_threads, tune_allocator

@@ -6,7 +6,7 @@ Prints, with the load average beside every timing (the machine is shared):
     subprocess (interpreter and torch start-up, reading, the forward pass, writing), once per
     ``--precision``;
   * the same stages timed in this process: read, forward (posterior mean of every transition,
-    ``oprl_cli.relabel.model_rewards``), write (same format as the input), and the forward
+    ``oprl_cli.relabelling.model_rewards``), write (same format as the input), and the forward
     pass's GFLOP/s;
   * with bfloat16 in ``--precision``: the relabelled rewards' largest error relative to
     float32 (of the range and the std) and their Spearman rank correlation, and whether this CPU
@@ -57,7 +57,7 @@ def main() -> None:
 
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.dataset import read_dataset, write_dataset
-    from oprl_cli.relabel import model_rewards, output_format_for
+    from oprl_cli.relabelling import model_rewards, output_format_for
     from oprl_cli.reward.model import (RewardConfig, RewardModel, configure_threads,
                                        native_bfloat16, save_reward_model, use_precision)
 

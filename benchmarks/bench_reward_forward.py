@@ -64,7 +64,7 @@ def load_dataset(args):
 
         return read_dataset(args.dataset)
     try:
-        from oprl_cli.collect import collect
+        from oprl_cli.collectors import collect
     except ImportError:  # pragma: no cover - collect not available
         collect = None
     if collect is not None:
@@ -81,7 +81,7 @@ def load_dataset(args):
     tout = np.zeros(T, bool)
     tout[999::1000] = True
     rew = np.exp(-np.linalg.norm(obs[:, :2] - 1, axis=1)).astype(np.float32)
-    print("dataset: synthetic (oprl_cli.collect not available)")
+    print("dataset: synthetic (oprl_cli.collectors not available)")
     return Dataset(obs, rng.uniform(-1, 1, (T, 2)).astype(np.float32), rew, np.zeros(T, bool),
                    tout, obs.copy(), {}, {"name": "synthetic"})
 

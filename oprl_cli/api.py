@@ -66,10 +66,10 @@ def collect(name: str, output: PathLike | None = None, *, steps: int | None = No
             seed: int = 0, noise: float = 0.0, format: str | None = None, force: bool = False,
             write: bool = True, progress: Callable[[int, int], None] | None = None
             ) -> CollectResult:
-    """Make the dataset ``name`` (:data:`oprl_cli.collect.COLLECTORS`) and write it to
+    """Make the dataset ``name`` (:data:`oprl_cli.collectors.COLLECTORS`) and write it to
     ``output`` (default ``./NAME``, a Minari folder; ``./NAME.h5`` with ``format="hdf5"``)."""
-    from oprl_cli.collect import COLLECTORS
-    from oprl_cli.collect import collect as make
+    from oprl_cli.collectors import COLLECTORS
+    from oprl_cli.collectors import collect as make
 
     if name not in COLLECTORS:
         raise OprlError(f"unknown dataset name '{name}'; choose one of: "
@@ -541,13 +541,13 @@ def relabel(dataset: PathLike, reward: PathLike, output: PathLike | None = None,
             normalize: str = "none", seed: int = 0, force: bool = False, write: bool = True,
             progress: Callable[[int, int], None] | None = None) -> RelabelResult:
     """Replace a dataset's rewards with ``reward``: a reward-model file, ``zero``, ``avg``,
-    ``random``, ``gt`` (see :mod:`oprl_cli.relabel`). The output keeps the input's format (an
+    ``random``, ``gt`` (see :mod:`oprl_cli.relabelling`). The output keeps the input's format (an
     ``output`` ending in .h5 writes oprl HDF5; a Minari id writes into the local Minari root);
     the dataset is read chunk by chunk. ``write=False`` returns the relabelled Dataset (read
     whole) without writing."""
     from oprl_cli.formats.dataset import open_dataset, read_dataset
     from oprl_cli.formats.minari import minari_id_output
-    from oprl_cli.relabel import output_format_for, relabel as rel, relabel_file
+    from oprl_cli.relabelling import output_format_for, relabel as rel, relabel_file
 
     src = str(dataset)
     if not write:

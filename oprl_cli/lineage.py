@@ -92,6 +92,6 @@ def labels_pool(labels, labels_path) -> tuple[str | None, str]:
 
 def has_ground_truth_rewards(ds) -> bool:
     """Whether the dataset's stored rewards are its ground truth (not relabelled)."""
-    from oprl_cli.relabel import is_relabelled
+    from oprl_cli.relabelling import is_relabelled
 
     return not is_relabelled(ds.meta or {})

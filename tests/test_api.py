@@ -15,8 +15,10 @@ from rl_fixtures import pendulum
 def test_import_is_cheap_and_stages_are_attributes():
     code = ("import sys, oprl_cli as oprl; assert 'torch' not in sys.modules; "
             "assert 'oprl_cli.api' not in sys.modules; f = oprl.choose_queries; "
-            "assert 'torch' not in sys.modules; import oprl_cli.collect, oprl_cli.relabel; "
-            "assert callable(oprl.collect) and callable(oprl.relabel); print(sorted(oprl.__all__))")
+            "assert 'torch' not in sys.modules; import oprl_cli.collectors, oprl_cli.relabelling; "
+            "import inspect; assert oprl.collect is oprl.api.collect and oprl.relabel is "
+            "oprl.api.relabel; assert list(inspect.signature(oprl.relabel).parameters)[:3] == "
+            "['dataset', 'reward', 'output']; print(sorted(oprl.__all__))")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     for name in ("collect", "pool", "choose_queries", "label", "fit_reward", "relabel",

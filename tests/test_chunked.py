@@ -18,7 +18,7 @@ import oprl_cli.formats.dataset as fd
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.dataset import open_dataset, read_dataset, write_dataset, write_hdf5_chunks
 from oprl_cli.formats.dataset_type import FIELDS
-from oprl_cli.relabel import relabel
+from oprl_cli.relabelling import relabel
 from rl_fixtures import chain, pendulum
 
 
@@ -121,7 +121,7 @@ def test_relabel_streams_and_equals_the_in_memory_relabel(cli, tmp_path, sources
                                                           monkeypatch):
     src = sources[name]
     want = relabel(read_dataset(src), reward, normalize="standard", seed=3)
-    monkeypatch.setattr("oprl_cli.relabel.CHUNK", 6)
+    monkeypatch.setattr("oprl_cli.relabelling.CHUNK", 6)
     out = tmp_path / ("out.h5" if "d4rl" in name else "out")
     with pytest.MonkeyPatch.context() as m:
         _forbid_whole_datasets(m)

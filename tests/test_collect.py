@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import pytest
 
-from oprl_cli.collect import COLLECTORS, collect
+from oprl_cli.collectors import COLLECTORS, collect
 from oprl_cli.envs.compat import drop_maze_xml
 from oprl_cli.envs.tasks import MAZES, MUJOCO_TASKS
 from oprl_cli.errors import OprlError

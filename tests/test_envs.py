@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from oprl_cli.collect import collect
+from oprl_cli.collectors import collect
 from oprl_cli.envs import quiet_import_robotics
 from oprl_cli.envs.cartpole import CartPoleFreeEnv, cartpole_step, collect_cartpole
 from oprl_cli.envs.maze import ShortestPaths, WaypointController, collect_maze, controller_episode

@@ -136,7 +136,7 @@ def test_task_registry_accepts_functions_and_rejects_other_things():
 
 
 def test_collect_records_the_family_and_render_eval_dispatch_on_it():
-    from oprl_cli.collect import collect
+    from oprl_cli.collectors import collect
     from oprl_cli.envs.families import family_of, guess_family
     from oprl_cli.render import renderer_kind
     from oprl_cli.rl.evaluate import _reports_success

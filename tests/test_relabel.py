@@ -9,7 +9,7 @@ import pytest
 
 from oprl_cli.formats.common import Provenance, sha256_file
 from oprl_cli.formats.dataset import read_dataset, write_dataset
-from oprl_cli.relabel import is_relabelled, normalize_rewards, relabel
+from oprl_cli.relabelling import is_relabelled, normalize_rewards, relabel
 from rl_fixtures import pendulum
 
 

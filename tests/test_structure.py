@@ -27,7 +27,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("environments", ("oprl_cli.envs",)),
     ("domain: reward, rl, render and the stages on them", (
         "oprl_cli.reward", "oprl_cli.rl", "oprl_cli.render", "oprl_cli.checks",
-        "oprl_cli.collect", "oprl_cli.relabel",
+        "oprl_cli.collectors", "oprl_cli.relabelling",
         "oprl_cli.lineage", "oprl_cli.presets")),
     ("use cases", ("oprl_cli.api", "oprl_cli.tables", "oprl_cli.inspect")),
     ("faces", ("oprl_cli.cli", "oprl_cli.interactive", "oprl_cli.web", "oprl_cli.__main__",

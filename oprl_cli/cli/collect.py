@@ -1,4 +1,4 @@
-"""`oprl collect NAME`: make a D4RL-equivalent dataset locally (glue over oprl_cli.collect)."""
+"""`oprl collect NAME`: make a D4RL-equivalent dataset locally (glue over oprl_cli.collectors)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import typer
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import ForceOpt, JsonOpt, SeedOpt, emit, log, progress
-from oprl_cli.collect import COLLECTORS, DEFAULT_NOISE
+from oprl_cli.collectors import COLLECTORS, DEFAULT_NOISE
 
 _NAMES = ", ".join(COLLECTORS)
 

@@ -146,7 +146,7 @@ def resume_point(job: Job) -> int:
 def run_job(job: Job, threads: int | None = 1) -> dict:
     """Train and evaluate one (condition, seed); reuses a finished result in the work folder."""
     from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.relabel import relabel
+    from oprl_cli.relabelling import relabel
     from oprl_cli.rl.train import train
 
     old = finished(job)
@@ -169,7 +169,7 @@ def run_batch(jobs: list[Job], threads: int | None = 1) -> list[dict]:
     normaliser, optimiser state, checkpoint), then save and evaluate each as :func:`run_job`
     does. Finished jobs are reused."""
     from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.relabel import relabel
+    from oprl_cli.relabelling import relabel
     from oprl_cli.rl.awr_batched import train_awr_batch
 
     out: dict[str, dict] = {}
@@ -325,7 +325,7 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3,
     its job finishes."""
     from oprl_cli.formats.dataset import dataset_sha256, read_dataset
     from oprl_cli.formats.dataset_type import evaluation_env_spec
-    from oprl_cli.relabel import ground_truth_rewards
+    from oprl_cli.relabelling import ground_truth_rewards
     from oprl_cli.rl.evaluate import evaluate, stats, uniform_policy
     from oprl_cli.rl.train import make_config, build
     from oprl_cli.rl.base import config_to_dict

@@ -273,16 +273,3 @@ def relabel_file(src: str, reward: str, out: str | os.PathLike, *, normalize: st
         else:
             path = write_with_rewards(rd, r, meta, out, prov, fmt=fmt)
     return Path(path), Relabelled(meta, int(r.shape[0]))
-
-
-# ``oprl_cli.relabel`` is this module and also the API stage ``oprl_cli.relabel(...)``
-# (:func:`oprl_cli.api.relabel`): importing a submodule makes it the package's attribute, so the
-# module forwards calls to the stage.
-class _StageModule(__import__("types").ModuleType):
-    def __call__(self, *args, **kwargs):
-        from oprl_cli import api
-
-        return api.relabel(*args, **kwargs)
-
-
-__import__("sys").modules[__name__].__class__ = _StageModule

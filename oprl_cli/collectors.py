@@ -1,6 +1,6 @@
 """Make D4RL-equivalent datasets locally: the Python API behind `oprl collect NAME`.
 
->>> from oprl_cli.collect import collect, COLLECTORS
+>>> from oprl_cli.collectors import collect, COLLECTORS
 >>> ds = collect("maze2d-umaze", steps=3000, seed=0)     # a formats.dataset.Dataset
 >>> sorted(COLLECTORS)                                     # the names
 
@@ -62,16 +62,3 @@ def collect(name: str, steps: int | None = None, seed: int = 0, noise: float = D
     ds = family.collector()(name, n, seed=seed, noise=float(noise), progress=progress)
     ds.meta["family"] = family.name  # render and eval dispatch on it
     return ds
-
-
-# ``oprl_cli.collect`` is this module and also the API stage ``oprl_cli.collect(...)``
-# (:func:`oprl_cli.api.collect`): importing a submodule makes it the package's attribute, so the
-# module forwards calls to the stage.
-class _StageModule(__import__("types").ModuleType):
-    def __call__(self, *args, **kwargs):
-        from oprl_cli import api
-
-        return api.collect(*args, **kwargs)
-
-
-__import__("sys").modules[__name__].__class__ = _StageModule
