@@ -39,7 +39,8 @@ from oprl_cli.executors import EXECUTORS, make_executor  # noqa: E402
 from oprl_cli.formats.common import Provenance  # noqa: E402
 from oprl_cli.formats.dataset import dataset_sha256, read_dataset  # noqa: E402
 from oprl_cli.formats.pool import write_pool  # noqa: E402
-from oprl_cli.reward.loop import LoopConfig, model_kind_for, run_loop  # noqa: E402
+from oprl_cli.api import run_loop  # noqa: E402
+from oprl_cli.reward.loop import LoopConfig, model_kind_for  # noqa: E402
 from oprl_cli.reward.model import RewardConfig  # noqa: E402
 from oprl_cli.reward.pool import PoolSpec, pool_for_dataset  # noqa: E402
 from oprl_cli.reward.teachers import TeacherConfig  # noqa: E402

@@ -30,20 +30,61 @@ random round); cross-file checks live in :mod:`oprl_cli.checks`.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from oprl_cli.errors import OprlError
+import numpy as np
+
+from oprl_cli import presets
+from oprl_cli.checks import (check_labels_for_pool, check_model_fits, check_pool_dataset,
+                             check_same_dataset)
+from oprl_cli.collectors import COLLECTORS, collect as make
+from oprl_cli.envs.task_rewards import get_task_reward
+from oprl_cli.envs.tasks import maze_map_for
+from oprl_cli.errors import FormatError, OprlError
+from oprl_cli.formats.common import (Provenance, atomic_path, current_command, jsonable, peek_kind,
+                                     strict_dumps)
+from oprl_cli.formats.dataset import (dataset_sha256, open_dataset, output_format, read_dataset,
+                                      write_dataset)
+from oprl_cli.formats.dataset_type import evaluation_env_spec
+from oprl_cli.formats.eval_report import write_eval_report
+from oprl_cli.formats.labels import append_labels, read_labels
+from oprl_cli.formats.minari import minari_id_output
+from oprl_cli.formats.pool import read_pool, write_pool
+from oprl_cli.formats.queries import read_queries, write_queries
+from oprl_cli.formats.sources import dataset_hash_path, resolve_source
+from oprl_cli.lineage import has_ground_truth_rewards, labels_pool
+from oprl_cli.locking import labels_lock, lock_path
 from oprl_cli.paths import derive_output
+from oprl_cli.relabelling import output_format_for, relabel as rel, relabel_file
+from oprl_cli.render.compose import write_png
+from oprl_cli.render.reward_map import (PATH_COLORS, Panel, Path_, RewardMap, bin_means, draw_map,
+                                        map_grid, map_layout, map_states)
+from oprl_cli.reward.fit import fit_reward as fit
+from oprl_cli.reward.loop import (LoopConfig, model_kind_for, oracle_labels, queries_from_search,
+                                  scorer_for)
+from oprl_cli.reward.model import RewardConfig, load_reward_model, save_reward_model
+from oprl_cli.reward.pool import (PoolSpec, input_kind, labelled_pairs, load_dataset_checked,
+                                  open_pool_input, pair_keys, pool_for_dataset)
+from oprl_cli.reward.select import _exclude_mask, parse_acquisition, search
+from oprl_cli.reward.teachers import TeacherConfig, teacher_rewards
+from oprl_cli.rl import get_algorithm
+from oprl_cli.rl.degradation import default_workers, run_degradation
+from oprl_cli.rl.evaluate import evaluate as run, load_policy, trajectories, uniform_policy
+from oprl_cli.tables import write_tables
+
 
 PathLike = str | os.PathLike
 
-__all__ = ["collect", "pool", "choose_queries", "label", "fit_reward", "relabel",
+__all__ = ["collect", "pool", "choose_queries", "label", "fit_reward", "learn_reward", "relabel",
            "train_policy", "evaluate", "degradation", "tables", "reward_config", "reward_map",
            "CollectResult", "PoolResult", "QueriesResult", "LabelResult", "FitResult",
+           "LearnRewardResult",
            "RelabelResult", "TrainPolicyResult", "EvalResult", "DegradationRun"]
 
 
@@ -68,9 +109,6 @@ def collect(name: str, output: PathLike | None = None, *, steps: int | None = No
             ) -> CollectResult:
     """Make the dataset ``name`` (:data:`oprl_cli.collectors.COLLECTORS`) and write it to
     ``output`` (default ``./NAME``, a Minari folder; ``./NAME.h5`` with ``format="hdf5"``)."""
-    from oprl_cli.collectors import COLLECTORS
-    from oprl_cli.collectors import collect as make
-
     if name not in COLLECTORS:
         raise OprlError(f"unknown dataset name '{name}'; choose one of: "
                         f"{', '.join(COLLECTORS)}")
@@ -78,10 +116,6 @@ def collect(name: str, output: PathLike | None = None, *, steps: int | None = No
         raise OprlError(f"--format must be minari or hdf5, got '{format}'")
     out = fmt = None
     if write:
-        from oprl_cli.formats.dataset import output_format
-
-        from oprl_cli.formats.minari import minari_id_output
-
         if output is None:
             out = Path(name + (".h5" if format == "hdf5" else ""))
         elif minari_id_output(output) is not None:  # -o NAMESPACE/NAME-vN: the Minari root
@@ -99,9 +133,6 @@ def collect(name: str, output: PathLike | None = None, *, steps: int | None = No
     ds = make(name, steps=steps, seed=seed, noise=noise, progress=progress)
     t_sim = time.perf_counter() - t0
     if write:
-        from oprl_cli.formats.common import Provenance
-        from oprl_cli.formats.dataset import write_dataset
-
         write_dataset(ds, out, Provenance.make(inputs=[], seed=seed), fmt=fmt)
     return CollectResult(ds, out, fmt, t_sim, time.perf_counter() - t0 - t_sim)
 
@@ -123,9 +154,6 @@ def pool(dataset: PathLike, output: PathLike | None = None, *, length: int | Non
 
     ``layout``: "episodes" (oprl's) or "paper" (the paper's candidates, the same held-out
     pairs; see :mod:`oprl_cli.reward.pool`)."""
-    from oprl_cli.formats.dataset import dataset_sha256, open_dataset
-    from oprl_cli.reward.pool import PoolSpec, pool_for_dataset
-
     spec = PoolSpec(seed=seed, layout=layout)
     for k, v in (("length", length), ("snippets", snippets), ("pairs", pairs),
                  ("heldout", heldout), ("heldout_snippets", heldout_snippets)):
@@ -137,9 +165,6 @@ def pool(dataset: PathLike, output: PathLike | None = None, *, length: int | Non
     with open_dataset(src) as ds:  # the episode index only: no observation is read
         p = pool_for_dataset(ds, spec, src, dataset_sha256(src))
     if out is not None:
-        from oprl_cli.formats.common import Provenance
-        from oprl_cli.formats.pool import write_pool
-
         write_pool(p, out, Provenance.make([src], seed=seed))
     return PoolResult(p, out, list(spec.notes))
 
@@ -179,11 +204,6 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
     ``per-pair`` (the paper's; see :func:`oprl_cli.reward.select.search`). Writes the
     queries to ``output`` (derived beside the pool when None) unless ``write=False``.
     """
-    from oprl_cli.checks import check_labels_for_pool
-    from oprl_cli.reward.loop import queries_from_search, scorer_for
-    from oprl_cli.reward.pool import labelled_pairs, open_pool_input
-    from oprl_cli.reward.select import parse_acquisition, search
-
     kind, _ = parse_acquisition(acq)
     if n < 1:
         raise OprlError(f"-n must be at least 1, got {n}")
@@ -209,21 +229,15 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
         out = Path(output) if (write and output is not None) else None
     lab = labels
     if _is_path(labels):
-        from oprl_cli.formats.labels import read_labels
-
         labels_ref = labels_ref or str(labels)
         lab = read_labels(labels)
     if lab is not None:
         check_labels_for_pool(the_pool, lab, labels_ref)
     ex = labelled_pairs(the_pool, lab)
     if exclude is not None:
-        from oprl_cli.reward.select import _exclude_mask
-
         ex = ex | _exclude_mask(exclude, the_pool.num_pairs)
     if kind is not None and model is None and lab is not None and len(lab) == 0 and \
             labels_ref is not None:
-        from oprl_cli.errors import FormatError
-
         raise FormatError(labels_ref, "holds no labels",
                           "label some pairs first, or omit --labels for a random round")
     scorer_model = model
@@ -231,8 +245,6 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
         model_ref = model_ref or str(model)
         scorer_model = None
         if kind is not None:
-            from oprl_cli.reward.model import load_reward_model
-
             scorer_model = load_reward_model(model)
     sc = scorer_for(acq, ds, model=scorer_model, model_ref=model_ref, labels=lab,
                     labels_ref=labels_ref, seed=seed, config=reward_config)
@@ -240,9 +252,6 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
                  budget_s if sc.model is not None else None, beta, mc_masks=mc_masks)
     q = queries_from_search(res, the_pool, pool_path, sc.description, acq, labels_ref)
     if out is not None:
-        from oprl_cli.formats.common import Provenance
-        from oprl_cli.formats.queries import write_queries
-
         inputs = provenance_inputs
         if inputs is None:
             inputs = [pool_path] + ([model] if _is_path(model) and kind is not None else []) + \
@@ -268,11 +277,7 @@ def teacher(task: str = "gt", beta: float = float("inf"), gamma: float = 1.0,
             equal_within: float | None = None):
     """A simulated teacher (:class:`~oprl_cli.reward.teachers.TeacherConfig`), validated; its
     ``task`` is ``gt`` or a task reward of :data:`oprl_cli.envs.task_rewards.TASK_REGISTRY`."""
-    from oprl_cli.reward.teachers import TeacherConfig
-
     if task != "gt":
-        from oprl_cli.envs.task_rewards import get_task_reward
-
         get_task_reward(task)  # one-line error listing the names when unknown
     return TeacherConfig(reward=task, beta=beta, gamma=gamma, mistake=mistake,
                          skip_below=skip_below, equal_within=equal_within).validate()
@@ -287,14 +292,10 @@ def label(queries, output: PathLike | None = None, *, teacher_config=None, task:
     appended to ``output`` (created when missing; with ``force`` replaced; default beside the
     queries). Pairs the file holds already are not asked again. ``dataset``: the Dataset
     (default: found through the queries' reference, SHA-256 checked)."""
-    from oprl_cli.formats.labels import read_labels
-
     t = teacher_config or teacher(task, beta, gamma, mistake, skip_below, equal_within)
     src = None
     q = queries
     if _is_path(queries):
-        from oprl_cli.formats.queries import read_queries
-
         src = str(queries)
         q = read_queries(src)
     out = None
@@ -309,21 +310,12 @@ def label(queries, output: PathLike | None = None, *, teacher_config=None, task:
                 out.unlink()
     if out is None:
         return _label(q, None, None, t, seed, dataset, src, provenance_inputs, command)
-    from oprl_cli.locking import labels_lock
-
     with labels_lock(out):  # one session at a time per labels file
         return _label(q, out, read_labels(out) if out.exists() else None, t, seed, dataset, src,
                       provenance_inputs, command)
 
 
 def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command) -> LabelResult:
-    import numpy as np
-
-    from oprl_cli.checks import check_same_dataset
-    from oprl_cli.formats.labels import append_labels
-    from oprl_cli.reward.loop import oracle_labels
-    from oprl_cli.reward.pool import load_dataset_checked, pair_keys
-
     if old is not None:
         check_same_dataset(old.dataset_sha256, q.dataset_sha256, out,
                            f"holds labels for another dataset ({old.dataset}) than the "
@@ -342,8 +334,6 @@ def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command) -> La
     new = oracle_labels(ds, todo, t, seed)
     total = (len(old) if old is not None else 0) + len(new)
     if out is not None:
-        from oprl_cli.formats.common import Provenance
-
         inputs = provenance_inputs if provenance_inputs is not None else \
             ([src] if src is not None else [])
         append_labels(out, new, Provenance.make(inputs, seed=seed, command=command))
@@ -364,8 +354,6 @@ def reward_config(init=None, *, kind: str | None = None, members: int | None = N
     error; ``epochs`` defaults to 1 when warm-starting, else 5. ``normalize``: standardised
     inputs (default) or raw ones (the paper's); a warm start keeps the model's.
     """
-    from oprl_cli.reward.model import RewardConfig
-
     if init is not None:
         where = init_ref or "the --init model"
         given = {"hidden": tuple(hidden) if hidden else None, "use_actions": use_actions,
@@ -428,14 +416,8 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
     ``find_pool``), labels given as a file find their pool through their provenance, used when
     the dataset's rewards are its ground truth. The metrics are stored in the model file.
     """
-    from oprl_cli.checks import check_model_fits, check_pool_dataset, check_same_dataset
-    from oprl_cli.reward.fit import fit_reward as fit
-    from oprl_cli.reward.pool import load_dataset_checked
-
     lab = labels
     if _is_path(labels):
-        from oprl_cli.formats.labels import read_labels
-
         labels_ref = str(labels)
         lab = read_labels(labels)
     where = labels_ref or "labels"
@@ -448,8 +430,6 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
     if dataset is None:
         ds, ds_path = load_dataset_checked(lab.dataset, lab.dataset_sha256, near=labels_ref)
     elif _is_path(dataset):
-        from oprl_cli.formats.dataset import dataset_sha256, read_dataset
-
         ds_path = str(dataset)
         ds = read_dataset(ds_path)
         if lab.dataset_sha256:
@@ -461,8 +441,6 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
         ds = dataset
     init_model = init
     if _is_path(init):
-        from oprl_cli.reward.model import load_reward_model
-
         init_ref = str(init)
         init_model = load_reward_model(init)
     cfg = config
@@ -476,8 +454,6 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
     pool_ref, pool_via = None, None
     if pool is None and heldout is None and find_pool and labels_ref:
         # the labels' own pool, found through their provenance (when the rewards are the GT)
-        from oprl_cli.lineage import has_ground_truth_rewards, labels_pool
-
         found, why = labels_pool(lab, labels_ref)
         if found and has_ground_truth_rewards(ds) and _has_heldout(found):
             pool, pool_via = found, why
@@ -486,8 +462,6 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
     if pool is not None:
         p = pool
         if _is_path(pool):
-            from oprl_cli.formats.pool import read_pool
-
             pool_ref = str(pool)
             p = read_pool(pool)
         check_same_dataset(p.dataset_sha256, lab.dataset_sha256, None,
@@ -501,10 +475,6 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
     model, metrics = fit(ds, lab, cfg, seed=seed, init=init_model, heldout=heldout,
                          labels_path=labels_ref, on_epoch=on_epoch)
     if out is not None:
-        from oprl_cli.formats.common import Provenance
-        from oprl_cli.formats.sources import dataset_hash_path
-        from oprl_cli.reward.model import save_reward_model
-
         inputs = provenance_inputs
         if inputs is None:
             inputs = [labels_ref] + ([str(dataset_hash_path(ds_path))] if ds_path else []) + \
@@ -521,8 +491,6 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
 
 
 def _has_heldout(pool_path: str) -> bool:
-    from oprl_cli.formats.pool import read_pool
-
     try:
         return read_pool(pool_path).heldout.shape[0] > 0
     except OprlError:
@@ -545,10 +513,6 @@ def relabel(dataset: PathLike, reward: PathLike, output: PathLike | None = None,
     ``output`` ending in .h5 writes oprl HDF5; a Minari id writes into the local Minari root);
     the dataset is read chunk by chunk. ``write=False`` returns the relabelled Dataset (read
     whole) without writing."""
-    from oprl_cli.formats.dataset import open_dataset, read_dataset
-    from oprl_cli.formats.minari import minari_id_output
-    from oprl_cli.relabelling import output_format_for, relabel as rel, relabel_file
-
     src = str(dataset)
     if not write:
         return RelabelResult(rel(read_dataset(src), str(reward), normalize=normalize,
@@ -560,6 +524,190 @@ def relabel(dataset: PathLike, reward: PathLike, output: PathLike | None = None,
     path, new = relabel_file(src, str(reward), out, normalize=normalize, seed=seed,
                              progress=progress, fmt=fmt)
     return RelabelResult(new, path)
+
+
+# ---- learn reward: the active loop ------------------------------------------------------------
+
+@dataclass
+class LearnRewardResult:
+    summary: dict  # what summary.json holds
+    path: Path  # the final reward model (reward.h5)
+    folder: Path  # where every file of the run is
+    pool: Any  # formats.pool.Pool
+    notes: list[str] = field(default_factory=list)
+
+
+def learn_reward(dataset: PathLike, output: PathLike | None = None, *, config=None,
+                 length: int | None = None, snippets: int | None = None,
+                 pairs: int | None = None, heldout: int | None = None, force: bool = False,
+                 log: Callable[[str], None] = lambda s: None) -> LearnRewardResult:
+    """The active reward-learning loop in one process (``oprl learn-reward``).
+
+    ``dataset``: a dataset, or a pool (then its dataset is found and checked). ``config``: a
+    :class:`~oprl_cli.reward.loop.LoopConfig` (default its defaults). ``length``, ``snippets``,
+    ``pairs``, ``heldout``: the pool's, when one is made (as ``oprl pool`` would, seed
+    ``config.seed``; written as ``pool.h5``). ``output``: the folder for every file (default
+    beside the input, ``<stem>.learn-<acq>``); with ``force`` its old contents are removed. The
+    folder's labels file is locked (:func:`oprl_cli.locking.labels_lock`) for the whole run,
+    before anything in the folder is removed, so that no labelling session writing to it loses
+    its answers and no answer reaches it during the run.
+    """
+    cfg = (config or LoopConfig()).validate()
+    src = str(dataset)
+    out = derive_output(output, src, f"learn-{cfg.acq}", ext="", force=force)
+    if out.exists() and not out.is_dir():
+        raise OprlError(f"{out}: exists and is not a folder; pass another -o")
+    out.mkdir(parents=True, exist_ok=True)
+    with labels_lock(out / "labels.h5"):
+        if force:
+            keep = lock_path(out / "labels.h5")
+            for p in out.iterdir():
+                if p != keep:
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        notes: list[str] = []
+        if input_kind(src) == "pool":
+            the_pool = read_pool(src)
+            ds, ds_path = load_dataset_checked(the_pool.dataset, the_pool.dataset_sha256,
+                                               near=src)
+            check_pool_dataset(the_pool, ds, src)
+            pool_path = Path(src)
+        else:
+            ds_path, ds = src, read_dataset(src)
+            spec = PoolSpec(seed=cfg.seed)
+            for k, v in (("length", length), ("snippets", snippets), ("pairs", pairs),
+                         ("heldout", heldout)):
+                if v is not None:
+                    setattr(spec, k, v)
+            the_pool = pool_for_dataset(ds, spec, src, dataset_sha256(src))
+            notes = list(spec.notes)
+            for note in notes:
+                log(f"[yellow]note:[/] {note}")
+            pool_path = out / "pool.h5"
+            write_pool(the_pool, pool_path, Provenance.make([src], seed=cfg.seed))
+        log(f"learn-reward: {cfg.acq}, {cfg.initial} initial + {cfg.rounds} x {cfg.per_round} "
+            f"queries of {the_pool.snippet_length} steps from {the_pool.num_pairs} candidate "
+            f"pairs; teacher {cfg.teacher.describe()}; {len(the_pool.heldout)} held-out pairs")
+        summary = _run_rounds(ds, ds_path, the_pool, pool_path, cfg, out, log)
+    return LearnRewardResult(summary, Path(summary["reward"]), out, the_pool, notes)
+
+
+def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg,
+             out_dir: str | Path, log: Callable[[str], None] = lambda s: None) -> dict:
+    """The loop of :func:`learn_reward` on a Dataset and Pool already at hand (benchmarks use
+    it): writes its files into ``out_dir`` with its labels file locked; returns the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with labels_lock(out / "labels.h5"):
+        return _run_rounds(ds, dataset_path, pool, pool_path, cfg.validate(), out, log)
+
+
+def _run_rounds(ds, dataset_path, pool, pool_path, cfg, out: Path, log) -> dict:
+    """The rounds (the caller holds the labels file's lock): each round is this module's
+    stages on objects -- :func:`choose_queries`, the teacher's answers appended as
+    :func:`label` appends them, :func:`fit_reward`."""
+    kind = model_kind_for(cfg.acq, getattr(cfg.reward, "kind", None) if cfg.reward else None)
+    rcfg = dataclasses.replace(cfg.reward or RewardConfig(), kind=kind).validate()
+    cmd = current_command()
+    # the teacher's reward also scores held-out accuracy
+    if cfg.teacher.reward == "gt":
+        ds_eval = ds
+    else:
+        ds_eval = ds.with_rewards(teacher_rewards(ds, cfg.teacher),
+                                  {"task": cfg.teacher.reward})
+    heldout = pool.pair_rows(heldout=True) if len(pool.heldout) else None
+    labels_path = out / "labels.h5"
+    reward_path = out / "reward.h5"
+    if labels_path.exists():
+        labels_path.unlink()
+    model = None
+    rounds: list[dict] = []
+    t_start = time.perf_counter()
+    for r in range(cfg.rounds + 1):
+        model, row = _one_round(r, ds, ds_eval, pool, pool_path, cfg, rcfg, model, heldout,
+                                labels_path, reward_path, out, cmd, log)
+        rounds.append(row)
+    return _write_summary(ds, dataset_path, pool, pool_path, cfg, rcfg, rounds, labels_path,
+                          reward_path, out, cmd, time.perf_counter() - t_start)
+
+
+def _one_round(r, ds, ds_eval, pool, pool_path, cfg, rcfg, model, heldout, labels_path,
+               reward_path, out, cmd, log):
+    """Round ``r``: choose, label, refit; returns the new model and the round's summary row."""
+    seed_r = cfg.seed + r
+    t0 = time.perf_counter()
+    labels = read_labels(labels_path) if labels_path.exists() else None
+    # choose: round 0 has no model and no labels, so scorer_for's rule makes it random
+    q_path = out / f"queries-{r:02d}.h5"
+    q_inputs = [pool_path] + ([reward_path] if r > 0 else []) + \
+        ([labels_path] if labels is not None else [])
+    chosen = choose_queries(
+        pool, cfg.acq, cfg.initial if r == 0 else cfg.per_round, model=model,
+        pool_ref=pool_path, model_ref=str(reward_path), labels=labels,
+        labels_ref=str(labels_path) if labels is not None else None, dataset=ds,
+        seed=seed_r, budget_s=cfg.budget_s, beta=cfg.acq_beta, mc_masks=cfg.mc_masks,
+        output=q_path, provenance_inputs=q_inputs, command=cmd)
+    res, q = chosen.search, chosen.queries
+    t_sel = time.perf_counter() - t0
+    for note in res.notes:
+        log(f"[yellow]note:[/] round {r}: {note}")
+    # label: the simulated teacher answers; appended to labels.h5 (whose lock is held)
+    t1 = time.perf_counter()
+    new = _label(q, labels_path, labels, cfg.teacher, seed_r, ds, None, [q_path], cmd).labels
+    t_lab = time.perf_counter() - t1
+    labels = read_labels(labels_path)
+    # fit: from scratch in round 0 (or without warm starts), else warm from the last model
+    t2 = time.perf_counter()
+    warm = r > 0 and cfg.warm_start
+    fcfg = dataclasses.replace(rcfg, epochs=cfg.epochs_round if warm else cfg.epochs_initial)
+    init = model if warm else None
+    try:
+        fitted = fit_reward(labels, dataset=ds_eval, config=fcfg, init=init, heldout=heldout,
+                            seed=seed_r, write=False, labels_ref=str(labels_path))
+    except OprlError as e:
+        if r == 0 and "no usable labels" in str(e):
+            raise OprlError(f"the teacher skipped all {cfg.initial} initial pairs; lower "
+                            "--skip-below or raise --initial") from e
+        raise
+    model, metrics = fitted.model, fitted.metrics
+    t_fit = time.perf_counter() - t2
+    fit_prov = Provenance.make([labels_path] + ([reward_path] if init is not None else []),
+                               seed=seed_r, command=cmd)
+    save_reward_model(model, reward_path, fit_prov)
+    if cfg.keep_models:
+        save_reward_model(model, out / f"reward-{r:02d}.h5", fit_prov)
+    acc = metrics.get("heldout_accuracy", float("nan"))
+    counts = labels.counts()
+    row = {"round": r, "labels": len(labels), "usable_labels": len(labels) - counts["skipped"],
+           "heldout_accuracy": acc, "acquisition": q.acquisition,
+           "queries": {"pair_index": q.pair_index.tolist(), "score": q.score.tolist(),
+                       "label": new.label.tolist()},
+           "train_loss": metrics.get("final_loss"), "select_s": t_sel, "label_s": t_lab,
+           "fit_s": t_fit, "scored": res.scored, "file": q_path.name}
+    log(f"round {r:2d}: {len(labels):3d} labels ({q.acquisition}, "
+        f"{'+'.join(str(x) for x in new.label.tolist())})  held-out accuracy "
+        f"{acc:.3f}  (select {t_sel:.2f} s, fit {t_fit:.2f} s)")
+    return model, row
+
+
+def _write_summary(ds, dataset_path, pool, pool_path, cfg, rcfg, rounds, labels_path,
+                   reward_path, out, cmd, seconds) -> dict:
+    final = rounds[-1]
+    summary = {
+        "dataset": str(dataset_path), "dataset_sha256": pool.dataset_sha256,
+        "pool": str(pool_path), "acquisition": cfg.acq, "initial": cfg.initial,
+        "per_round": cfg.per_round, "rounds": cfg.rounds, "seed": cfg.seed,
+        "epochs_initial": cfg.epochs_initial, "epochs_round": cfg.epochs_round,
+        "warm_start": cfg.warm_start, "teacher": cfg.teacher.describe(),
+        "reward_config": rcfg.to_dict(), "acq_beta": cfg.acq_beta, "mc_masks": cfg.mc_masks,
+        "heldout_pairs": int(len(pool.heldout)),
+        "final_heldout_accuracy": final["heldout_accuracy"], "labels": final["labels"],
+        "reward": str(reward_path), "labels_file": str(labels_path),
+        "seconds": seconds, "command": cmd, "history": rounds,
+    }
+    summary = jsonable(summary, nonfinite="string")
+    with atomic_path(out / "summary.json") as tmp:  # a reader never sees half a file
+        tmp.write_text(strict_dumps(summary, indent=1) + "\n")
+    return summary
 
 
 # ---- train policy ---------------------------------------------------------------------------
@@ -577,9 +725,8 @@ def algorithm_config(algo: str, overrides: dict | None = None, *,
     """The config dataclass of algorithm ``algo`` with ``overrides`` (``--set``), ``hidden``
     (the config's ``hidden``, else ``actor_hidden`` and ``critic_hidden``) and
     ``batch_size``."""
-    from dataclasses import fields
-
-    from oprl_cli.rl import get_algorithm
+    # lazy: rl.train imports torch (about a second); `import oprl_cli; oprl.choose_queries`
+    # and every stage but training stay free of it
     from oprl_cli.rl.train import make_config
 
     cls = get_algorithm(algo)
@@ -591,7 +738,7 @@ def algorithm_config(algo: str, overrides: dict | None = None, *,
         ov.update({k: list(hidden) for k in targets if k not in ov})
     if batch_size is not None:
         ov["batch_size"] = batch_size
-    return make_config(algo, ov)
+    return make_config(cls, ov)
 
 
 def preset_training(preset: str | None, algo: str, dataset: PathLike,
@@ -600,9 +747,6 @@ def preset_training(preset: str | None, algo: str, dataset: PathLike,
     """``(config overrides, length)`` for training ``algo`` on ``dataset`` under ``preset``
     (:mod:`oprl_cli.presets`): the preset's fields for the dataset's task under the user's
     ``overrides`` (which win), and the preset's length where ``length`` is None."""
-    from oprl_cli import presets
-    from oprl_cli.formats.dataset import open_dataset
-
     if not preset:
         return dict(overrides or {}), length
     presets.get(preset)  # an unknown name fails before the dataset is opened
@@ -610,6 +754,12 @@ def preset_training(preset: str | None, algo: str, dataset: PathLike,
         meta = dict(rd.meta)
     cfg, n = presets.training(preset, algo, meta)
     return {**cfg, **(overrides or {})}, (length if length is not None else n)
+
+
+def _check_length(cls, length: int | None) -> None:
+    """A training length, in the algorithm's units, is positive (the one check of it)."""
+    if length is not None and length <= 0:
+        raise OprlError(f"--{cls.unit}s must be positive, got {length}")
 
 
 def train_policy(dataset: PathLike, algo: str = "awr", output: PathLike | None = None, *,
@@ -624,25 +774,22 @@ def train_policy(dataset: PathLike, algo: str = "awr", output: PathLike | None =
     (``NAME.ckpt.h5``) is resumed from unless ``restart``; removed after a finished run unless
     ``keep_checkpoint``. ``progress(done, total, metrics)`` is called now and then.
     """
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
-    from oprl_cli.formats.sources import dataset_hash_path
-    from oprl_cli.rl import get_algorithm
+    # lazy: rl.train imports torch (about a second); `import oprl_cli; oprl.choose_queries`
+    # and every stage but training stay free of it
     from oprl_cli.rl.train import checkpoint_path_for, make_config, save_policy, train
 
     cls = get_algorithm(algo)
-    if length is not None and length <= 0:
-        raise OprlError(f"--{cls.unit}s must be positive, got {length}")
+    _check_length(cls, length)
     src = str(dataset)
     ds = read_dataset(src)
     if config is None or isinstance(config, dict):
-        config = make_config(algo, config)
+        config = make_config(cls, config)
     out = derive_output(output, src, "policy", ".h5", force)
     ckpt = checkpoint_path_for(out)
     if restart and ckpt.exists():
         ckpt.unlink()
     resumed = ckpt.exists()
-    res = train(ds, algo, config=config, total=cls.default_length if length is None else length,
+    res = train(ds, cls, config=config, total=cls.default_length if length is None else length,
                 seed=seed, threads=threads, checkpoint=ckpt, checkpoint_every=checkpoint_every,
                 resume=True, dataset_ref=src, dataset_sha256=dataset_sha256(src),
                 progress=progress)
@@ -662,12 +809,6 @@ class EvalResult:
 
 def uniform_random_target(path: PathLike):
     """The uniform-random policy in the env of a policy file or a dataset."""
-    from oprl_cli.formats.common import peek_kind
-    from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.formats.dataset_type import evaluation_env_spec
-    from oprl_cli.formats.sources import resolve_source
-    from oprl_cli.rl.evaluate import load_policy, uniform_policy
-
     path = str(path)
     fmt, p = resolve_source(path)
     if fmt == "hdf5" and peek_kind(p) == "policy":
@@ -693,9 +834,6 @@ def evaluate(policies: Sequence[PathLike] | PathLike, output: PathLike | None = 
     the one policy or dataset given. ``random_return`` / ``gt_return``: the paper's score 0 /
     100 (numbers or eval-report files).
     """
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.rl.evaluate import evaluate as run, load_policy
-
     paths = [str(policies)] if _is_path(policies) else [str(p) for p in policies]
     if not paths:
         raise OprlError("no policy given")
@@ -712,8 +850,6 @@ def evaluate(policies: Sequence[PathLike] | PathLike, output: PathLike | None = 
               progress=progress)
     path = None
     if out is not None:
-        from oprl_cli.formats.eval_report import write_eval_report
-
         inputs = [p for p in paths if Path(p).is_file()]
         for ref in (random_return, gt_return):
             if ref is not None and Path(str(ref)).is_file():
@@ -746,14 +882,6 @@ def reward_map(dataset: PathLike, output: PathLike | None = None, *, model=None,
     episode ``i`` of ``oprl eval --seeds SEED``). Velocity convention and colours:
     :mod:`oprl_cli.render.reward_map`. Writes ``output`` (default beside the dataset,
     ``<stem>.reward-map.png``) unless ``write=False``."""
-    import numpy as np
-
-    from oprl_cli.checks import check_model_fits
-    from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.render.maze import maze_map_for
-    from oprl_cli.render.reward_map import (PATH_COLORS, Panel, Path_, RewardMap, bin_means,
-                                            draw_map, map_grid, map_layout, map_states)
-
     src = str(dataset)
     if model is None and task == "none":
         raise OprlError("nothing to draw: give a reward model (--model) or a task (--task)")
@@ -772,8 +900,6 @@ def reward_map(dataset: PathLike, output: PathLike | None = None, *, model=None,
     if model is not None:
         m, ref = model, getattr(model, "source", None)
         if _is_path(model):
-            from oprl_cli.reward.model import load_reward_model
-
             ref = str(model)
             m = load_reward_model(model)
         check_model_fits(m, ds, ref, f"dataset {src}")
@@ -784,8 +910,6 @@ def reward_map(dataset: PathLike, output: PathLike | None = None, *, model=None,
     task_name = task or (ds.meta.get("gt_reward") if ds.meta.get("gt_reward") not in
                          (None, "env", "environment") else None)
     if task_name and task_name != "none":
-        from oprl_cli.envs.task_rewards import get_task_reward
-
         tr = get_task_reward(task_name)
         o = st.observations
         a = st.actions if st.actions is not None else np.zeros((len(o), 0), np.float32)
@@ -795,8 +919,6 @@ def reward_map(dataset: PathLike, output: PathLike | None = None, *, model=None,
         raise OprlError(f"{src}: records no gt_reward to draw; pass --task NAME or --model")
     paths, rollouts = [], []
     if policies:
-        from oprl_cli.rl.evaluate import load_policy, trajectories
-
         for k, pol in enumerate(policies):
             t = load_policy(pol)
             if t.obs_dim != ds.obs_dim:
@@ -819,8 +941,6 @@ def reward_map(dataset: PathLike, output: PathLike | None = None, *, model=None,
     img = draw_map(grid, panels, paths, goal=goal, size=size)
     rm = RewardMap(img, grid, panels, velocity, len(st.observations), st.empty, rollouts)
     if out is not None:
-        from oprl_cli.render.compose import write_png
-
         write_png(img, out)
     return RewardMapResult(rm, out)
 
@@ -847,15 +967,7 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
 
     ``batch_runs`` (AWR): trainings per batched model, 0 = all of a worker's jobs, 1 = one
     training per job. ``workers`` None: one for batched AWR, else one per CPU core."""
-    import json
-
-    from oprl_cli.formats.common import atomic_path, current_command
-    from oprl_cli.rl import get_algorithm
-    from oprl_cli.rl.degradation import default_workers, run_degradation
-
-    cls = get_algorithm(algo)
-    if length is not None and length <= 0:
-        raise OprlError(f"--{cls.unit}s must be positive, got {length}")
+    _check_length(get_algorithm(algo), length)
     if workers is None:
         workers = default_workers(algo, batch_runs)
     src = str(dataset)
@@ -892,8 +1004,6 @@ def tables(inputs: Sequence[PathLike] | PathLike, output: PathLike = "tables", *
     learn-reward ``summary.json``, eval reports): markdown, JSON and CSV files and PNG learning
     curves in the folder ``output`` (see :mod:`oprl_cli.tables`). Returns a
     :class:`~oprl_cli.tables.TablesResult` (its ``path``: ``tables.md``)."""
-    from oprl_cli.tables import write_tables
-
     paths = [inputs] if _is_path(inputs) else list(inputs)
     return write_tables(paths, output, make_plots=plots, force=force,
                         warn=warn or (lambda s: None))

@@ -8,21 +8,19 @@ same mismatch gives the same one-line error wherever it is found:
 * :func:`check_same_dataset` -- two files refer to the same dataset (by SHA-256);
 * :func:`check_labels_for_pool` -- labels were given on the pool's dataset;
 * :func:`check_pool_dataset` -- a pool's snippets fit a dataset's rows and episodes;
-* :func:`check_model_fits` -- a reward model takes the dataset's observations (and actions);
-* :func:`json_safe` -- JSON-ready values (numpy scalars/arrays, non-finite floats) for the
-  ``--json`` outputs and JSON files.
+* :func:`check_model_fits` -- a reward model takes the dataset's observations (and actions).
 
-Output names are derived in one place too: :func:`oprl_cli.paths.derive_output`.
+Output names are derived in one place too (:func:`oprl_cli.paths.derive_output`), and JSON
+values are made in one (:func:`oprl_cli.formats.common.jsonable`).
 """
 
 from __future__ import annotations
 
 from oprl_cli.errors import FormatError, OprlError
-from oprl_cli.formats.common import jsonable as _jsonable
 from oprl_cli.reward.pool import check_labels_for_pool, check_pool_dataset
 
 __all__ = ["check_same_dataset", "check_labels_for_pool", "check_pool_dataset",
-           "check_model_fits", "json_safe"]
+           "check_model_fits"]
 
 
 def check_same_dataset(sha_a: str | None, sha_b: str | None, where, what: str,
@@ -48,26 +46,3 @@ def check_model_fits(model, ds, where=None, dataset_desc: str = "dataset",
             act_dim != ds.act_dim:
         raise FormatError(where, f"model expects act_dim {act_dim}, {dataset_desc} has "
                           f"{ds.act_dim}", fix)
-
-
-def json_safe(o, nonfinite: str = "null"):
-    """Plain JSON values: numpy scalars and arrays become Python ones; a non-finite float
-    becomes null (``nonfinite="null"``) or the string ``"inf"`` / ``"-inf"`` (NaN: null;
-    ``nonfinite="string"``, the learn-reward summary's convention)."""
-    if nonfinite == "null":
-        return _jsonable(o)
-    import math
-
-    import numpy as np
-
-    if isinstance(o, dict):
-        return {k: json_safe(v, nonfinite) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [json_safe(v, nonfinite) for v in o]
-    if isinstance(o, np.generic):
-        o = o.item()
-    if isinstance(o, np.ndarray):
-        return json_safe(o.tolist(), nonfinite)
-    if isinstance(o, float) and not math.isfinite(o):
-        return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
-    return o

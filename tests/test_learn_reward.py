@@ -125,3 +125,25 @@ def test_learn_reward_from_a_pool_with_a_task_teacher(cli, data, tmp_path):
     assert len(lab) == 4 and lab.teacher[0].startswith("oracle:maze-dense") and \
         "mistake=0.5" in lab.teacher[0]
     assert load_reward_model(r.out.strip()).config.kind == "dropout"
+
+
+def test_learn_reward_takes_the_labels_lock_before_it_touches_the_folder(cli, data, tmp_path):
+    """A labelling session writing the run folder's labels.h5 holds its lock: learn-reward
+    --force stops with one line before it removes anything (it used to delete the folder
+    first), and a run that gets the lock holds it to the end."""
+    from oprl_cli.locking import labels_lock, lock_path
+
+    out = tmp_path / "run"
+    out.mkdir()
+    labels = out / "labels.h5"
+    labels.write_bytes(b"a person's answers")
+    args = ("learn-reward", data, "--initial", "2", "--rounds", "0", "--members", "2",
+            "--hidden", "8", *POOL, "-o", out)
+    with labels_lock(labels):
+        r = cli(*args, "--force")
+        assert r.code == 2 and "another oprl session is writing this labels file" in r.err
+        assert labels.read_bytes() == b"a person's answers"
+        assert sorted(p.name for p in out.iterdir()) == ["labels.h5", "labels.h5.lock"]
+    r = cli(*args, "--force")
+    assert r.code == 0, r.err
+    assert len(read_labels(labels)) == 2 and not lock_path(labels).exists()

@@ -141,13 +141,11 @@ def test_every_module_has_a_layer():
     assert [m for m in import_graph(ROOT / "oprl_cli") if layer_of(m) is None] == []
 
 
-@pytest.mark.xfail(strict=True, reason="being restructured (issue 26)")
 def test_oprl_has_no_import_cycle_even_inside_functions():
     cycle = find_cycle(import_graph(ROOT / "oprl_cli"))
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
 
-@pytest.mark.xfail(strict=True, reason="being restructured (issue 26)")
 def test_no_import_points_up_a_layer():
     up = [f"{m} ({LAYERS[layer_of(m)][0]}) -> {d} ({LAYERS[layer_of(d)][0]})"
           for m, d in upward_edges(import_graph(ROOT / "oprl_cli"))]

@@ -20,6 +20,7 @@ from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                            TimeElapsedColumn, TimeRemainingColumn)
 
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.common import strict_dumps
 
 
 @dataclass
@@ -123,39 +124,19 @@ def read_input_path(arg: str | None, what: str) -> str:
     return line
 
 
-# derive_output lives in oprl_cli.paths (the Python API uses it too); kept here by name
-from oprl_cli.paths import _strip_suffixes, derive_output  # noqa: E402,F401
-from oprl_cli.formats.common import strict_dumps  # noqa: E402
-
-
 def emit(path: str | Path, as_json: bool = False, **fields) -> None:
     """Print what a pipeline consumes: the output path, or a JSON object with ``--json``."""
     if as_json:
         obj = {"output": str(path), **fields}
-        sys.stdout.write(strict_dumps(obj, default=_json_default) + "\n")
+        sys.stdout.write(strict_dumps(obj) + "\n")
     else:
         sys.stdout.write(f"{path}\n")
     sys.stdout.flush()
 
 
 def emit_json(obj) -> None:
-    sys.stdout.write(strict_dumps(obj, default=_json_default) + "\n")
+    sys.stdout.write(strict_dumps(obj) + "\n")
     sys.stdout.flush()
-
-
-def _json_default(o):
-    try:
-        import numpy as np
-
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-    except ImportError:  # pragma: no cover
-        pass
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def log(msg: str) -> None:
@@ -171,6 +152,18 @@ def progress(transient: bool = True) -> Iterator[Progress]:
                  console=console, transient=transient, disable=not console.is_terminal)
     with p:
         yield p
+
+
+def parse_hidden(text: str) -> tuple[int, ...]:
+    """``--hidden 512,256``: layer widths (the one parser of the option)."""
+    try:
+        sizes = tuple(int(t) for t in text.replace(" ", "").split(",") if t)
+    except ValueError:
+        sizes = ()
+    if not sizes or any(s < 1 for s in sizes):
+        raise OprlError(f"--hidden must be comma-separated positive widths like 512,256,128,64,32;"
+                        f" got '{text}'")
+    return sizes
 
 
 def check_positive(value: int | float, name: str) -> None:
@@ -190,10 +183,7 @@ def training_length(algo: str, iterations: int | None, steps: int | None) -> int
     if unit != "iteration" and iterations is not None:
         raise OprlError(f"--iterations is for {' / '.join(_algos_in('iteration'))}; {algo} "
                         "trains in --steps")
-    total = iterations if unit == "iteration" else steps
-    if total is not None and total <= 0:
-        raise OprlError(f"--{unit}s must be positive, got {total}")
-    return total
+    return iterations if unit == "iteration" else steps  # its sign: api._check_length
 
 
 # ---- where independent trainings of a sweep run (oprl_cli.executors) ---------------------------

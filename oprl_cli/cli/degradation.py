@@ -6,17 +6,14 @@ import time
 from pathlib import Path
 from typing import Annotated, Optional
 
-import typer
 from rich.table import Table
+import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import builtin_names
-from oprl_cli.cli.common import (training_length, ExecutorOpt, ForceOpt, InputArg, JsonOpt, OutputOpt,
-                                 RayAddressOpt, console, derive_output, emit, log, progress,
-                                 read_input_path)
-from oprl_cli.cli.common import DeviceOpt, preset_opt
+from oprl_cli.cli.common import (DeviceOpt, ExecutorOpt, ForceOpt, InputArg, JsonOpt, OutputOpt,
+                                 RayAddressOpt, builtin_names, console, emit, log, preset_opt,
+                                 progress, read_input_path, training_length)
 from oprl_cli.device import use_device
-from oprl_cli.errors import OprlError
 
 
 def _cell(st: dict) -> str:

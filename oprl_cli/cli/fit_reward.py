@@ -9,23 +9,10 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, emit, log,
-                                 progress, read_input_path)
-from oprl_cli.cli.common import DeviceOpt, preset_opt
+from oprl_cli.cli.common import (DeviceOpt, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, emit,
+                                 log, parse_hidden, preset_opt, progress, read_input_path)
 from oprl_cli.device import use_device
-from oprl_cli.errors import OprlError
 from oprl_cli.reward.model import RewardConfig
-
-
-def parse_hidden(text: str) -> tuple[int, ...]:
-    try:
-        sizes = tuple(int(t) for t in text.replace(" ", "").split(",") if t)
-    except ValueError:
-        sizes = ()
-    if not sizes or any(s < 1 for s in sizes):
-        raise OprlError(f"--hidden must be comma-separated positive widths like 512,256,128,64,32;"
-                        f" got '{text}'")
-    return sizes
 
 
 @app.command("fit-reward")
@@ -129,6 +116,6 @@ def fit_reward_cmd(
                 f"pairs{where}" if math.isfinite(acc) else "; no held-out pair has distinct ground-truth "
                 "returns, so no held-out accuracy")
     log(msg + f" ({metrics['fit_s']:.2f} s)")
-    from oprl_cli.checks import json_safe
+    from oprl_cli.formats.common import jsonable
 
-    emit(out, json_, **json_safe(metrics), dataset=str(ds_path), labels=str(labels_path))
+    emit(out, json_, **jsonable(metrics), dataset=str(ds_path), labels=str(labels_path))

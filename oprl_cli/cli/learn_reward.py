@@ -3,24 +3,22 @@
 from __future__ import annotations
 
 import math
-import shutil
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, derive_output, emit,
-                                 log, read_input_path)
-from oprl_cli.cli.common import DeviceOpt, McMasksOpt, PrecisionOpt, preset_opt
-from oprl_cli.device import use_device
-from oprl_cli.reward.model import use_precision
+from oprl_cli.cli.common import (DeviceOpt, ForceOpt, InputArg, JsonOpt, McMasksOpt, PrecisionOpt,
+                                 SeedOpt, emit, log, parse_hidden, preset_opt, read_input_path)
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
                                 teacher_config)
 from oprl_cli.cli.query import AcqOpt
-from oprl_cli.reward.model import RewardConfig
-from oprl_cli.reward.pool import (DEFAULT_HELDOUT, DEFAULT_LENGTH, DEFAULT_PAIRS,
-                                  DEFAULT_SNIPPETS)
+from oprl_cli.device import use_device
+from oprl_cli.errors import OprlError
+from oprl_cli.reward.loop import LoopConfig, model_kind_for
+from oprl_cli.reward.model import RewardConfig, use_precision
+from oprl_cli.reward.pool import DEFAULT_HELDOUT, DEFAULT_LENGTH, DEFAULT_PAIRS, DEFAULT_SNIPPETS
 
 
 @app.command("learn-reward")
@@ -103,63 +101,28 @@ def learn_reward_cmd(
     """
     use_device(device)
     use_precision(precision)
-    from oprl_cli.errors import OprlError
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
-    from oprl_cli.formats.pool import read_pool, write_pool
-    from oprl_cli.reward.loop import LoopConfig, model_kind_for, run_loop
-    from oprl_cli.reward.pool import (PoolSpec, check_pool_dataset, input_kind,
-                                      load_dataset_checked, pool_for_dataset)
+    # lazy: the API imports the domain modules; `oprl --help` must not pay for them
+    from oprl_cli import api
 
     if teacher != "oracle":
         raise OprlError(f"unknown --teacher '{teacher}'; learn-reward supports: oracle")
-    t_cfg = teacher_config(task, beta, gamma, mistake, skip_below, equal_within)
-    kind = model_kind_for(acq, kind)
-    try:
-        widths = tuple(int(h) for h in hidden.split(",") if h.strip())
-    except ValueError:
-        raise OprlError(f"--hidden must be comma-separated integers, got '{hidden}'") from None
-    r_cfg = RewardConfig(kind=kind, members=members, hidden=widths, mc_samples=mc_samples,
-                         lr=lr, batch_size=batch_size, normalize=normalize_inputs).validate()
+    r_cfg = RewardConfig(kind=model_kind_for(acq, kind), members=members,
+                         hidden=parse_hidden(hidden), mc_samples=mc_samples, lr=lr,
+                         batch_size=batch_size, normalize=normalize_inputs).validate()
     cfg = LoopConfig(acq=acq, initial=initial, per_round=per_round, rounds=rounds,
                      epochs_initial=epochs_initial, epochs_round=epochs_round,
-                     warm_start=warm_start, reward=r_cfg, teacher=t_cfg, acq_beta=acq_beta,
-                     budget_s=budget_s, seed=seed, keep_models=keep_models,
-                     mc_masks=mc_masks).validate()
-    src = read_input_path(dataset, "dataset or pool")
-    out = derive_output(output, src, f"learn-{acq}", ext="", force=force)
-    if out.exists():
-        if not out.is_dir():
-            raise OprlError(f"{out}: exists and is not a folder; pass another -o")
-        if force:
-            shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-
-    if input_kind(src) == "pool":
-        pool = read_pool(src)
-        ds, ds_path = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=src)
-        check_pool_dataset(pool, ds, src)
-        pool_path = Path(src)
-    else:
-        ds_path = src
-        ds = read_dataset(src)
-        spec = PoolSpec(length=length, snippets=snippets, pairs=pairs, heldout=heldout,
-                        seed=seed)
-        pool = pool_for_dataset(ds, spec, src, dataset_sha256(src))
-        for note in spec.notes:
-            log(f"[yellow]note:[/] {note}")
-        pool_path = out / "pool.h5"
-        write_pool(pool, pool_path, Provenance.make([src], seed=seed))
-    log(f"learn-reward: {acq}, {initial} initial + {rounds} x {per_round} queries of "
-        f"{pool.snippet_length} steps from {pool.num_pairs} candidate pairs; teacher "
-        f"{t_cfg.describe()}; {len(pool.heldout)} held-out pairs")
-    summary = run_loop(ds, ds_path, pool, pool_path, cfg, out, log=log)
-    acc = summary["final_heldout_accuracy"]
+                     warm_start=warm_start, reward=r_cfg,
+                     teacher=teacher_config(task, beta, gamma, mistake, skip_below, equal_within),
+                     acq_beta=acq_beta, budget_s=budget_s, seed=seed, keep_models=keep_models,
+                     mc_masks=mc_masks)
+    res = api.learn_reward(read_input_path(dataset, "dataset or pool"), output, config=cfg,
+                           length=length, snippets=snippets, pairs=pairs, heldout=heldout,
+                           force=force, log=log)
+    summary, acc = res.summary, res.summary["final_heldout_accuracy"]
     log(f"final held-out accuracy {acc if acc is None else f'{acc:.3f}'} after "
-        f"{summary['labels']} labels ({summary['seconds']:.1f} s) -> {out}")
-    reward = Path(summary["reward"])
+        f"{summary['labels']} labels ({summary['seconds']:.1f} s) -> {res.folder}")
     if json_:
-        emit(reward, True, **{k: v for k, v in summary.items() if k != "reward"},
-             folder=str(out))
+        emit(res.path, True, **{k: v for k, v in summary.items() if k != "reward"},
+             folder=str(res.folder))
     else:
-        emit(reward)
+        emit(res.path)

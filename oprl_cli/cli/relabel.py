@@ -7,8 +7,9 @@ from typing import Annotated
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (DatasetOutputOpt, ForceOpt, InputArg, JsonOpt, SeedOpt,
-                                 derive_output, emit, log, progress, read_input_path)
+from oprl_cli.cli.common import (DatasetOutputOpt, emit, ForceOpt, InputArg, JsonOpt, log,
+                                 progress, read_input_path, SeedOpt)
+from oprl_cli.paths import derive_output
 from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
 from oprl_cli.device import use_device
 from oprl_cli.reward.model import use_precision

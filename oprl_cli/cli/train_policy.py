@@ -9,12 +9,12 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import builtin_names
-from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
-                                 derive_output, emit, log, progress, read_input_path)
-from oprl_cli.cli.common import DeviceOpt, preset_opt
+from oprl_cli.cli.common import (DeviceOpt, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt,
+                                 builtin_names, console, emit, log, parse_hidden, preset_opt,
+                                 progress, read_input_path, training_length)
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
+from oprl_cli.paths import derive_output
 
 
 def parse_sets(items: list[str] | None) -> dict:
@@ -95,14 +95,7 @@ def train_policy_cmd(
     algo_cls = get_algorithm(algo)  # one-line error listing the names when unknown
     total = training_length(algo, iterations, steps)
     src = read_input_path(dataset, "dataset")
-    h = None
-    if hidden is not None:
-        try:
-            h = [int(x) for x in hidden.replace(" ", "").split(",") if x]
-        except ValueError as e:
-            raise OprlError(f"--hidden {hidden}: expected sizes like 256,256") from e
-        if not h or min(h) <= 0:
-            raise OprlError(f"--hidden {hidden}: expected positive sizes like 256,256")
+    h = None if hidden is None else list(parse_hidden(hidden))
     overrides, total = api.preset_training(preset, algo, src, parse_sets(sets), total)
     config = api.algorithm_config(algo, overrides, hidden=h, batch_size=batch_size)
     total_units = algo_cls.default_length if total is None else total

@@ -111,18 +111,26 @@ def read_provenance(h5) -> dict:
     return out
 
 
-def jsonable(o):
-    """Plain JSON values from numpy scalars/arrays; non-finite floats become null."""
+def jsonable(o, nonfinite: str = "null"):
+    """Plain JSON values, recursively: oprl's one JSON sanitiser (files, ``--json`` output,
+    summaries). numpy scalars and arrays become Python values, paths strings, dict keys
+    strings; a non-finite float (not JSON) becomes null (``nonfinite="null"``) or the string
+    ``"inf"`` / ``"-inf"`` (NaN still null; ``nonfinite="string"``, the learn-reward
+    summary's convention)."""
     if isinstance(o, dict):
-        return {str(k): jsonable(v) for k, v in o.items()}
+        return {str(k): jsonable(v, nonfinite) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [jsonable(v) for v in o]
+        return [jsonable(v, nonfinite) for v in o]
     if isinstance(o, np.generic):
         o = o.item()
     if isinstance(o, np.ndarray):
-        return jsonable(o.tolist())
-    if isinstance(o, float) and not np.isfinite(o):
-        return None
+        return jsonable(o.tolist(), nonfinite)
+    if isinstance(o, os.PathLike):
+        return os.fspath(o)
+    if isinstance(o, float) and not math.isfinite(o):
+        if nonfinite == "null" or math.isnan(o):
+            return None
+        return "inf" if o > 0 else "-inf"
     return o
 
 
@@ -249,19 +257,6 @@ def read_array(h5, name: str, path: str, dtype=None) -> np.ndarray:
     return a
 
 
-def json_safe(obj):
-    """``obj`` with every non-finite float (inf, nan: not JSON) as null, recursively."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    return obj
-
-
-def strict_dumps(obj, default=None, **kw) -> str:
-    """Strict JSON text: no Infinity / NaN tokens (non-finite numbers become null)."""
-    if default is not None:
-        obj = json.loads(json.dumps(obj, default=default))
-    return json.dumps(json_safe(obj), allow_nan=False, **kw)
+def strict_dumps(obj, **kw) -> str:
+    """Strict JSON text of :func:`jsonable` ``(obj)``: no Infinity / NaN tokens."""
+    return json.dumps(jsonable(obj), allow_nan=False, **kw)

@@ -263,7 +263,7 @@ def _has_tty() -> bool:
 
 
 def _default_out(src: str, tag: str) -> Path:
-    from oprl_cli.cli.common import derive_output
+    from oprl_cli.paths import derive_output
 
     # the default name is stable (not numbered), so re-running resumes the same file
     return derive_output(None, src, tag, force=True)

@@ -1,4 +1,6 @@
-"""The active reward-learning loop in one process (``oprl learn-reward``).
+"""The pieces of the active reward-learning loop (``oprl learn-reward``,
+:func:`oprl_cli.api.learn_reward`): which model scores a round (:func:`scorer_for`), the queries a
+search gives, a simulated teacher's labels, and the loop's settings (:class:`LoopConfig`).
 
 Round 0 asks ``initial`` random pairs (the paper's random initial queries) and fits a reward
 model from scratch for ``epochs_initial`` epochs. Each of the ``rounds`` active rounds then
@@ -20,26 +22,27 @@ It writes exactly what the separate commands would, with the same seeds (round `
 ``summary.json``          per round: labels, held-out accuracy, timings, the queries
 ========================  ==========================================================
 
-``examples/active_loop.sh`` runs the same loop with the separate commands.
+``examples/active_loop.sh`` runs the same loop with the separate commands; the loop itself is
+:func:`oprl_cli.api.run_loop` (it calls the API's stages).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
+from oprl_cli.checks import check_model_fits
 from oprl_cli.errors import OprlError
-from oprl_cli.formats.common import Provenance, atomic_path, current_command, strict_dumps
-from oprl_cli.formats.labels import Labels, read_labels
+from oprl_cli.formats.labels import Labels
 from oprl_cli.formats.queries import Queries
-from oprl_cli.reward.select import SearchResult, parse_acquisition
-from oprl_cli.reward.teachers import TeacherConfig, teach, teacher_rewards
+from oprl_cli.reward.acquisition import get_acquisition
+from oprl_cli.reward.fit import fit_reward
+from oprl_cli.reward.model import RewardConfig
+from oprl_cli.reward.select import SearchResult, check_mc_masks, check_model_for, parse_acquisition
+from oprl_cli.reward.teachers import TeacherConfig, teach
 
 
 def model_kind_for(acq: str, kind: str | None = None) -> str:
@@ -54,9 +57,6 @@ def model_kind_for(acq: str, kind: str | None = None) -> str:
 def fit_for_acquisition(ds, labels, acq: str, seed: int, config=None, labels_path=None):
     """The uncertainty model an acquisition needs, fitted from ``labels`` as ``oprl fit-reward``
     would (its defaults, with the kind the acquisition implies)."""
-    from oprl_cli.reward.fit import fit_reward
-    from oprl_cli.reward.model import RewardConfig
-
     kind = model_kind_for(acq)
     cfg = dataclasses.replace(config or RewardConfig(), kind=kind)
     model, metrics = fit_reward(ds, labels, cfg, seed=seed, labels_path=labels_path)
@@ -99,10 +99,6 @@ def scorer_for(acq: str, ds, *, model=None, model_ref: str | None = None, labels
     ``oprl query``, the ``learn-reward`` loop (its round 0 is case 3, every later round case 1)
     and live labelling (``label --interactive --active``) all decide with this function.
     """
-    from oprl_cli.checks import check_model_fits
-    from oprl_cli.reward.acquisition import get_acquisition
-    from oprl_cli.reward.select import check_model_for
-
     a = get_acquisition(acq)
     if not a.needs_model:
         return Scorer(None, acq, acq, None, None)
@@ -178,8 +174,6 @@ class LoopConfig:
     mc_masks: str = "fixed"
 
     def validate(self) -> "LoopConfig":
-        from oprl_cli.reward.select import check_mc_masks
-
         parse_acquisition(self.acq)
         check_mc_masks(self.mc_masks)
         if self.initial < 1:
@@ -192,122 +186,3 @@ class LoopConfig:
             raise OprlError("--epochs-initial must be >= 1 and --epochs-round >= 0")
         self.teacher.validate()
         return self
-
-
-def _json_safe(o):
-    from oprl_cli.checks import json_safe
-
-    return json_safe(o, nonfinite="string")
-
-
-def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig,
-             out_dir: str | Path, log: Callable[[str], None] = lambda s: None) -> dict:
-    """Run the active loop; write its files into ``out_dir``; return the summary dict.
-
-    Each round is the API's stages on objects: :func:`oprl_cli.api.choose_queries`,
-    :func:`oprl_cli.api.label` and :func:`oprl_cli.api.fit_reward`.
-    """
-    from oprl_cli import api
-    from oprl_cli.reward.model import RewardConfig, save_reward_model
-
-    cfg.validate()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    kind = model_kind_for(cfg.acq, getattr(cfg.reward, "kind", None) if cfg.reward else None)
-    rcfg = dataclasses.replace(cfg.reward or RewardConfig(), kind=kind).validate()
-    cmd = current_command()
-    # the teacher's reward also scores held-out accuracy
-    if cfg.teacher.reward == "gt":
-        ds_eval = ds
-    else:
-        ds_eval = ds.with_rewards(teacher_rewards(ds, cfg.teacher),
-                                  {"task": cfg.teacher.reward})
-    heldout = pool.pair_rows(heldout=True) if len(pool.heldout) else None
-    labels_path = out / "labels.h5"
-    reward_path = out / "reward.h5"
-    if labels_path.exists():
-        labels_path.unlink()
-    model = None
-    rounds: list[dict] = []
-    t_start = time.perf_counter()
-
-    for r in range(cfg.rounds + 1):
-        seed_r = cfg.seed + r
-        t0 = time.perf_counter()
-        labels = read_labels(labels_path) if labels_path.exists() else None
-        # choose: round 0 has no model and no labels, so scorer_for's rule makes it random
-        q_path = out / f"queries-{r:02d}.h5"
-        q_inputs = [pool_path] + ([reward_path] if r > 0 else []) + \
-            ([labels_path] if labels is not None else [])
-        chosen = api.choose_queries(
-            pool, cfg.acq, cfg.initial if r == 0 else cfg.per_round, model=model,
-            pool_ref=pool_path,
-            model_ref=str(reward_path), labels=labels,
-            labels_ref=str(labels_path) if labels is not None else None, dataset=ds,
-            seed=seed_r, budget_s=cfg.budget_s, beta=cfg.acq_beta, mc_masks=cfg.mc_masks,
-            output=q_path,
-            provenance_inputs=q_inputs, command=cmd)
-        res, q = chosen.search, chosen.queries
-        t_sel = time.perf_counter() - t0
-        for note in res.notes:
-            log(f"[yellow]note:[/] round {r}: {note}")
-        # label: the simulated teacher answers; appended to labels.h5
-        t1 = time.perf_counter()
-        new = api.label(q, labels_path, teacher_config=cfg.teacher, seed=seed_r, dataset=ds,
-                        provenance_inputs=[q_path], command=cmd).labels
-        t_lab = time.perf_counter() - t1
-        labels = read_labels(labels_path)
-        # fit: from scratch in round 0 (or without warm starts), else warm from the last model
-        t2 = time.perf_counter()
-        if r == 0 or not cfg.warm_start:
-            fcfg = dataclasses.replace(rcfg, epochs=cfg.epochs_initial)
-            init = None
-        else:
-            fcfg = dataclasses.replace(rcfg, epochs=cfg.epochs_round)
-            init = model
-        try:
-            fitted = api.fit_reward(labels, dataset=ds_eval, config=fcfg, init=init,
-                                    heldout=heldout, seed=seed_r, write=False,
-                                    labels_ref=str(labels_path))
-        except OprlError as e:
-            if r == 0 and "no usable labels" in str(e):
-                raise OprlError(f"the teacher skipped all {cfg.initial} initial pairs; lower "
-                                "--skip-below or raise --initial") from e
-            raise
-        model, metrics = fitted.model, fitted.metrics
-        t_fit = time.perf_counter() - t2
-        fit_prov = Provenance.make([labels_path] + ([reward_path] if init is not None else []),
-                                   seed=seed_r, command=cmd)
-        save_reward_model(model, reward_path, fit_prov)
-        if cfg.keep_models:
-            save_reward_model(model, out / f"reward-{r:02d}.h5", fit_prov)
-        acc = metrics.get("heldout_accuracy", float("nan"))
-        counts = labels.counts()
-        row = {"round": r, "labels": len(labels), "usable_labels": len(labels) - counts["skipped"],
-               "heldout_accuracy": acc, "acquisition": q.acquisition,
-               "queries": {"pair_index": q.pair_index.tolist(), "score": q.score.tolist(),
-                           "label": new.label.tolist()},
-               "train_loss": metrics.get("final_loss"), "select_s": t_sel, "label_s": t_lab,
-               "fit_s": t_fit, "scored": res.scored, "file": q_path.name}
-        rounds.append(row)
-        log(f"round {r:2d}: {len(labels):3d} labels ({q.acquisition}, "
-            f"{'+'.join(str(x) for x in new.label.tolist())})  held-out accuracy "
-            f"{acc:.3f}  (select {t_sel:.2f} s, fit {t_fit:.2f} s)")
-
-    final = rounds[-1]
-    summary = {
-        "dataset": str(dataset_path), "dataset_sha256": pool.dataset_sha256,
-        "pool": str(pool_path), "acquisition": cfg.acq, "initial": cfg.initial,
-        "per_round": cfg.per_round, "rounds": cfg.rounds, "seed": cfg.seed,
-        "epochs_initial": cfg.epochs_initial, "epochs_round": cfg.epochs_round,
-        "warm_start": cfg.warm_start, "teacher": cfg.teacher.describe(),
-        "reward_config": rcfg.to_dict(), "acq_beta": cfg.acq_beta, "mc_masks": cfg.mc_masks,
-        "heldout_pairs": int(len(pool.heldout)),
-        "final_heldout_accuracy": final["heldout_accuracy"], "labels": final["labels"],
-        "reward": str(reward_path), "labels_file": str(labels_path),
-        "seconds": time.perf_counter() - t_start, "command": cmd, "history": rounds,
-    }
-    summary = _json_safe(summary)
-    with atomic_path(out / "summary.json") as tmp:  # a reader never sees half a file
-        tmp.write_text(strict_dumps(summary, indent=1) + "\n")
-    return summary

@@ -635,7 +635,7 @@ def write_tables(inputs: Iterable[str | os.PathLike], out_dir: str | os.PathLike
     import csv
     import io
 
-    from oprl_cli.checks import json_safe
+    from oprl_cli.formats.common import jsonable
     from oprl_cli.formats.common import atomic_path
 
     out = Path(out_dir)
@@ -668,7 +668,7 @@ def write_tables(inputs: Iterable[str | os.PathLike], out_dir: str | os.PathLike
         put(name, buf.getvalue())
 
     def put_json(name: str, obj) -> None:
-        put(name, json.dumps(json_safe(obj, nonfinite="null"), indent=1) + "\n")
+        put(name, json.dumps(jsonable(obj), indent=1) + "\n")
 
     if deg:
         put("degradation.md", markdown_degradation(deg))
