@@ -60,7 +60,7 @@ from oprl_cli.formats.queries import read_queries, write_queries
 from oprl_cli.formats.sources import dataset_hash_path, resolve_source
 from oprl_cli.lineage import has_ground_truth_rewards, labels_pool
 from oprl_cli.locking import labels_lock, lock_path
-from oprl_cli.paths import derive_output
+from oprl_cli.paths import checkpoint_path_for, derive_output
 from oprl_cli.relabelling import output_format_for, relabel as rel, relabel_file
 from oprl_cli.render.compose import write_png
 from oprl_cli.render.reward_map import (PATH_COLORS, Panel, Path_, RewardMap, bin_means, draw_map,
@@ -73,7 +73,7 @@ from oprl_cli.reward.pool import (PoolSpec, input_kind, labelled_pairs, load_dat
                                   open_pool_input, pair_keys, pool_for_dataset)
 from oprl_cli.reward.select import _exclude_mask, parse_acquisition, search
 from oprl_cli.reward.teachers import TeacherConfig, teacher_rewards
-from oprl_cli.rl import get_algorithm
+from oprl_cli.rl import algorithm_class
 from oprl_cli.rl.degradation import default_workers, run_degradation
 from oprl_cli.rl.evaluate import evaluate as run, load_policy, trajectories, uniform_policy
 from oprl_cli.tables import write_tables
@@ -729,7 +729,7 @@ def algorithm_config(algo: str, overrides: dict | None = None, *,
     # and every stage but training stay free of it
     from oprl_cli.rl.train import make_config
 
-    cls = get_algorithm(algo)
+    cls = algorithm_class(algo)
     ov = dict(overrides or {})
     if hidden is not None:
         names = [f.name for f in fields(cls.config_class)]
@@ -767,7 +767,8 @@ def train_policy(dataset: PathLike, algo: str = "awr", output: PathLike | None =
                  threads: int | None = None, checkpoint_every: int | None = None,
                  restart: bool = False, keep_checkpoint: bool = False, force: bool = False,
                  progress=None) -> TrainPolicyResult:
-    """Train algorithm ``algo`` offline on a dataset file's rewards; write the policy file.
+    """Train algorithm ``algo`` (its class, or a registered name: looked up here, once, and
+    the class handed down) offline on a dataset file's rewards; write the policy file.
 
     ``length``: training units (the algorithm's ``unit``; default its ``default_length``).
     ``config``: its config dataclass or a dict of overrides. A checkpoint beside the output
@@ -776,9 +777,8 @@ def train_policy(dataset: PathLike, algo: str = "awr", output: PathLike | None =
     """
     # lazy: rl.train imports torch (about a second); `import oprl_cli; oprl.choose_queries`
     # and every stage but training stay free of it
-    from oprl_cli.rl.train import checkpoint_path_for, make_config, save_policy, train
-
-    cls = get_algorithm(algo)
+    from oprl_cli.rl.train import make_config, save_policy, train
+    cls = algorithm_class(algo)
     _check_length(cls, length)
     src = str(dataset)
     ds = read_dataset(src)
@@ -967,7 +967,7 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
 
     ``batch_runs`` (AWR): trainings per batched model, 0 = all of a worker's jobs, 1 = one
     training per job. ``workers`` None: one for batched AWR, else one per CPU core."""
-    _check_length(get_algorithm(algo), length)
+    _check_length(algorithm_class(algo), length)
     if workers is None:
         workers = default_workers(algo, batch_runs)
     src = str(dataset)

@@ -57,6 +57,17 @@ def derive_output(out: Path | None, input_path: str | Path | None, tag: str, ext
     return base.parent / f"{stem}.{tag}-{i}{ext}"
 
 
+def checkpoint_path_for(output: str | Path) -> Path:
+    """``policy.h5`` -> ``policy.ckpt.h5`` (beside it)."""
+    out = Path(output)
+    name = out.name
+    for suf in (".h5", ".hdf5"):
+        if name.endswith(suf):
+            name = name[: -len(suf)]
+            break
+    return out.with_name(f"{name}.ckpt.h5")
+
+
 @contextlib.contextmanager
 def maze_xml_sandbox():
     """Within the block, :mod:`tempfile` makes its files in a private folder, removed on exit.

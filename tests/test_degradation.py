@@ -113,7 +113,7 @@ def test_killed_job_resumes_from_its_checkpoint_and_a_changed_config_retrains(cl
                                                                               pend):
     import shutil
 
-    from oprl_cli.rl.train import checkpoint_path_for
+    from oprl_cli.paths import checkpoint_path_for
 
     work = tmp_path / "work"
     ckpts = _kill_at_first_checkpoint(pend, work, tmp_path / "killed.json")

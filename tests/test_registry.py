@@ -40,12 +40,15 @@ def test_builtin_algorithms_describe_themselves():
 def test_train_policy_help_states_the_classes_defaults(cli):
     from oprl_cli.rl import get_algorithm
 
-    r = cli("train-policy", "--help")
-    text = " ".join(r.out.split())
-    for name in ("iql", "cql", "bcq", "bear", "bc"):
-        assert f"{get_algorithm(name).default_length:,}" in text, name
-        assert name in text
-    assert f"Default {get_algorithm('awr').default_length}" in text
+    from oprl_cli.rl import ALGORITHM_REGISTRY
+
+    for command in ("train-policy", "degradation"):
+        text = " ".join(cli(command, "--help").out.split())
+        for name in ALGORITHM_REGISTRY.builtin_names():
+            cls = get_algorithm(name)
+            assert f"{name} {cls.default_length:,}" in text, (command, name)
+            if command == "train-policy":
+                assert f"{name} {cls.checkpoint_every:,} {cls.unit}s" in text, name
 
 
 @pytest.fixture

@@ -10,7 +10,8 @@ import pytest
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.dataset import dataset_sha256, write_dataset
 from oprl_cli.formats.policy import read_policy
-from oprl_cli.rl.train import checkpoint_path_for, make_config, train
+from oprl_cli.rl.train import make_config, train
+from oprl_cli.paths import checkpoint_path_for
 from rl_fixtures import bandit, chain, pendulum
 
 TINY = {

@@ -16,11 +16,15 @@ from typing import Annotated, Iterator, Optional
 
 import typer
 from rich.console import Console
+from typer.core import TyperCommand
 from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                            TimeElapsedColumn, TimeRemainingColumn)
 
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import strict_dumps
+from oprl_cli.envs.task_rewards import TASK_REGISTRY
+from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY
+from oprl_cli.rl import ALGORITHM_REGISTRY, get_algorithm
 
 
 @dataclass
@@ -90,17 +94,64 @@ InputArg = Annotated[Optional[str], typer.Argument(
     show_default=False)]
 
 
+#: the registries whose names help texts list (each domain makes and fills its own)
+_REGISTRIES = {"algorithm": ALGORITHM_REGISTRY, "acquisition": ACQUISITION_REGISTRY,
+               "task": TASK_REGISTRY}
+
+
 def builtin_names(what: str) -> str:
     """The built-in names of an extension point for help texts, from its registry (nothing
     heavy is imported): ``algorithm``, ``acquisition`` or ``task``. Installed plugins' names
     are accepted too and listed in error messages."""
-    if what == "algorithm":
-        from oprl_cli.rl import ALGORITHM_REGISTRY as reg
-    elif what == "acquisition":
-        from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY as reg
-    else:
-        from oprl_cli.envs.task_rewards import TASK_REGISTRY as reg
-    return ", ".join(reg.builtin_names())
+    return ", ".join(_REGISTRIES[what].builtin_names())
+
+
+def _and(names: list[str]) -> str:
+    return ", ".join(names[:-1]) + f" and {names[-1]}" if len(names) > 1 else "".join(names)
+
+
+def algorithm_facts() -> dict[str, str]:
+    """What the training commands' help says about each built-in algorithm, read from the
+    classes in :data:`oprl_cli.rl.ALGORITHM_REGISTRY` (importing them, and so torch)."""
+    from dataclasses import fields
+
+    classes = [ALGORITHM_REGISTRY.get(n) for n in ALGORITHM_REGISTRY.builtin_names()]
+
+    def hidden(c):
+        f = {x.name: x.default for x in fields(c.config_class)}
+        h = f.get("hidden", f.get("actor_hidden"))
+        return ",".join(str(v) for v in h) if isinstance(h, (tuple, list)) else "-"
+
+    def lengths(unit):
+        return ", ".join(f"{c.name} {c.default_length:,}" for c in classes if c.unit == unit) \
+            or "none built in"
+
+    return {
+        "algorithms": ", ".join(c.name for c in classes),
+        "continuous_only": _and([c.name for c in classes if not c.discrete_ok]) or "none",
+        "iteration_lengths": lengths("iteration"),
+        "step_lengths": lengths("step"),
+        "checkpoint_every": ", ".join(f"{c.name} {c.checkpoint_every:,} {c.unit}s"
+                                      for c in classes),
+        "hidden": "; ".join(f"{c.name} {hidden(c)}" for c in classes),
+    }
+
+
+class AlgorithmHelpCommand(TyperCommand):
+    """A command whose option help texts carry ``{key}`` fields of :func:`algorithm_facts`,
+    filled in when its parameters are first asked for (help, man pages, parsing) rather than at
+    import, so that ``oprl --help`` does not import the algorithms."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        if not getattr(self, "_facts_filled", False):
+            facts = algorithm_facts()
+            for p in params:
+                if isinstance(getattr(p, "help", None), str):
+                    for k, v in facts.items():
+                        p.help = p.help.replace("{" + k + "}", v)
+            self._facts_filled = True
+        return params
 
 
 def read_input_path(arg: str | None, what: str) -> str:
@@ -171,12 +222,10 @@ def check_positive(value: int | float, name: str) -> None:
         raise OprlError(f"{name} must be positive, got {value}")
 
 
-def training_length(algo: str, iterations: int | None, steps: int | None) -> int | None:
+def training_length(algo_cls, iterations: int | None, steps: int | None) -> int | None:
     """The training length a command was given: --iterations or --steps, whichever unit the
-    algorithm's class declares (``unit``); OprlError for the other one or an unknown name."""
-    from oprl_cli.rl import get_algorithm
-
-    unit = get_algorithm(algo).unit
+    algorithm's class declares (``unit``); OprlError for the other one."""
+    unit, algo = algo_cls.unit, algo_cls.name
     if unit == "iteration" and steps is not None:
         raise OprlError(f"--steps is for {' / '.join(_algos_in('step'))}; {algo} trains in "
                         "--iterations")
@@ -196,6 +245,4 @@ RayAddressOpt = Annotated[Optional[str], typer.Option(
 
 
 def _algos_in(unit: str) -> list[str]:
-    from oprl_cli.rl import ALGORITHM_REGISTRY, get_algorithm
-
     return [n for n in ALGORITHM_REGISTRY.builtin_names() if get_algorithm(n).unit == unit] or [unit]

@@ -10,10 +10,11 @@ from rich.table import Table
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (DeviceOpt, ExecutorOpt, ForceOpt, InputArg, JsonOpt, OutputOpt,
-                                 RayAddressOpt, builtin_names, console, emit, log, preset_opt,
+from oprl_cli.cli.common import (AlgorithmHelpCommand, DeviceOpt, ExecutorOpt, ForceOpt, InputArg,
+                                 JsonOpt, OutputOpt, RayAddressOpt, console, emit, log, preset_opt,
                                  progress, read_input_path, training_length)
 from oprl_cli.device import use_device
+from oprl_cli.rl import get_algorithm
 
 
 def _cell(st: dict) -> str:
@@ -43,12 +44,12 @@ def degradation_table(res) -> Table:
     return t
 
 
-@app.command("degradation")
+@app.command("degradation", cls=AlgorithmHelpCommand)
 def degradation_cmd(
     dataset: InputArg = None,
-    algo: Annotated[str, typer.Option("--algo", "-a", help="Offline RL algorithm: " +
-                                      builtin_names("algorithm") + " (awr is the paper's), or "
-                                      "an installed plugin's.")] = "awr",
+    algo: Annotated[str, typer.Option("--algo", "-a", help="Offline RL algorithm: "
+                                      "{algorithms} (awr is the paper's), or an installed "
+                                      "plugin's.")] = "awr",
     seeds: Annotated[int, typer.Option("--seeds", help="Training seeds per reward (0..N-1); "
                                        "seed s is evaluated with evaluation seed s.")] = 3,
     workers: Annotated[Optional[int], typer.Option(
@@ -62,10 +63,10 @@ def degradation_cmd(
         "per job.")] = 0,
     iterations: Annotated[Optional[int], typer.Option(
         "--iterations", help="Training length per training, for an algorithm whose unit is "
-        "the iteration (awr; default: its default_length, 400, the paper's).")] = None,
+        "the iteration (default: its default_length: {iteration_lengths}).")] = None,
     steps: Annotated[Optional[int], typer.Option(
         "--steps", help="Training length per training, for an algorithm whose unit is the "
-        "gradient step (iql, cql, bcq, bear, bc; default: its default_length).")] = None,
+        "gradient step (default: its default_length: {step_lengths}).")] = None,
     sets: Annotated[Optional[list[str]], typer.Option(
         "--set", help="Algorithm config field KEY=VALUE (repeatable), e.g. --set "
         "actor_steps=500.")] = None,
@@ -98,7 +99,7 @@ def degradation_cmd(
     from oprl_cli import api
     from oprl_cli.executors import make_executor
 
-    total = training_length(algo, iterations, steps)
+    total = training_length(get_algorithm(algo), iterations, steps)
     src0 = read_input_path(dataset, "dataset")
     overrides, total = api.preset_training(preset, algo, src0, parse_sets(sets), total)
     if workers is None:

@@ -60,6 +60,7 @@ def _root_group():
 
 def _params_section(cmd, ctx) -> list[str]:
     out = []
+    cmd.get_params(ctx)  # a command may fill its help texts in then (AlgorithmHelpCommand)
     args = [p for p in cmd.params if p.param_type_name == "argument"]
     opts = [p for p in cmd.params if p.param_type_name == "option" and not p.hidden]
     if args:

@@ -1,4 +1,4 @@
-"""`oprl train-policy`: offline RL (awr, iql, cql, bc, bcq, bear) on a dataset -> a policy file."""
+"""`oprl train-policy`: offline RL (an algorithm of the registry) on a dataset -> a policy file."""
 
 from __future__ import annotations
 
@@ -9,12 +9,13 @@ from typing import Annotated, Optional
 import typer
 
 from oprl_cli.cli.app import app
-from oprl_cli.cli.common import (DeviceOpt, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt,
-                                 builtin_names, console, emit, log, parse_hidden, preset_opt,
+from oprl_cli.cli.common import (AlgorithmHelpCommand, DeviceOpt, ForceOpt, InputArg, JsonOpt,
+                                 OutputOpt, SeedOpt, console, emit, log, parse_hidden, preset_opt,
                                  progress, read_input_path, training_length)
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
-from oprl_cli.paths import derive_output
+from oprl_cli.paths import checkpoint_path_for, derive_output
+from oprl_cli.rl import get_algorithm
 
 
 def parse_sets(items: list[str] | None) -> dict:
@@ -40,28 +41,26 @@ def format_metrics(m: dict) -> str:
     return " ".join(f"{k}={v:.3g}" for k, v in m.items())
 
 
-@app.command("train-policy")
+@app.command("train-policy", cls=AlgorithmHelpCommand)
 def train_policy_cmd(
     dataset: InputArg = None,
-    algo: Annotated[str, typer.Option("--algo", "-a", help="Offline RL algorithm: " +
-                                      builtin_names("algorithm") + " (awr is the paper's; cql, "
-                                      "bcq and bear: continuous actions only), or an installed "
-                                      "plugin's (entry points oprl.algorithms).")]
-        = "awr",
+    algo: Annotated[str, typer.Option(
+        "--algo", "-a", help="Offline RL algorithm: {algorithms} (awr is the paper's; "
+        "{continuous_only}: continuous actions only), or an installed plugin's (entry points "
+        "oprl.algorithms).")] = "awr",
     iterations: Annotated[Optional[int], typer.Option(
-        "--iterations", help="Training length of an algorithm whose unit is the iteration: "
-        "AWR iterations (each: critic_steps critic and actor_steps actor "
-        "updates, TD(lambda) targets recomputed over the dataset). Default 400 (the paper's "
-        "maze2d / hopper setting; it used 1,000 for halfcheetah).")] = None,
+        "--iterations", help="Training length of an algorithm whose unit is the iteration "
+        "(for AWR: each iteration runs critic_steps critic and actor_steps actor updates, "
+        "TD(lambda) targets recomputed over the dataset). Default: the algorithm's "
+        "default_length: {iteration_lengths}.")] = None,
     steps: Annotated[Optional[int], typer.Option(
-        "--steps", help="Training length of an algorithm whose unit is the step (gradient steps: "
-        "iql, cql, bcq, bear, bc). Default: the algorithm's default_length: iql, cql, bcq and "
-        "bear 100,000, bc 20,000.")] = None,
+        "--steps", help="Training length of an algorithm whose unit is the gradient step. "
+        "Default: the algorithm's default_length: {step_lengths}.")] = None,
     hidden: Annotated[Optional[str], typer.Option(
-        "--hidden", help="Hidden layer sizes of every network, e.g. 256,256 (AWR default "
-        "128,64; BCQ and BEAR 400,300 (their VAEs keep 750,750); others 256,256).")] = None,
+        "--hidden", help="Hidden layer sizes of every network, e.g. 256,256 (its config's "
+        "`hidden`, else `actor_hidden` and `critic_hidden`; defaults: {hidden}).")] = None,
     batch_size: Annotated[Optional[int], typer.Option("--batch-size", help="Batch size "
-                                                       "(default 256).")] = None,
+                                                       "(default: the config's).")] = None,
     sets: Annotated[Optional[list[str]], typer.Option(
         "--set", help="Any config field, KEY=VALUE, repeatable: e.g. --set temperature=0.5 "
         "--set critic_steps=200 (see the algorithm's config dataclass or the policy file's "
@@ -69,8 +68,7 @@ def train_policy_cmd(
     checkpoint_every: Annotated[Optional[int], typer.Option(
         "--checkpoint-every", help="Write a checkpoint every N iterations / steps (and at least "
         "every 5 minutes) beside the output as NAME.ckpt.h5; an interrupted run started again "
-        "with the same arguments resumes from it. Default: AWR 10 iterations, others 2,000-"
-        "5,000 steps.")] = None,
+        "with the same arguments resumes from it. Default: {checkpoint_every}.")] = None,
     restart: Annotated[bool, typer.Option("--restart", help="Ignore (and replace) an existing "
                                           "checkpoint instead of resuming from it.")] = False,
     keep_checkpoint: Annotated[bool, typer.Option("--keep-checkpoint", help="Keep the "
@@ -88,16 +86,15 @@ def train_policy_cmd(
     """Train a policy offline on DATASET's rewards and write it as a policy file (weights +
     JSON config + shapes + dataset SHA-256 + evaluation env, HDF5)."""
     use_device(device)
+    # lazy: the API imports the domain modules; `oprl --help` must not pay for them
     from oprl_cli import api
-    from oprl_cli.rl import get_algorithm
-    from oprl_cli.rl.train import checkpoint_path_for
 
     algo_cls = get_algorithm(algo)  # one-line error listing the names when unknown
-    total = training_length(algo, iterations, steps)
+    total = training_length(algo_cls, iterations, steps)
     src = read_input_path(dataset, "dataset")
     h = None if hidden is None else list(parse_hidden(hidden))
     overrides, total = api.preset_training(preset, algo, src, parse_sets(sets), total)
-    config = api.algorithm_config(algo, overrides, hidden=h, batch_size=batch_size)
+    config = api.algorithm_config(algo_cls, overrides, hidden=h, batch_size=batch_size)
     total_units = algo_cls.default_length if total is None else total
     unit = algo_cls.unit
     out = derive_output(output, src, "policy", ".h5", force)
@@ -119,7 +116,7 @@ def train_policy_cmd(
                     log(f"{algo}: {unit} {done}/{tot} ({now:.0f}s) {format_metrics(metrics)}")
                     state["next_log"] = frac + 0.1
 
-        run = api.train_policy(src, algo, out, length=total, config=config, seed=seed,
+        run = api.train_policy(src, algo_cls, out, length=total, config=config, seed=seed,
                                threads=threads, checkpoint_every=checkpoint_every,
                                restart=restart, keep_checkpoint=keep_checkpoint, force=force,
                                progress=cb)

@@ -35,6 +35,14 @@ from typing import Callable
 import numpy as np
 
 from oprl_cli.errors import OprlError
+from oprl_cli.executors import LocalExecutor, report
+from oprl_cli.formats.common import Provenance
+from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+from oprl_cli.formats.dataset_type import evaluation_env_spec
+from oprl_cli.formats.policy import read_policy
+from oprl_cli.paths import checkpoint_path_for
+from oprl_cli.relabelling import ground_truth_rewards, relabel
+from oprl_cli.rl.evaluate import evaluate, load_policy, stats, uniform_policy
 
 CONDITIONS = ("gt", "avg", "zero")
 
@@ -94,8 +102,6 @@ class Job:
 
 
 def _report(key: str, done: int, total: int, metrics: dict) -> None:
-    from oprl_cli.executors import report
-
     report(key, done, total, metrics)
 
 
@@ -121,8 +127,6 @@ def finished(job: Job) -> dict | None:
 
 def _prepare(job: Job) -> Path:
     """Make the work folder, drop a stale checkpoint; the job's checkpoint path."""
-    from oprl_cli.rl.train import checkpoint_path_for
-
     wd = Path(job.work_dir)
     wd.mkdir(parents=True, exist_ok=True)
     ck = checkpoint_path_for(_paths(job)[1])
@@ -132,8 +136,6 @@ def _prepare(job: Job) -> Path:
 
 def resume_point(job: Job) -> int:
     """The iteration / step of the job's (current) checkpoint; 0 without one."""
-    from oprl_cli.formats.policy import read_policy
-
     ck = _prepare(job)
     if not ck.exists():
         return 0
@@ -145,8 +147,7 @@ def resume_point(job: Job) -> int:
 
 def run_job(job: Job, threads: int | None = 1) -> dict:
     """Train and evaluate one (condition, seed); reuses a finished result in the work folder."""
-    from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.relabelling import relabel
+    # lazy: torch (the API imports this module and must stay free of it)
     from oprl_cli.rl.train import train
 
     old = finished(job)
@@ -168,8 +169,7 @@ def run_batch(jobs: list[Job], threads: int | None = 1) -> list[dict]:
     (:func:`oprl_cli.rl.awr_batched.train_awr_batch`: each run with its own seed, data order,
     normaliser, optimiser state, checkpoint), then save and evaluate each as :func:`run_job`
     does. Finished jobs are reused."""
-    from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.relabelling import relabel
+    # lazy: torch (the API imports this module and must stay free of it)
     from oprl_cli.rl.awr_batched import train_awr_batch
 
     out: dict[str, dict] = {}
@@ -203,10 +203,8 @@ def run_batch(jobs: list[Job], threads: int | None = 1) -> list[dict]:
 
 def _finish(job: Job, res, train_s: float, batch: int = 1) -> dict:
     """Save a trained job's policy, drop its checkpoint, evaluate it, write its result."""
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.rl.evaluate import evaluate, load_policy
-    from oprl_cli.rl.train import checkpoint_path_for, save_policy
-
+    # lazy: torch (the API imports this module and must stay free of it)
+    from oprl_cli.rl.train import save_policy
     res_path, pol_path = _paths(job)
     ident = job.identity()
     prov = Provenance(inputs={job.dataset: job.dataset_sha256}, seed=job.seed,
@@ -323,12 +321,9 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3,
     ``executor`` (an :class:`oprl_cli.executors.Executor`; default: the local one with
     ``workers``) runs the independent trainings; each result is in the work folder as soon as
     its job finishes."""
-    from oprl_cli.formats.dataset import dataset_sha256, read_dataset
-    from oprl_cli.formats.dataset_type import evaluation_env_spec
-    from oprl_cli.relabelling import ground_truth_rewards
-    from oprl_cli.rl.evaluate import evaluate, stats, uniform_policy
-    from oprl_cli.rl.train import make_config, build
+    # lazy: torch (the API imports this module and must stay free of it)
     from oprl_cli.rl.base import config_to_dict
+    from oprl_cli.rl.train import build, make_config
 
     if seeds <= 0:
         raise OprlError(f"--seeds must be positive, got {seeds}")
@@ -356,8 +351,6 @@ def run_degradation(dataset: str, *, algo: str = "awr", seeds: int = 3,
     rand = evaluate([uniform_policy(evaluation_env_spec(ds.meta), ds.meta)],
                     episodes=eval_episodes, seeds=list(range(seeds)), max_steps=max_steps)
     del ds
-    from oprl_cli.executors import LocalExecutor
-
     ex = executor if executor is not None else LocalExecutor(workers)
     results: list[dict] = []
     groups = batches(jobs, batch_runs, getattr(ex, "workers", workers))

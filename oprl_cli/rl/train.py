@@ -3,7 +3,7 @@
 :func:`train` seeds torch, sets the thread count, builds the algorithm from its config, loads
 the whole dataset into tensors and runs ``total`` training units (AWR: iterations; others:
 gradient steps). Every ``checkpoint_every`` units (and at least every 5 minutes) it writes a
-checkpoint beside the output (:func:`checkpoint_path_for`); a later call with the same dataset,
+checkpoint beside the output (:func:`oprl_cli.paths.checkpoint_path_for`); a later call with the same dataset,
 algorithm, config and seed resumes from it and gives the same result as an uninterrupted run.
 :func:`save_policy` writes the `policy` file.
 """
@@ -60,17 +60,6 @@ def build(algo, ds, config) -> tuple[Algorithm, Spaces, Normalization]:
                         f"support; use one of {ok}")
     norm = Normalization.from_dataset(ds, spaces, getattr(config, "normalize_obs", True))
     return algo_cls(config, spaces, norm), spaces, norm
-
-
-def checkpoint_path_for(output: str | Path) -> Path:
-    """``policy.h5`` -> ``policy.ckpt.h5`` (beside it)."""
-    out = Path(output)
-    name = out.name
-    for suf in (".h5", ".hdf5"):
-        if name.endswith(suf):
-            name = name[: -len(suf)]
-            break
-    return out.with_name(f"{name}.ckpt.h5")
 
 
 @dataclass
