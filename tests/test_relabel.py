@@ -77,7 +77,7 @@ def test_normalizations():
 
 
 def test_gt_is_recomputed_after_a_relabel_when_the_task_is_known():
-    from oprl_cli.envs import rewards as rw
+    from oprl_cli.envs import task_rewards as rw
 
     ds = pendulum(episodes=2, steps=10)
     ds.meta["gt_reward"] = "maze-dense"  # exp(-|xy - goal|) works on any 2+-dim observation
@@ -92,7 +92,7 @@ def test_gt_is_recomputed_after_a_relabel_when_the_task_is_known():
 
 
 def test_a_task_reward_relabels_and_the_gt_stays_the_datasets(cli, tmp_path):
-    from oprl_cli.envs import rewards as rw
+    from oprl_cli.envs import task_rewards as rw
 
     src = tmp_path / "open.h5"
     assert cli("collect", "maze2d-open", "--steps", "600", "--seed", "0", "-o", src).code == 0
