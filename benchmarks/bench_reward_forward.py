@@ -127,7 +127,8 @@ def main() -> None:
 
     import torch
 
-    from oprl_cli.reward import RewardConfig, RewardModel, fit_reward
+    from oprl_cli.reward.fit import fit_reward
+    from oprl_cli.reward.model import RewardConfig, RewardModel
     from oprl_cli.reward.model import available_cpus, configure_threads
 
     threads = configure_threads()
@@ -239,7 +240,8 @@ def spearman(a, b) -> float:
 
 def agreement(ds, args) -> None:
     """bfloat16 vs float32 on the default pool and in relabelling (see the module docstring)."""
-    from oprl_cli.reward import RewardConfig, fit_reward
+    from oprl_cli.reward.fit import fit_reward
+    from oprl_cli.reward.model import RewardConfig
     from oprl_cli.reward.pool import PoolSpec, pool_for_dataset
     from oprl_cli.reward.select import pool_returns, search
     from oprl_cli.reward.acquisition import score_pairs

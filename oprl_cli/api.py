@@ -92,6 +92,12 @@ def _is_path(x) -> bool:
     return isinstance(x, (str, os.PathLike))
 
 
+def _read_if_path(x, reader: Callable, ref: str | None = None):
+    """``(object, its path)``: ``x`` read with ``reader`` when it is a path, else ``x`` itself
+    with ``ref`` (what the caller says it came from, or None)."""
+    return (reader(x), str(x)) if _is_path(x) else (x, ref)
+
+
 # ---- collect --------------------------------------------------------------------------------
 
 @dataclass
@@ -293,11 +299,7 @@ def label(queries, output: PathLike | None = None, *, teacher_config=None, task:
     queries). Pairs the file holds already are not asked again. ``dataset``: the Dataset
     (default: found through the queries' reference, SHA-256 checked)."""
     t = teacher_config or teacher(task, beta, gamma, mistake, skip_below, equal_within)
-    src = None
-    q = queries
-    if _is_path(queries):
-        src = str(queries)
-        q = read_queries(src)
+    q, src = _read_if_path(queries, read_queries)
     out = None
     if write:
         if output is not None and Path(output).exists() and not force:
@@ -416,10 +418,7 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
     ``find_pool``), labels given as a file find their pool through their provenance, used when
     the dataset's rewards are its ground truth. The metrics are stored in the model file.
     """
-    lab = labels
-    if _is_path(labels):
-        labels_ref = str(labels)
-        lab = read_labels(labels)
+    lab, labels_ref = _read_if_path(labels, read_labels, labels_ref)
     where = labels_ref or "labels"
     if len(lab) == 0 or (lab.label == -1).all():
         raise OprlError(f"{where}: holds no usable labels ({len(lab)} answers, "
@@ -439,10 +438,7 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
                                "pass the dataset the labels were given on")
     else:
         ds = dataset
-    init_model = init
-    if _is_path(init):
-        init_ref = str(init)
-        init_model = load_reward_model(init)
+    init_model, init_ref = _read_if_path(init, load_reward_model, init_ref)
     cfg = config
     if cfg is None:
         cfg = reward_config(init_model, init_ref=init_ref, **options)
@@ -460,10 +456,7 @@ def fit_reward(labels, output: PathLike | None = None, *, dataset=None, config=N
     elif pool is not None:
         pool_via = "--pool"
     if pool is not None:
-        p = pool
-        if _is_path(pool):
-            pool_ref = str(pool)
-            p = read_pool(pool)
+        p, pool_ref = _read_if_path(pool, read_pool)
         check_same_dataset(p.dataset_sha256, lab.dataset_sha256, None,
                            f"{pool_ref or 'pool'}: pool is for another dataset ({p.dataset}) "
                            f"than the labels ({lab.dataset})", "pass the labels' pool")
@@ -898,10 +891,7 @@ def reward_map(dataset: PathLike, output: PathLike | None = None, *, model=None,
     st = map_states(grid, ds.observations, ds.actions, velocity, samples, seed)
     panels = []
     if model is not None:
-        m, ref = model, getattr(model, "source", None)
-        if _is_path(model):
-            ref = str(model)
-            m = load_reward_model(model)
+        m, ref = _read_if_path(model, load_reward_model, getattr(model, "source", None))
         check_model_fits(m, ds, ref, f"dataset {src}")
         acts = st.actions if m.config.use_actions else None
         r = m.mean_rewards(st.observations, acts)

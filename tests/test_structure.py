@@ -50,13 +50,17 @@ def _imports(tree, lazy: bool):
 def import_graph(pkg: Path, lazy: bool = True) -> dict[str, set[str]]:
     """module -> the package's modules it imports (``lazy``: inside functions too).
 
-    ``from P import m`` where ``P.m`` is a module counts as importing ``P.m``; it counts as
-    importing the package ``P`` itself only for names that are not modules (a package's
-    ``__init__`` runs for every import below it, so that edge is implied and not counted)."""
+    ``from P import m`` where ``P.m`` is a module counts as importing ``P.m``, and as importing
+    the package ``P`` for names that are not modules. Importing ``P.m`` from outside ``P`` also
+    runs ``P``'s ``__init__``, so it counts as importing ``P`` (a cycle through a package's
+    ``__init__`` is a real one); the top package is left out of that rule: its ``__init__``
+    (the lazy facade) runs first in every process, and imports only ``runtime`` and
+    ``version`` when it does (:func:`test_the_facade_imports_only_the_process_basics`)."""
     mods = {}
     for p in pkg.rglob("*.py"):
         name = ".".join(p.relative_to(pkg.parent).with_suffix("").parts)
         mods[name.removesuffix(".__init__")] = p
+    packages = {m for m, p in mods.items() if p.name == "__init__.py" and "." in m}
     graph: dict[str, set[str]] = {}
     for m, p in mods.items():
         deps = set()
@@ -69,6 +73,8 @@ def import_graph(pkg: Path, lazy: bool = True) -> dict[str, set[str]]:
                     deps.add(n.module)
             elif isinstance(n, ast.Import):
                 deps.update(a.name for a in n.names if a.name in mods)
+        deps |= {a for d in deps for a in packages
+                 if d.startswith(a + ".") and not (m == a or m.startswith(a + "."))}
         graph[m] = deps - {m}
     return graph
 
@@ -134,6 +140,23 @@ def test_upward_edges_are_found_inside_functions(tmp_path):
     (pkg / "low" / "x.py").write_text("from pkg.low import y\n")
     (pkg / "low" / "y.py").write_text("")
     assert upward_edges(import_graph(pkg), layers) == []
+
+
+def test_a_cycle_through_a_package_init_is_found(tmp_path):
+    pkg = tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("from pkg.sub.b import f\n")
+    (pkg / "sub" / "b.py").write_text("from pkg.c import g\n")
+    (pkg / "c.py").write_text("from pkg.sub.other import h\n")
+    (pkg / "sub" / "other.py").write_text("")
+    assert find_cycle(import_graph(pkg)) == ["pkg.c", "pkg.sub", "pkg.sub.b", "pkg.c"]
+
+
+def test_the_facade_imports_only_the_process_basics():
+    tree = ast.parse((ROOT / "oprl_cli" / "__init__.py").read_text())
+    eager = {n.module for n in _imports(tree, lazy=False) if isinstance(n, ast.ImportFrom)}
+    assert eager <= {"oprl_cli.runtime", "oprl_cli.version"}, eager
 
 
 def test_every_module_has_a_layer():

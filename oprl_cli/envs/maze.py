@@ -37,13 +37,17 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from oprl_cli.envs.tasks import (MazeTask, cell_xy, free_cells, maze_env_spec,
                                  maze_eval_env_spec, xy_cell)
+from oprl_cli.envs.make import make_env
+from oprl_cli.envs.task_rewards import get_task_reward
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.dataset_type import Dataset
 
 P_GAIN = 10.0
 D_GAIN = -1.0
@@ -183,8 +187,6 @@ class WaypointController:
 
 
 def _env_model(spec: dict):
-    from oprl_cli.envs.make import make_env
-
     env = make_env(spec)
     u = env.unwrapped
     return env, u.model, u.data
@@ -194,11 +196,6 @@ def collect_maze(task: MazeTask, steps: int, seed: int = 0, noise: float = 0.0,
                  progress: Callable[[int, int], None] | None = None,
                  max_target_steps: int | None = None):
     """Run the controller for ``steps`` steps (see the module doc); returns a ``Dataset``."""
-    import mujoco
-
-    from oprl_cli.envs.task_rewards import get_task_reward
-    from oprl_cli.formats.dataset_type import Dataset
-
     if steps <= 0:
         raise OprlError(f"--steps must be positive, got {steps}")
     if noise < 0:
@@ -206,13 +203,20 @@ def collect_maze(task: MazeTask, steps: int, seed: int = 0, noise: float = 0.0,
     max_target_steps = int(max_target_steps or 2 * task.eval_steps)
     rng = np.random.default_rng(seed)
     env, m, d = _env_model(maze_env_spec(task))
-    layout = task.layout
-    paths = ShortestPaths(layout)
-    cells = paths.cells
-    ctl = WaypointController(layout, rng, paths=paths)
+    paths = ShortestPaths(task.layout)
+    ctl = WaypointController(task.layout, rng, paths=paths)
     nz = (rng.standard_normal((steps, 2)) * noise).tolist() if noise > 0 else None
+    _place_ball(m, d, task.layout, paths.cells, rng)
+    run = _drive(ctl, m, d, task.layout, paths.cells, rng, steps, nz, max_target_steps,
+                 progress)
+    env.close()
+    return _maze_dataset(task, run, seed, noise, ctl.replans, max_target_steps, progress)
 
-    # place the ball once
+
+def _place_ball(m, d, layout, cells, rng) -> None:
+    """The ball at rest in a random free cell (jittered), once, before the long run."""
+    import mujoco  # lazy: MuJoCo is imported only to collect
+
     r0, c0 = cells[int(rng.integers(len(cells)))]
     sx, sy = cell_xy(layout, r0, c0)
     sx, sy = (np.array([sx, sy]) + rng.uniform(-START_NOISE, START_NOISE, 2)).tolist()
@@ -220,6 +224,26 @@ def collect_maze(task: MazeTask, steps: int, seed: int = 0, noise: float = 0.0,
     d.qpos[:] = (sx, sy)
     d.qvel[:] = 0.0
     mujoco.mj_forward(m, d)
+
+
+@dataclass
+class _Run:
+    """What :func:`_drive` recorded: states ``(steps + 1, 4)`` (x, y, vx, vy before each step,
+    then the last), the float32-rounded actions as applied, the target in effect, and how
+    often a target was reached or given up."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    targets: np.ndarray
+    reached: int
+    timeouts: int
+
+
+def _drive(ctl, m, d, layout, cells, rng, steps: int, nz, max_target_steps: int,
+           progress) -> _Run:
+    """``steps`` steps of the waypoint controller to random targets, stepping MuJoCo as
+    ``PointEnv.step`` does (a hot loop: plain floats and per-chunk lists)."""
+    import mujoco  # lazy: see _place_ball
 
     def new_target(x, y):
         cur = ctl._cell(x, y)
@@ -287,27 +311,34 @@ def collect_maze(task: MazeTask, steps: int, seed: int = 0, noise: float = 0.0,
     states[t0:] = S
     if A:
         actions[t0:], targets[t0:] = A, TG
-    env.close()
+    return _Run(states, actions, targets, reached, timeouts)
 
-    obs = states[:-1].astype(np.float32)
-    nxt = states[1:].astype(np.float32)
+
+def _maze_dataset(task: MazeTask, run: _Run, seed: int, noise: float, replans: int,
+                  max_target_steps: int, progress) -> Dataset:
+    """The run cut into evaluation-length episodes, with the dense goal reward and the
+    collection's record in the metadata."""
+    steps = run.actions.shape[0]
+    obs = run.states[:-1].astype(np.float32)
+    nxt = run.states[1:].astype(np.float32)
     L = task.eval_steps
     timeouts_arr = np.zeros(steps, bool)
     timeouts_arr[L - 1::L] = True
     timeouts_arr[-1] = True
     meta = maze_meta(task)
     meta["collection"] = {"steps": steps, "seed": int(seed), "noise": float(noise),
-                          "targets_reached": reached, "target_timeouts": timeouts,
-                          "replans": ctl.replans, "max_target_steps": max_target_steps,
+                          "targets_reached": run.reached, "target_timeouts": run.timeouts,
+                          "replans": replans, "max_target_steps": max_target_steps,
                           "controller": {"p_gain": P_GAIN, "d_gain": D_GAIN, "reach": REACH,
                                          "jitter": JITTER, "target_noise": TARGET_NOISE,
                                          "start_noise": START_NOISE}}
-    rewards = get_task_reward("maze-dense")(obs, actions, nxt, meta)
-    infos = {"qpos": states[:-1, :2].copy(), "qvel": states[:-1, 2:].copy(),
-             "target": targets.astype(np.float32)}
+    rewards = get_task_reward("maze-dense")(obs, run.actions, nxt, meta)
+    infos = {"qpos": run.states[:-1, :2].copy(), "qvel": run.states[:-1, 2:].copy(),
+             "target": run.targets.astype(np.float32)}
     if progress is not None:
         progress(steps, steps)
-    return Dataset(obs, actions, rewards, np.zeros(steps, bool), timeouts_arr, nxt, infos, meta)
+    return Dataset(obs, run.actions, rewards, np.zeros(steps, bool), timeouts_arr, nxt, infos,
+                   meta)
 
 
 def maze_meta(task: MazeTask) -> dict:

@@ -14,12 +14,15 @@ dataset through ``env.step`` and checks that it agrees.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
+from oprl_cli.envs.make import make_env
 from oprl_cli.envs.tasks import MujocoTask, mujoco_env_spec
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.dataset_type import Dataset
 
 
 def _observations(hopper: bool, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
@@ -40,25 +43,55 @@ def _healthy(u, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
 
 def collect_mujoco(task: MujocoTask, steps: int, seed: int = 0,
                    progress: Callable[[int, int], None] | None = None):
-    import mujoco
-
-    from oprl_cli.envs.make import make_env
-    from oprl_cli.formats.dataset_type import Dataset
-
+    """``steps`` steps of uniformly random actions in the task's MuJoCo env (one long run of
+    episodes, reset as the env resets); returns a ``Dataset`` with the env's own reward."""
     if steps <= 0:
         raise OprlError(f"--steps must be positive, got {steps}")
     env = make_env(mujoco_env_spec(task))
     u = env.unwrapped
-    m, d = u.model, u.data
     hopper = task.gym_id.startswith("Hopper")
+    rng = np.random.default_rng(seed)
+    low, high = u.action_space.low.astype(np.float64), u.action_space.high.astype(np.float64)
+    actions = rng.uniform(low, high, size=(steps, u.model.nu)).astype(np.float32)
+    run = _roll(u, task, actions, rng, hopper, progress)
+    meta = mujoco_meta(task, env)
+    env.close()
+    obs = _observations(hopper, run.qpos_b, run.qvel_b).astype(np.float32)
+    nxt = _observations(hopper, run.qpos_a, run.qvel_a).astype(np.float32)
+    rewards = _env_rewards(u, hopper, run, actions)
+    meta["collection"] = {"steps": steps, "seed": int(seed), "policy": "uniform random",
+                          "episodes": run.episodes, "terminals": int(run.terminals.sum())}
+    infos = {"qpos": run.qpos_b, "qvel": run.qvel_b}
+    if progress is not None:
+        progress(steps, steps)
+    return Dataset(obs, actions, rewards.astype(np.float32), run.terminals, run.timeouts, nxt,
+                   infos, meta)
+
+
+@dataclass
+class _Run:
+    """MuJoCo states before (``_b``) and after (``_a``) every step, episode ends, episodes."""
+
+    qpos_b: np.ndarray
+    qvel_b: np.ndarray
+    qpos_a: np.ndarray
+    qvel_a: np.ndarray
+    terminals: np.ndarray
+    timeouts: np.ndarray
+    episodes: int
+
+
+def _roll(u, task: MujocoTask, actions: np.ndarray, rng, hopper: bool, progress) -> _Run:
+    """Step the env's model with ``actions`` as the env would (frame skip, its reset noise,
+    Hopper's health check, the episode limit), without the env's Python overhead."""
+    import mujoco  # lazy: MuJoCo is imported only to collect
+
+    m, d = u.model, u.data
+    steps = actions.shape[0]
     fs = int(u.frame_skip)
     noise = float(u._reset_noise_scale)
     init_qpos, init_qvel = u.init_qpos.copy(), u.init_qvel.copy()
-    nq, nv, nu = m.nq, m.nv, m.nu
-    rng = np.random.default_rng(seed)
-    low, high = u.action_space.low.astype(np.float64), u.action_space.high.astype(np.float64)
-    actions = rng.uniform(low, high, size=(steps, nu)).astype(np.float32)
-
+    nq, nv = m.nq, m.nv
     qpos_b = np.empty((steps, nq))
     qvel_b = np.empty((steps, nv))
     qpos_a = np.empty((steps, nq))
@@ -117,27 +150,18 @@ def collect_mujoco(task: MujocoTask, steps: int, seed: int = 0,
             progress(t + 1, steps)
     if not terminals[-1]:
         timeouts[-1] = True
-    meta = mujoco_meta(task, env)
-    env.close()
+    return _Run(qpos_b, qvel_b, qpos_a, qvel_a, terminals, timeouts, episodes)
 
-    obs = _observations(hopper, qpos_b, qvel_b).astype(np.float32)
-    nxt = _observations(hopper, qpos_a, qvel_a).astype(np.float32)
-    # the env's reward formulas, in the same order of operations
-    x_velocity = (qpos_a[:, 0] - qpos_b[:, 0]) / u.dt
+
+def _env_rewards(u, hopper: bool, run: _Run, actions: np.ndarray) -> np.ndarray:
+    """The env's reward formulas, in the same order of operations."""
+    x_velocity = (run.qpos_a[:, 0] - run.qpos_b[:, 0]) / u.dt
     forward = u._forward_reward_weight * x_velocity
     ctrl_cost = u._ctrl_cost_weight * np.sum(np.square(actions), axis=1)
     if hopper:
-        healthy = _healthy(u, qpos_a, qvel_a)
-        rewards = (forward + healthy * u._healthy_reward) - ctrl_cost
-    else:
-        rewards = forward - ctrl_cost
-    meta["collection"] = {"steps": steps, "seed": int(seed), "policy": "uniform random",
-                          "episodes": episodes, "terminals": int(terminals.sum())}
-    infos = {"qpos": qpos_b, "qvel": qvel_b}
-    if progress is not None:
-        progress(steps, steps)
-    return Dataset(obs, actions, rewards.astype(np.float32), terminals, timeouts, nxt, infos,
-                   meta)
+        healthy = _healthy(u, run.qpos_a, run.qvel_a)
+        return (forward + healthy * u._healthy_reward) - ctrl_cost
+    return forward - ctrl_cost
 
 
 def mujoco_meta(task: MujocoTask, env) -> dict:

@@ -19,10 +19,14 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
+from oprl_cli.checks import check_model_fits
 from oprl_cli.errors import FormatError, OprlError
+from oprl_cli.formats.dataset import dataset_sha256
+from oprl_cli.formats.labels import LABEL_NAMES
 from oprl_cli.reward.model import RewardConfig, RewardModel, configure_threads, mlp_hidden
 
 #: label codes (same values as oprl_cli.formats.labels)
@@ -42,8 +46,6 @@ def _dataset_sha(dataset) -> str | None:
     if not src:
         return None
     try:
-        from oprl_cli.formats.dataset import dataset_sha256
-
         return dataset_sha256(src)
     except (OprlError, OSError):
         return None
@@ -209,8 +211,6 @@ def _epochs_so_far(init: RewardModel | None) -> int:
 
 def label_counts(labels) -> dict:
     """Answers of a labels file by kind: ``total``, ``A``, ``B``, ``equal``, ``skipped``."""
-    from oprl_cli.formats.labels import LABEL_NAMES
-
     lab = np.asarray(labels.label)
     out = {"total": int(lab.size)}
     out.update({name: int((lab == code).sum()) for code, name in LABEL_NAMES.items()})
@@ -238,8 +238,6 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
     ``equal_pairs``, ``epochs``, ``steps``, ``members``, ``fit_s``, ``warm_start`` and, with
     ``heldout``, ``heldout_accuracy`` and ``heldout_pairs``.
     """
-    import torch
-
     t0 = time.perf_counter()
     configure_threads()
     check_labels_dataset(dataset, labels, labels_path)
@@ -251,40 +249,93 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
         raise OprlError(f"{where}: holds no usable labels ({n_all} answers, all skipped or none)"
                         "; label some pairs first (oprl label)")
     cfg = _effective_config(config, init)
-    if init is not None:
-        from oprl_cli.checks import check_model_fits
+    model = _start_model(cfg, dataset, init, seed, device)
+    pairs = _PairTensors.gather(model, dataset, idx_a, idx_b, target)
+    layers, curve, steps = _train_members(model, cfg, pairs, seed, on_epoch)
+    model.layers = [(W.detach().clone(), b.detach().squeeze(1).clone()) for W, b in layers]
+    metrics = _fit_metrics(model, cfg, pairs, target, labels, init, seed, curve, steps)
+    if heldout is not None:
+        sa, sb, ln = heldout
+        if len(dataset.rewards) and np.asarray(sa).size:
+            metrics["heldout_accuracy"] = pair_accuracy(model, dataset, sa, sb, ln)
+            metrics["heldout_pairs"] = int(np.asarray(sa).size)
+    metrics["fit_s"] = time.perf_counter() - t0
+    model.metrics = metrics
+    return model, metrics
 
+
+def _start_model(cfg: RewardConfig, dataset, init: RewardModel | None, seed: int,
+                 device) -> RewardModel:
+    """The model training starts from: ``init``'s weights and input statistics (shared: the
+    fit clones them), or a fresh one with the dataset's input statistics."""
+    import torch  # lazy: the reward modules are imported by `oprl --help`, torch is not
+
+    if init is not None:
         check_model_fits(init, dataset, getattr(init, "source", "init model"),
                          fix="warm-start only from a model of this dataset")
-        # the fitted tensors are fresh clones (below), so the init's are shared, not copied
-        model = RewardModel(cfg, init.obs_dim, init.act_dim, init.layers, init.input_mean,
-                            init.input_std, init.discrete_actions,
-                            device=init.device if device is None else device)
-    else:
-        model = RewardModel.create(cfg, dataset.obs_dim, dataset.act_dim, seed,
-                                   discrete_actions=dataset.discrete)
-        model.to(device)
-        if cfg.normalize:
-            x = model.features(dataset.observations, dataset.actions if cfg.use_actions else None)
-            mean = x.mean(0)
-            std = x.std(0)
-            std = torch.where(std > 1e-6, std, torch.ones_like(std))
-            model.input_mean, model.input_std = mean.to(model.device), std.to(model.device)
+        # the fitted tensors are fresh clones (in _train_members), so the init's are shared
+        return RewardModel(cfg, init.obs_dim, init.act_dim, init.layers, init.input_mean,
+                           init.input_std, init.discrete_actions,
+                           device=init.device if device is None else device)
+    model = RewardModel.create(cfg, dataset.obs_dim, dataset.act_dim, seed,
+                               discrete_actions=dataset.discrete)
+    model.to(device)
+    if cfg.normalize:
+        x = model.features(dataset.observations, dataset.actions if cfg.use_actions else None)
+        mean = x.mean(0)
+        std = x.std(0)
+        std = torch.where(std > 1e-6, std, torch.ones_like(std))
+        model.input_mean, model.input_std = mean.to(model.device), std.to(model.device)
+    return model
+
+
+@dataclass
+class _PairTensors:
+    """The labelled pairs as tensors on the model's device: ``X`` the normalised features of
+    every row the pairs touch (plus a zero row for padding), ``pos`` ``(N, 2, L)`` indices
+    into it, ``valid`` 1 where a position is a real step, ``target`` the labels."""
+
+    X: object
+    pos: object
+    valid: object
+    target: object
+
+    @property
+    def n(self) -> int:
+        return int(self.pos.shape[0])
+
+    @property
+    def length(self) -> int:
+        return int(self.pos.shape[2])
+
+    @classmethod
+    def gather(cls, model: RewardModel, dataset, idx_a, idx_b, target) -> "_PairTensors":
+        import torch  # lazy: see _start_model
+
+        dev = model.device
+        # gather the rows the pairs touch, once; a zero row at the end stands for padding
+        idx = np.stack([idx_a, idx_b], axis=1)  # (N, 2, L)
+        obs, acts, pos = _gather_inputs(model, dataset, idx)
+        with torch.no_grad():
+            X = model.normalize(model.features(obs, acts).to(dev))
+        R = X.shape[0]
+        X = torch.cat([X, torch.zeros(1, X.shape[1], device=dev)], dim=0)
+        pad = torch.from_numpy(pos < 0).to(dev)
+        pos_t = torch.from_numpy(np.where(pos < 0, R, pos)).to(dev)  # (N, 2, L)
+        valid = (~pad).to(torch.float32)
+        return cls(X, pos_t, valid, torch.from_numpy(target).to(dev))
+
+
+def _train_members(model: RewardModel, cfg: RewardConfig, pairs: _PairTensors, seed: int,
+                   on_epoch) -> tuple[list, list[float], int]:
+    """Adam on every member's Bradley-Terry loss for ``cfg.epochs`` epochs; returns the trained
+    ``layers`` (as ``(W, b)`` with ``b`` of shape ``(M, 1, out)``), the loss curve and the
+    number of steps."""
+    import torch  # lazy: see _start_model
+
     dev = model.device
-
-    # gather the rows the pairs touch, once; a zero row at the end stands for padding
-    idx = np.stack([idx_a, idx_b], axis=1)  # (N, 2, L)
-    obs, acts, pos = _gather_inputs(model, dataset, idx)
-    with torch.no_grad():
-        X = model.normalize(model.features(obs, acts).to(dev))
-    R = X.shape[0]
-    X = torch.cat([X, torch.zeros(1, X.shape[1], device=dev)], dim=0)
-    pad = torch.from_numpy(pos < 0).to(dev)
-    pos_t = torch.from_numpy(np.where(pos < 0, R, pos)).to(dev)  # (N, 2, L)
-    valid = (~pad).to(torch.float32)
-    tgt = torch.from_numpy(target).to(dev)
-    L = pos_t.shape[2]
-
+    X, pos_t, valid, tgt = pairs.X, pairs.pos, pairs.valid, pairs.target
+    N, L = pairs.n, pairs.length
     M = model.num_networks
     # The output bias adds the same constant to both snippets of a pair (equal lengths), so
     # its gradient is zero up to rounding, which Adam would blow up into a random walk of
@@ -338,25 +389,31 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
         curve.append(tot / max(nb, 1))
         if on_epoch is not None:
             on_epoch(ep, curve[-1])
+    return layers, curve, steps
 
-    model.layers = [(W.detach().clone(), b.detach().squeeze(1).clone()) for W, b in layers]
 
-    # metrics on the labelled pairs with the fitted model (posterior mean for accuracy)
+def _fit_metrics(model: RewardModel, cfg: RewardConfig, pairs: _PairTensors, target, labels,
+                 init: RewardModel | None, seed: int, curve: list[float], steps: int) -> dict:
+    """Loss and accuracy on the labelled pairs with the fitted model (the posterior mean for
+    accuracy; for dropout the no-dropout network), and how the fit went."""
+    import torch  # lazy: see _start_model
+
+    M, N, L = model.num_networks, pairs.n, pairs.length
     with torch.inference_mode():
-        flat = pos_t.reshape(-1)
-        xs = X[flat]
+        flat = pairs.pos.reshape(-1)
+        xs = pairs.X[flat]
         hid = model._prepared()
         h = mlp_hidden(hid[:-1], xs)
         Wl, bl = hid[-1]
-        r = torch.baddbmm(bl, h, Wl).reshape(M, N, 2, L) * valid
-        ret = r.sum(-1)  # (M, N, 2); for dropout: the no-dropout network (the mean)
-        final_loss = float(bt_loss(ret[..., 0], ret[..., 1], tgt).mean())
+        r = torch.baddbmm(bl, h, Wl).reshape(M, N, 2, L) * pairs.valid
+        ret = r.sum(-1)  # (M, N, 2)
+        final_loss = float(bt_loss(ret[..., 0], ret[..., 1], pairs.target).mean())
         d = (ret[..., 0] - ret[..., 1]).mean(0).cpu().numpy()
     strict = target != 0.5
     acc = float(np.mean(np.where(d[strict] == 0, 0.5,
                                  (d[strict] > 0) == (target[strict] > 0.5)))) \
         if strict.any() else float("nan")
-    metrics = {
+    return {
         "pairs": N, "equal_pairs": int((~strict).sum()), "epochs": cfg.epochs, "steps": steps,
         "members": M, "kind": cfg.kind, "seed": int(seed), "warm_start": init is not None,
         "train_loss": curve[-1] if curve else final_loss, "final_loss": final_loss,
@@ -364,11 +421,3 @@ def fit_reward(dataset, labels, config: RewardConfig | None = None, seed: int = 
         "answers": label_counts(labels),
         "epochs_total": cfg.epochs + _epochs_so_far(init),
     }
-    if heldout is not None:
-        sa, sb, ln = heldout
-        if len(dataset.rewards) and np.asarray(sa).size:
-            metrics["heldout_accuracy"] = pair_accuracy(model, dataset, sa, sb, ln)
-            metrics["heldout_pairs"] = int(np.asarray(sa).size)
-    metrics["fit_s"] = time.perf_counter() - t0
-    model.metrics = metrics
-    return model, metrics

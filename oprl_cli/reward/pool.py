@@ -113,6 +113,16 @@ def chunk_starts(episode_starts: np.ndarray, episode_ends: np.ndarray, length: i
     return starts.astype(np.int64), ep.astype(np.int64)
 
 
+def _capped_pairs(n: int, snippets: int, what: str, notes: list[str]) -> int:
+    """``n`` pairs, or all the distinct pairs of ``snippets`` when they make fewer (noted)."""
+    most = snippets * (snippets - 1) // 2
+    if n > most:
+        notes.append(f"{snippets} {what} snippets make only {most} distinct pairs: using all "
+                     f"of them instead of {n}")
+        return most
+    return n
+
+
 def sample_pairs(idx: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """``n`` distinct unordered pairs of entries of ``idx`` (random orientation), ``(n, 2)``."""
     S = int(idx.shape[0])
@@ -187,18 +197,8 @@ def make_pool(episode_starts: np.ndarray, episode_ends: np.ndarray, spec: PoolSp
     s_starts, s_eps = starts[pick], eps[pick]
     cand_idx = np.flatnonzero(~held)
     held_idx = np.flatnonzero(held)
-    n_pairs = spec.pairs
-    max_c = want_c * (want_c - 1) // 2
-    if n_pairs > max_c:
-        spec.notes.append(f"{want_c} candidate snippets make only {max_c} distinct pairs: "
-                          f"using all of them instead of {n_pairs}")
-        n_pairs = max_c
-    n_held = spec.heldout
-    max_h = want_h * (want_h - 1) // 2
-    if n_held > max_h:
-        spec.notes.append(f"{want_h} held-out snippets make only {max_h} distinct pairs: "
-                          f"using all of them instead of {n_held}")
-        n_held = max_h
+    n_pairs = _capped_pairs(spec.pairs, want_c, "candidate", spec.notes)
+    n_held = _capped_pairs(spec.heldout, want_h, "held-out", spec.notes)
     pairs = sample_pairs(cand_idx, n_pairs, rng)
     heldout = sample_pairs(held_idx, n_held, rng)
     pool = Pool(dataset=str(dataset), dataset_sha256=dataset_sha256,

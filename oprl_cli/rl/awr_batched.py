@@ -918,6 +918,28 @@ class _Chunks:
 
 # ---- the driver of a batch ---------------------------------------------------------------------
 
+def _start_runs(awr, datasets, seeds, config, total, ckpts, resume, refs, shas,
+                n_threads) -> tuple[list, list, list]:
+    """Each run's AWR (seeded as a single run is), replay buffer and result, resumed from its
+    checkpoint when there is one."""
+    algos, buffers, results = [], [], []
+    for k in range(len(datasets)):
+        torch.manual_seed(seeds[k])
+        np.random.seed(seeds[k] % (2 ** 32))
+        algo, spaces, norm = build(awr, datasets[k], config)
+        buffers.append(ReplayBuffer(datasets[k], norm, spaces, config.recent_transitions))
+        done, wall_before, resumed = 0, 0.0, None
+        if ckpts[k] is not None and ckpts[k].exists() and resume:
+            done, wall_before = _resume(ckpts[k], algo, "awr", config, seeds[k], shas[k])
+            resumed = done
+        algo.total_units = total
+        algos.append(algo)
+        results.append(TrainResult(algo, "awr", config, spaces, seeds[k], done, total,
+                                   wall_before, n_threads, resumed_from=resumed, dataset=refs[k],
+                                   dataset_sha256=shas[k], dataset_meta=dict(datasets[k].meta)))
+    return algos, buffers, results
+
+
 def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int | None = None,
                     threads: int | None = None, checkpoints: list | None = None,
                     checkpoint_every: int | None = None, resume: bool = True,
@@ -949,21 +971,8 @@ def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int
     ckpts = [None if p is None else Path(p) for p in (checkpoints or [None] * K)]
     n_threads = set_threads(1 if threads is None else threads)
     tune_allocator()
-    algos, buffers, results = [], [], []
-    for k in range(K):
-        torch.manual_seed(seeds[k])
-        np.random.seed(seeds[k] % (2 ** 32))
-        algo, spaces, norm = build(awr, datasets[k], config)
-        buffers.append(ReplayBuffer(datasets[k], norm, spaces, config.recent_transitions))
-        done, wall_before, resumed = 0, 0.0, None
-        if ckpts[k] is not None and ckpts[k].exists() and resume:
-            done, wall_before = _resume(ckpts[k], algo, "awr", config, seeds[k], shas[k])
-            resumed = done
-        algo.total_units = total
-        algos.append(algo)
-        results.append(TrainResult(algo, "awr", config, spaces, seeds[k], done, total,
-                                   wall_before, n_threads, resumed_from=resumed, dataset=refs[k],
-                                   dataset_sha256=shas[k], dataset_meta=dict(datasets[k].meta)))
+    algos, buffers, results = _start_runs(awr, datasets, seeds, config, total, ckpts, resume,
+                                          refs, shas, n_threads)
     if len({r.units for r in results}) != 1:
         raise OprlError("the checkpoints of a batch are at different iterations; run them in "
                         "separate batches")

@@ -29,7 +29,7 @@ from torch import nn
 
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, Spaces
-from oprl_cli.rl.nets import EnsembleMLP, mlp
+from oprl_cli.rl.nets import EnsembleMLP, act_on_raw, mlp
 from oprl_cli.rl.optim import adam, soft_update
 
 
@@ -127,13 +127,8 @@ class BCQPolicy(nn.Module):
 
     @torch.inference_mode()
     def act(self, obs) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, np.float32))
-        single = x.dim() == 1
-        if single:
-            x = x[None]
-        a = self.act_shift + self.act_scale * self.mean_action(self.normalize_obs(x))
-        out = a.numpy()
-        return out[0] if single else out
+        return act_on_raw(lambda x: self.act_shift + self.act_scale *
+                          self.mean_action(self.normalize_obs(x)), obs)
 
     def config_json(self) -> dict:
         d = asdict(self.cfg)

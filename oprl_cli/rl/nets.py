@@ -272,15 +272,13 @@ class Actor(nn.Module):
     @torch.inference_mode()
     def act(self, obs) -> np.ndarray:
         """Deterministic actions in env units for raw observations (N, obs_dim) or (obs_dim,)."""
-        x = torch.as_tensor(np.asarray(obs, np.float32))
-        single = x.dim() == 1
-        if single:
-            x = x[None]
+        return act_on_raw(self._env_action, obs)
+
+    def _env_action(self, x: torch.Tensor) -> torch.Tensor:
         a = self.mean_action(self.normalize_obs(x))
         if self.cfg.kind != "categorical":
             a = self.act_shift + self.act_scale * a
-        out = a.numpy()
-        return out[0] if single else out
+        return a
 
     # --- serialisation ---
     def config_json(self) -> dict:
@@ -308,3 +306,13 @@ def gaussian_log_prob(mu: torch.Tensor, log_std, act: torch.Tensor) -> torch.Ten
 def _log1m_tanh2(u: torch.Tensor) -> torch.Tensor:
     """log(1 - tanh(u)^2), numerically stable."""
     return 2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))
+
+
+def act_on_raw(env_action, obs) -> np.ndarray:
+    """``env_action(x)`` (a ``(N, obs_dim)`` float32 tensor -> actions in env units) on raw
+    observations ``(N, obs_dim)`` or a single ``(obs_dim,)`` one, as numpy: what every exported
+    policy's ``act`` does around its own action."""
+    x = torch.as_tensor(np.asarray(obs, np.float32))
+    single = x.dim() == 1
+    out = env_action(x[None] if single else x).numpy()
+    return out[0] if single else out
