@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+from oprl_cli.envs.families import FAMILY_REGISTRY
 from oprl_cli.envs.tasks import TASKS, TaskInfo
 from oprl_cli.errors import OprlError
 
@@ -53,8 +54,6 @@ def collect(name: str, steps: int | None = None, seed: int = 0, noise: float = D
         raise OprlError(f"--steps must be positive, got {n}")
     if int(seed) < 0:
         raise OprlError(f"--seed must be >= 0, got {seed}")
-    from oprl_cli.envs.families import FAMILY_REGISTRY
-
     family = FAMILY_REGISTRY.get(info.family)
     if noise and not family.noise:
         raise OprlError(f"--noise applies only to the maze2d-* datasets, not to {name} "

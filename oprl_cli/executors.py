@@ -24,10 +24,12 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue as queue_mod
+import socket
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable, Iterable, Iterator
 
 from oprl_cli.errors import OprlError
+from oprl_cli.runtime import set_threads
 
 EXECUTORS = ("local", "ray")
 
@@ -47,8 +49,6 @@ def _init_worker(q, threads: int) -> None:
     global _SINK
     _SINK = q
     os.environ["OMP_NUM_THREADS"] = str(threads)
-    from oprl_cli.runtime import set_threads
-
     set_threads(threads)
 
 
@@ -134,8 +134,6 @@ def _import_ray():
 
 def _probe(address: str, timeout: float = 5.0) -> None:
     """Fail fast when nothing listens at ``host:port`` (Ray itself would retry for minutes)."""
-    import socket
-
     hostport = address.split("://", 1)[-1].rsplit("/", 1)[0]
     host, _, port = hostport.rpartition(":")
     if not host or not port.isdigit():
@@ -150,8 +148,6 @@ def _probe(address: str, timeout: float = 5.0) -> None:
 def _ray_task(fn, job, threads):
     """Body of every Ray task: one torch thread, then the job."""
     os.environ["OMP_NUM_THREADS"] = str(threads)
-    from oprl_cli.runtime import set_threads
-
     set_threads(threads)
     return fn(job)
 

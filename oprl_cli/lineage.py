@@ -13,12 +13,12 @@ import os
 from pathlib import Path
 
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.common import open_h5, peek_kind, read_provenance, sha256_file
+from oprl_cli.relabelling import is_relabelled
 
 
 def file_provenance(path) -> dict:
     """The root provenance attributes of an oprl file (``{}`` when it cannot be read)."""
-    from oprl_cli.formats.common import open_h5, read_provenance
-
     try:
         with open_h5(path) as h5:
             return read_provenance(h5)
@@ -43,8 +43,6 @@ def _candidates(recorded: str, *bases: Path) -> list[Path]:
 
 
 def _same_file(path: Path, sha256: str) -> bool:
-    from oprl_cli.formats.common import sha256_file
-
     try:
         return path.is_file() and sha256_file(path) == sha256
     except OSError:
@@ -55,8 +53,6 @@ def labels_pool(labels, labels_path) -> tuple[str | None, str]:
     """``(pool path, how it was found)`` for the pool that ``labels.pool_sha256`` names, found
     through the labels file's provenance (its queries inputs and their ``pool`` attribute, or a
     pool input); ``(None, why not)`` when there is none to find."""
-    from oprl_cli.formats.common import peek_kind
-
     want = getattr(labels, "pool_sha256", None)
     if not want:
         return None, "the labels refer to no single pool"
@@ -92,6 +88,4 @@ def labels_pool(labels, labels_path) -> tuple[str | None, str]:
 
 def has_ground_truth_rewards(ds) -> bool:
     """Whether the dataset's stored rewards are its ground truth (not relabelled)."""
-    from oprl_cli.relabelling import is_relabelled
-
     return not is_relabelled(ds.meta or {})

@@ -17,6 +17,7 @@ measured effect of each.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from oprl_cli.errors import OprlError
@@ -49,8 +50,6 @@ def _paper_awr_steps(samples_per_iteration: int) -> dict:
     """The paper's AWR: 500 critic and 1,000 actor steps per iteration for 2,048 rollout samples
     per iteration, scaled by the task's samples per iteration (rounded up, as its code's
     ``int(np.ceil(...))``)."""
-    import math
-
     scale = samples_per_iteration / 2048
     return {"critic_steps": math.ceil(500 * scale), "actor_steps": math.ceil(1000 * scale)}
 

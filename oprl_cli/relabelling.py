@@ -41,11 +41,15 @@ from typing import Callable
 
 import numpy as np
 
+from oprl_cli.checks import check_model_fits
+from oprl_cli.envs.task_rewards import get_task_reward
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance, sha256_file
 from oprl_cli.formats.dataset import DatasetReader, open_dataset, write_dataset, write_with_rewards
 from oprl_cli.formats.dataset_type import Dataset
 from oprl_cli.formats.sources import dataset_hash_path
+from oprl_cli.reward.model import load_reward_model, random_reward_model, resolve_precision
+
 
 TRIVIAL = ("zero", "avg", "random", "gt")
 TASK_PREFIX = "task:"
@@ -98,8 +102,6 @@ def ground_truth_rewards(ds: Dataset | DatasetReader,
 
 def task_rewards(ds: Dataset | DatasetReader, name: str, chunk: int = CHUNK) -> np.ndarray:
     """The task reward ``name`` of every transition of ``ds``, ``chunk`` rows at a time."""
-    from oprl_cli.envs.task_rewards import get_task_reward
-
     tr = get_task_reward(name)
     T = len(ds)
     r = np.empty(T, np.float32)
@@ -135,8 +137,6 @@ def model_rewards(model, ds: Dataset | DatasetReader, chunk: int = CHUNK,
 
 def model_precision(model) -> str:
     """The arithmetic the model's rewards were computed in (``--precision``, resolved)."""
-    from oprl_cli.reward.model import resolve_precision
-
     return resolve_precision(None, getattr(model, "device", None))
 
 
@@ -197,8 +197,6 @@ def relabel_rewards(ds: Dataset | DatasetReader, reward: str, *, normalize: str 
         r = task_rewards(ds, reward[len(TASK_PREFIX):], chunk)
         rec["task"] = reward[len(TASK_PREFIX):]
     elif reward == "random":
-        from oprl_cli.reward.model import random_reward_model
-
         model = random_reward_model(ds.obs_dim, ds.act_dim, seed, discrete_actions=ds.discrete)
         r = model_rewards(model, ds, chunk, progress)
         rec["seed"] = int(seed)
@@ -208,11 +206,7 @@ def relabel_rewards(ds: Dataset | DatasetReader, reward: str, *, normalize: str 
         if not p.exists():
             raise OprlError(f"{reward}: --reward is neither one of {', '.join(TRIVIAL)} nor an "
                             "existing reward-model file")
-        from oprl_cli.reward.model import load_reward_model
-
         model = load_reward_model(p)
-        from oprl_cli.checks import check_model_fits
-
         check_model_fits(model, ds, reward, f"the dataset {ds.source or ''}".strip())
         r = model_rewards(model, ds, chunk, progress)
         rec["precision"] = model_precision(model)

@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import contextlib
 import io
+import sys
 import warnings
+
+from oprl_cli.envs.tasks import CARTPOLE_ENTRY_POINT, CARTPOLE_ID, CARTPOLE_STEPS
 
 
 def quiet_import_robotics():
@@ -22,8 +25,6 @@ def quiet_import_robotics():
     gymnasium-robotics 1.4.2 prints an Adroit notice straight to stderr when imported and
     some of its modules raise deprecation warnings; every oprl import of it goes through here.
     """
-    import sys
-
     mod = sys.modules.get("gymnasium_robotics")
     if mod is not None:
         return mod
@@ -44,8 +45,6 @@ def quiet_mujoco() -> None:
     triggers a ``settotalmass`` deprecation warning at every compile. A handler someone else
     installed is left alone.
     """
-    import sys
-
     import mujoco
 
     if mujoco.get_mju_user_warning() is not None:
@@ -66,8 +65,6 @@ def register_oprl_envs() -> None:
     fast). Specs written by oprl carry the entry point, so Minari needs no registration.
     """
     import gymnasium as gym
-
-    from oprl_cli.envs.tasks import CARTPOLE_ENTRY_POINT, CARTPOLE_ID, CARTPOLE_STEPS
 
     if CARTPOLE_ID not in gym.registry:
         gym.register(id=CARTPOLE_ID, entry_point=CARTPOLE_ENTRY_POINT,

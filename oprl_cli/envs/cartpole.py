@@ -29,13 +29,16 @@ from __future__ import annotations
 
 from typing import Callable
 
+from gymnasium import spaces
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
+from oprl_cli.envs import register_oprl_envs
+from oprl_cli.envs.task_rewards import get_task_reward
 from oprl_cli.envs.tasks import (CARTPOLE_ANGLES, CARTPOLE_STEPS, CARTPOLE_TRAJECTORIES,
                                  cartpole_env_spec)
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.dataset_type import Dataset
 
 GRAVITY = 9.8
 MASSCART = 1.0
@@ -85,8 +88,6 @@ class CartPoleFreeEnv(gym.Env):
 
     def __init__(self, task: str = "cartpole-balance", render_mode: str | None = None,
                  angle: str = "raw"):
-        from oprl_cli.envs.task_rewards import get_task_reward
-
         if angle not in CARTPOLE_ANGLES:
             raise OprlError(f"CartPoleFree angle must be one of {', '.join(CARTPOLE_ANGLES)}, "
                             f"not {angle!r}")
@@ -161,9 +162,6 @@ def collect_cartpole(steps: int | None = None, seed: int = 0,
     """Random trajectories of exactly 200 steps (``steps`` in all, a multiple of 200); the
     observations' theta raw or wrapped (``angle``, see the module doc; the same trajectories
     either way). ``infos["state"]`` keeps the raw state."""
-    from oprl_cli.envs.task_rewards import get_task_reward
-    from oprl_cli.formats.dataset_type import Dataset
-
     T = CARTPOLE_STEPS
     steps = CARTPOLE_TRAJECTORIES * T if steps is None else int(steps)
     if steps <= 0 or steps % T:
@@ -223,8 +221,6 @@ def cartpole_meta(angle: str = "raw") -> dict:
 
 
 def _register() -> None:
-    from oprl_cli.envs import register_oprl_envs
-
     register_oprl_envs()
 
 

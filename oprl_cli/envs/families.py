@@ -26,6 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+from oprl_cli.envs.maze import collect_maze
+from oprl_cli.envs.mujoco_random import collect_mujoco
+from oprl_cli.envs.tasks import MAZES, MUJOCO_TASKS, TASKS
 from oprl_cli.registry import Registry
 
 CollectFn = Callable[..., object]  # (name, steps, seed=, noise=, progress=) -> Dataset
@@ -63,22 +66,16 @@ class EnvFamily:
 
 
 def _collect_maze(name, steps, *, seed=0, noise=0.0, progress=None):
-    from oprl_cli.envs.maze import collect_maze
-    from oprl_cli.envs.tasks import MAZES
-
     return collect_maze(MAZES[name], steps, seed=seed, noise=float(noise), progress=progress)
 
 
 def _collect_mujoco(name, steps, *, seed=0, noise=0.0, progress=None):
-    from oprl_cli.envs.mujoco_random import collect_mujoco
-    from oprl_cli.envs.tasks import MUJOCO_TASKS
-
     return collect_mujoco(MUJOCO_TASKS[name], steps, seed=seed, progress=progress)
 
 
 def _collect_cartpole(name, steps, *, seed=0, noise=0.0, progress=None):
+    # lazy: envs.cartpole defines a gymnasium Env, and gymnasium takes ~0.4 s to import
     from oprl_cli.envs.cartpole import collect_cartpole
-    from oprl_cli.envs.tasks import TASKS
 
     angle = TASKS[name].extra.get("angle", "raw") if name in TASKS else "raw"
     return collect_cartpole(steps, seed=seed, progress=progress, angle=angle)

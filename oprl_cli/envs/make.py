@@ -7,6 +7,7 @@ import json
 import warnings
 
 from oprl_cli.envs import quiet_import_robotics, quiet_mujoco, register_oprl_envs
+from oprl_cli.envs.compat import drop_maze_xml, fix_robotics_joint_types
 from oprl_cli.errors import OprlError
 
 
@@ -24,8 +25,6 @@ def make_env(spec=None, env_id: str | None = None, *, max_episode_steps: int | N
     # code that only lists tasks or reads files must not pay for it
     import gymnasium as gym
     from gymnasium.envs.registration import EnvSpec
-
-    from oprl_cli.envs.compat import drop_maze_xml, fix_robotics_joint_types
 
     quiet_import_robotics()
     quiet_mujoco()

@@ -42,10 +42,10 @@ from typing import Callable
 
 import numpy as np
 
-from oprl_cli.envs.tasks import (MazeTask, cell_xy, free_cells, maze_env_spec,
-                                 maze_eval_env_spec, xy_cell)
 from oprl_cli.envs.make import make_env
 from oprl_cli.envs.task_rewards import get_task_reward
+from oprl_cli.envs.tasks import (MazeTask, cell_xy, free_cells, maze_env_spec, maze_eval_env_spec,
+                                 xy_cell)
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.dataset_type import Dataset
 

@@ -26,14 +26,13 @@ which a behaviour is shown):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
 from oprl_cli.envs import behaviours as b
 from oprl_cli.envs.tasks import goal_of
-from oprl_cli.errors import OprlError
 from oprl_cli.registry import Registry
 
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray, dict], np.ndarray]
@@ -161,8 +160,6 @@ def _behaviour_tasks() -> list[TaskReward]:
 
 
 def _with_metrics() -> None:
-    from dataclasses import replace
-
 
     for name in ("maze-dense", "maze-sparse"):
         TASK_REWARDS[name] = replace(TASK_REWARDS[name], metric=b.goal_metrics)

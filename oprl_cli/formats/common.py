@@ -18,10 +18,10 @@ from typing import Iterator
 import h5py
 import numpy as np
 
-from oprl_cli.version import __version__
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.schema import Schema, validate
 from oprl_cli.formats.sources import dataset_hash_path
+from oprl_cli.version import __version__
 
 _HASH_CACHE: dict[tuple[str, int, int], str] = {}
 

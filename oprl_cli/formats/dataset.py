@@ -36,8 +36,8 @@ import numpy as np
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import (Provenance, atomic_path, json_attr, jsonable, open_h5,
                                      read_provenance, sha256_file, str_attr, write_attrs)
-from oprl_cli.formats.dataset_type import CHUNK_ROWS, FIELDS, MINARI_META_ATTR, SCHEMA, Dataset
-from oprl_cli.formats.hdf5_dataset import (need_field, read_d4rl, read_oprl, read_oprl_meta)
+from oprl_cli.formats.dataset_type import CHUNK_ROWS, Dataset, FIELDS, MINARI_META_ATTR, SCHEMA
+from oprl_cli.formats.hdf5_dataset import need_field, read_d4rl, read_oprl, read_oprl_meta
 from oprl_cli.formats.minari import (copy_minari_with_rewards, meta_from_minari, minari_obs_rows,
                                      read_minari, write_minari)
 from oprl_cli.formats.schema import validate

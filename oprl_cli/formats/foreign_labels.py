@@ -46,11 +46,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numpy._core import multiarray as _multiarray
-from numpy._core import numeric as _numeric
+from numpy._core import multiarray as _multiarray, numeric as _numeric
 
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import atomic_path
+from oprl_cli.formats.labels import LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, Labels
 
 FORMATS = ("uni-rlhf", "uni-rlhf-fake", "pt", "lire", "npz")
 INDEX_SPACES = ("qlearning", "rows")
@@ -599,8 +599,6 @@ def parse_teacher(teacher: str) -> dict:
 def to_labels(fl: ForeignLabels, ds, dataset: str, dataset_sha256: str,
               index: str = "qlearning", time: float | None = None):
     """An oprl :class:`Labels` of ``fl`` on ``ds`` and the number of pairs refused."""
-    from oprl_cli.formats.labels import LABEL_A, LABEL_B, LABEL_EQUAL, Labels
-
     r1, r2, keep = to_rows(fl, ds, index)
     lab = np.where(fl.label == 0, LABEL_A, np.where(fl.label == 1, LABEL_B, LABEL_EQUAL))
     n = int(keep.sum())
@@ -616,8 +614,6 @@ def from_labels(labels, ds, fmt: str, index: str = "qlearning",
                 meta: dict | None = None) -> tuple[ForeignLabels, dict]:
     """``labels`` as a :class:`ForeignLabels` for layout ``fmt``, and counts of pairs left out
     (``skipped``: no preference; ``unmappable``: a segment includes a dropped timeout row)."""
-    from oprl_cli.formats.labels import LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP
-
     src = labels.source or None
     use = labels.label != LABEL_SKIP
     lengths = np.unique(labels.length[use])

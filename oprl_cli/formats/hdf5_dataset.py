@@ -18,7 +18,7 @@ import numpy as np
 
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import json_attr, read_array, read_provenance
-from oprl_cli.formats.dataset_type import SCHEMA, Dataset
+from oprl_cli.formats.dataset_type import Dataset, SCHEMA
 from oprl_cli.formats.schema import validate
 
 

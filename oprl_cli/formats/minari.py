@@ -23,7 +23,7 @@ import numpy as np
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import (Provenance, atomic_path, json_attr, jsonable, open_h5,
                                      read_provenance, write_attrs)
-from oprl_cli.formats.dataset_type import MINARI_META_ATTR, SCHEMA, Dataset
+from oprl_cli.formats.dataset_type import Dataset, MINARI_META_ATTR, SCHEMA
 from oprl_cli.formats.sources import minari_root
 from oprl_cli.paths import maze_xml_sandbox
 

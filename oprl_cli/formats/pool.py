@@ -17,7 +17,7 @@ import numpy as np
 
 from oprl_cli.errors import FormatError
 from oprl_cli.formats.common import (Provenance, create_h5, json_attr, open_kind, read_array,
-                                     str_attr)
+                                     sha256_file, str_attr)
 from oprl_cli.formats.schema import Attr, Field, Schema
 
 SCHEMA = Schema(
@@ -130,8 +130,6 @@ class Pool:
 
 def write_pool(pool: Pool, path: str | os.PathLike, prov: Provenance) -> Path:
     """Write ``pool`` atomically; returns the path (and sets ``pool.sha256``/``source``)."""
-    from oprl_cli.formats.common import sha256_file
-
     pool.check(str(path))
     attrs = {"dataset": str(pool.dataset), "dataset_sha256": pool.dataset_sha256,
              "dataset_steps": int(pool.dataset_steps), "snippet_length": int(pool.snippet_length),
@@ -150,8 +148,6 @@ def write_pool(pool: Pool, path: str | os.PathLike, prov: Provenance) -> Path:
 
 def read_pool(path: str | os.PathLike) -> Pool:
     """Read and validate a pool file (FormatError on a wrong kind, missing field, bad index)."""
-    from oprl_cli.formats.common import sha256_file
-
     p = str(path)
     with open_kind(path, SCHEMA) as (h5, _):
         pool = Pool(

@@ -29,8 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from oprl_cli.errors import FormatError, OprlError
 from oprl_cli import runtime
+from oprl_cli.device import current_device, is_cuda
+from oprl_cli.errors import FormatError, OprlError
+from oprl_cli.formats.reward_model import read_reward_model, write_reward_model
 
 KINDS = ("ensemble", "dropout")
 #: rows per batched forward chunk; ~2k rows keeps each member's activations cache-friendly
@@ -177,8 +179,6 @@ def native_bfloat16(device=None) -> bool:
     AVX512-BF16 (elsewhere oneDNN emulates bfloat16, measured ~3x slower than float32)."""
     import torch
 
-    from oprl_cli.device import current_device, is_cuda
-
     if is_cuda(current_device(device)):
         return True
     caps = getattr(torch.cpu, "get_capabilities", lambda: {})()
@@ -257,8 +257,6 @@ class RewardModel:
                  metrics: dict | None = None, device=None):
         import torch
 
-        from oprl_cli.device import current_device
-
         configure_threads()
         self.config = config.validate()
         self.obs_dim = int(obs_dim)
@@ -324,8 +322,6 @@ class RewardModel:
 
     def to(self, device) -> "RewardModel":
         """This model with its tensors on ``device`` (itself when already there)."""
-        from oprl_cli.device import current_device
-
         dev = current_device(device)
         if dev == self.device:
             return self
@@ -446,8 +442,6 @@ class RewardModel:
 
     def _plan(self, chunk, backend, precision):
         """``(chunk, backend, bfloat16 hidden layers or None)`` for this model's device."""
-        from oprl_cli.device import is_cuda
-
         cuda = is_cuda(self.device)
         chunk = int(chunk or (CUDA_CHUNK if cuda else DEFAULT_CHUNK))
         backend = backend or ("bmm" if cuda else DEFAULT_BACKEND)
@@ -599,8 +593,6 @@ def random_reward_model(obs_dim: int, act_dim: int, seed: int, use_actions: bool
 def save_reward_model(model: RewardModel, path, prov, metrics: dict | None = None,
                       extra: dict | None = None) -> Path:
     """Write ``model`` (weights + JSON config + shapes + metrics) atomically; return the path."""
-    from oprl_cli.formats.reward_model import write_reward_model
-
     m = dict(model.metrics)
     m.update(metrics or {})
     return write_reward_model(path, config=model.config.to_dict(), obs_dim=model.obs_dim,
@@ -613,8 +605,6 @@ def load_reward_model(path, device=None) -> RewardModel:
 
     The arrays are read on the CPU and the model is put on ``device`` (default: the process's,
     :func:`oprl_cli.device.current_device`)."""
-    from oprl_cli.formats.reward_model import read_reward_model
-
     f = read_reward_model(path)
     cfg = RewardConfig.from_dict(f["config"], str(path))
     in_dim = f["obs_dim"] + (f["act_dim"] if cfg.use_actions else 0)

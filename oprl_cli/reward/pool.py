@@ -32,13 +32,16 @@ that are multiples of 50, none does).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from oprl_cli.errors import FormatError, OprlError
-from oprl_cli.formats.pool import Pool
+from oprl_cli.formats.common import Provenance, peek_kind
+from oprl_cli.formats.dataset import dataset_sha256, read_dataset
+from oprl_cli.formats.pool import Pool, read_pool, write_pool
+from oprl_cli.formats.sources import resolve_source
 
 DEFAULT_LENGTH = 50
 DEFAULT_SNIPPETS = 1000
@@ -213,8 +216,6 @@ def make_pool(episode_starts: np.ndarray, episode_ends: np.ndarray, spec: PoolSp
 def _paper_pool(episode_starts, episode_ends, spec: PoolSpec, dataset: str,
                 dataset_sha256: str) -> Pool:
     """``layout="paper"``: the default layout's held-out part, the paper's candidates."""
-    from dataclasses import replace
-
     base_spec = replace(spec, layout="episodes", notes=[])
     base = make_pool(episode_starts, episode_ends, base_spec, dataset, dataset_sha256)
     spec.notes.extend(n for n in base_spec.notes if "held-out" in n)
@@ -347,9 +348,6 @@ def locate_dataset(ref: str, sha256: str | None, near: str | os.PathLike | None 
     Tries ``ref`` as given (path or Minari id), then relative to the folder of ``near`` (the
     referring file), then its basename there. With ``sha256``, a candidate must match it.
     """
-    from oprl_cli.formats.dataset import dataset_sha256
-    from oprl_cli.formats.sources import resolve_source
-
     cands = [ref]
     if near is not None and not os.path.isabs(ref):
         d = Path(near).resolve().parent
@@ -374,8 +372,6 @@ def locate_dataset(ref: str, sha256: str | None, near: str | os.PathLike | None 
 
 def load_dataset_checked(ref: str, sha256: str, near=None):
     """Read the dataset a file refers to, checking its SHA-256."""
-    from oprl_cli.formats.dataset import read_dataset
-
     path = locate_dataset(ref, sha256, near)
     return read_dataset(path), path
 
@@ -384,8 +380,6 @@ def load_dataset_checked(ref: str, sha256: str, near=None):
 
 def input_kind(path: str) -> str:
     """'pool' or 'dataset' for a command input that may be either (detected by file kind)."""
-    from oprl_cli.formats.common import peek_kind
-
     p = Path(path)
     if not p.is_file():
         return "dataset"  # a Minari folder or id (resolve_source reports bad ones)
@@ -415,10 +409,6 @@ def default_pool(dataset_path: str, ds, spec: PoolSpec | None = None):
 
     Returns ``(pool, path, made)``.
     """
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.dataset import dataset_sha256
-    from oprl_cli.formats.pool import read_pool, write_pool
-
     spec = spec or PoolSpec()
     sha = dataset_sha256(dataset_path)
     first = default_pool_path(dataset_path)
@@ -443,9 +433,6 @@ def open_pool_input(src: str, spec: PoolSpec | None = None):
     A pool: read it and the dataset it refers to (checking SHA-256 and episode boundaries).
     A dataset: its default pool (:func:`default_pool`), reused or made beside it.
     """
-    from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.formats.pool import read_pool
-
     if input_kind(src) == "pool":
         pool = read_pool(src)
         ds, ds_path = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=src)

@@ -42,7 +42,10 @@ dict is taken, so policy files and checkpoints are exactly those of a single run
 from __future__ import annotations
 
 import math
+import mmap
+import multiprocessing as mp
 import os
+import signal
 import sys
 import threading
 import time
@@ -57,8 +60,7 @@ from torch import nn
 from oprl_cli.errors import OprlError
 from oprl_cli.rl import algorithm_class
 from oprl_cli.rl.base import config_to_dict
-from oprl_cli.rl.data import ReplayBuffer
-from oprl_cli.rl.data import td_lambda_returns as scan
+from oprl_cli.rl.data import ReplayBuffer, td_lambda_returns as scan
 from oprl_cli.rl.train import (CHECKPOINT_MAX_AGE_S, TrainResult, _resume, build, make_config,
                                write_checkpoint)
 from oprl_cli.runtime import set_threads, tune_allocator
@@ -262,8 +264,6 @@ OVERLAP_MODES = ("process", "thread", "off")
 
 
 def _fork_ok() -> bool:
-    import multiprocessing as mp
-
     return sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
 
 
@@ -309,8 +309,6 @@ def overlap_mode(overlap) -> str:
 def _shared_empty(shape, dtype, keep: list) -> torch.Tensor:
     """A tensor in anonymous shared memory (MAP_SHARED): a forked child writes what the parent
     reads. Not limited by the size of /dev/shm. ``keep`` holds the mapping alive."""
-    import mmap
-
     shape = tuple(int(x) for x in shape)
     n = int(np.prod(shape)) if shape else 1
     nbytes = max(n * torch.empty((), dtype=dtype).element_size(), 1)
@@ -328,8 +326,6 @@ def _shared_copy(t: torch.Tensor, keep: list) -> torch.Tensor:
 def _send(conn, msg) -> None:
     """``conn.send`` that raises BrokenPipeError when the other end is gone, also where
     SIGPIPE has its default action (the CLI's: writing to a dead pipe would end the process)."""
-    import signal
-
     if not hasattr(signal, "pthread_sigmask"):
         conn.send(msg)
         return
@@ -699,8 +695,6 @@ class AWREngine:
     def _start_worker(self) -> None:
         """Move the actor's and the critic's stacks (and the actor's momentum buffers) into
         shared memory and fork the worker that runs the actor phases."""
-        import multiprocessing as mp
-
         keep = self._shm_keep
         for net in (self.actor, self.critic):
             sh = [_shared_copy(t, keep) for t in net.params]

@@ -16,7 +16,7 @@ from torch.nn import functional as F
 
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, ReplayBuffer, Spaces
-from oprl_cli.rl.nets import LOG_2PI, Actor, ActorConfig, check_precision, mixed_precision
+from oprl_cli.rl.nets import Actor, ActorConfig, LOG_2PI, check_precision, mixed_precision
 from oprl_cli.rl.optim import adam
 
 

@@ -44,8 +44,8 @@ import torch
 from torch import nn
 
 from oprl_cli.errors import OprlError
-from oprl_cli.rl.bcq import Decoder, soft_clipped_target, vae_loss
 from oprl_cli.rl.base import Algorithm
+from oprl_cli.rl.bcq import Decoder, soft_clipped_target, vae_loss
 from oprl_cli.rl.data import Batch, Normalization, Spaces
 from oprl_cli.rl.nets import Actor, ActorConfig, EnsembleMLP, mlp
 from oprl_cli.rl.optim import adam, soft_update

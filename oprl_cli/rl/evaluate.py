@@ -21,15 +21,23 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from oprl_cli.envs.families import recorded_family
 from oprl_cli.envs.make import make_env
+from oprl_cli.envs.task_rewards import get_task_reward
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.common import sha256_file
+from oprl_cli.formats.dataset_type import evaluation_env_spec
 from oprl_cli.formats.eval_report import EvalReport, read_eval_report
+from oprl_cli.formats.policy import read_policy
+from oprl_cli.formats.weights import to_torch_state
+from oprl_cli.rl import ALGORITHM_REGISTRY, get_algorithm
 
 SUCCESS_RADIUS = 0.5
 
@@ -271,8 +279,6 @@ class Evaluated:
 def _reports_success(meta: dict) -> bool:
     """Whether the dataset's family has a goal to reach (maze); a dataset recording no family
     reports success whenever its metadata has a ``goal`` (as before families existed)."""
-    from oprl_cli.envs.families import recorded_family
-
     fam = recorded_family(meta)
     return fam.success if fam is not None else True
 
@@ -283,7 +289,7 @@ def rebuild_policy(algo: str, desc: dict):
     A file of an algorithm that is not registered (a plugin no longer installed) falls back to
     oprl's own networks by the description's ``kind``.
     """
-    from oprl_cli.rl import ALGORITHM_REGISTRY, get_algorithm
+    # lazy: rl.policy imports torch; evaluation of uniform policies and the API need none
     from oprl_cli.rl.policy import policy_from_config
 
     if algo in ALGORITHM_REGISTRY:
@@ -292,11 +298,6 @@ def rebuild_policy(algo: str, desc: dict):
 
 
 def load_policy(path: str | Path) -> Evaluated:
-    from oprl_cli.formats.common import sha256_file
-    from oprl_cli.formats.dataset_type import evaluation_env_spec
-    from oprl_cli.formats.policy import read_policy
-    from oprl_cli.formats.weights import to_torch_state
-
     pf = read_policy(path)
     try:
         actor = rebuild_policy(pf.algo, pf.policy)
@@ -337,13 +338,6 @@ def resolve_reward(task: str | None, meta: dict):
         name = (meta or {}).get("gt_reward")
         if not name or name in ("env", "environment"):  # the dataset's GT is the env reward
             return "env", None
-    try:
-        from oprl_cli.envs.task_rewards import get_task_reward
-    except ImportError as e:
-        if task is None:
-            return "env", None
-        raise OprlError(f"--task {task}: task rewards are not available in this installation "
-                        "(oprl_cli.envs.task_rewards is missing)") from e
     tr = get_task_reward(name)
     return f"task:{name}", tr.fn
 
@@ -352,8 +346,6 @@ def resolve_metric(reward_label: str):
     """The behaviour metric of the task a report sums (``task:<name>``), or None."""
     if not reward_label.startswith("task:"):
         return None
-    from oprl_cli.envs.task_rewards import get_task_reward
-
     return getattr(get_task_reward(reward_label[5:]), "metric", None)
 
 
@@ -507,8 +499,6 @@ def _spec_json(env, spec: dict | None, env_id: str | None) -> dict:
 
 
 def _safe_json(o):
-    import json
-
     try:
         json.dumps(o)
         return o

@@ -10,7 +10,6 @@ algorithm, config and seed resumes from it and gives the same result as an unint
 
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from oprl_cli.device import current_device
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.policy import PolicyFile, read_policy, write_policy
@@ -93,8 +93,6 @@ def train(ds, algo, *, device=None, **kw) -> TrainResult:
     :func:`_train`'s. Off the CPU, tensors made during training default to the device and the
     dataset's tensors are moved there; the files written are the same CPU arrays either way.
     (CUDA runs have not been measured or tested: no GPU was available.)"""
-    from oprl_cli.device import current_device
-
     cls = algorithm_class(algo)
     dev = current_device(device)
     if dev.type == "cpu":
