@@ -66,12 +66,12 @@ from oprl_cli.render.compose import write_png
 from oprl_cli.render.reward_map import (PATH_COLORS, Panel, Path_, RewardMap, bin_means, draw_map,
                                         map_grid, map_layout, map_states)
 from oprl_cli.reward.fit import fit_reward as fit
-from oprl_cli.reward.loop import (LoopConfig, model_kind_for, oracle_labels, queries_from_search,
-                                  scorer_for)
+from oprl_cli.reward.loop import (LoopConfig, acquisition_of, model_kind_for, oracle_labels,
+                                  queries_from_search, scorer_for)
 from oprl_cli.reward.model import RewardConfig, load_reward_model, save_reward_model
 from oprl_cli.reward.pool import (PoolSpec, input_kind, labelled_pairs, load_dataset_checked,
                                   open_pool_input, pair_keys, pool_for_dataset)
-from oprl_cli.reward.select import _exclude_mask, parse_acquisition, search
+from oprl_cli.reward.select import _exclude_mask, search
 from oprl_cli.reward.teachers import TeacherConfig, teacher_rewards
 from oprl_cli.rl import algorithm_class
 from oprl_cli.rl.degradation import default_workers, run_degradation
@@ -210,7 +210,8 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
     ``per-pair`` (the paper's; see :func:`oprl_cli.reward.select.search`). Writes the
     queries to ``output`` (derived beside the pool when None) unless ``write=False``.
     """
-    kind, _ = parse_acquisition(acq)
+    a = acquisition_of(acq)  # looked up once; the object goes down
+    kind = a.posterior
     if n < 1:
         raise OprlError(f"-n must be at least 1, got {n}")
     if budget_s is not None and budget_s <= 0:
@@ -252,11 +253,11 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
         scorer_model = None
         if kind is not None:
             scorer_model = load_reward_model(model)
-    sc = scorer_for(acq, ds, model=scorer_model, model_ref=model_ref, labels=lab,
+    sc = scorer_for(a, ds, model=scorer_model, model_ref=model_ref, labels=lab,
                     labels_ref=labels_ref, seed=seed, config=reward_config)
     res = search(sc.model, ds, the_pool, sc.used, n, ex, seed,
                  budget_s if sc.model is not None else None, beta, mc_masks=mc_masks)
-    q = queries_from_search(res, the_pool, pool_path, sc.description, acq, labels_ref)
+    q = queries_from_search(res, the_pool, pool_path, sc.description, a.name, labels_ref)
     if out is not None:
         inputs = provenance_inputs
         if inputs is None:

@@ -9,8 +9,8 @@ Minari's ``recover_environment`` can rebuild it from the spec alone).
 
 :func:`cartpole_step` advances any number of states at once (numpy); the env uses the same
 function on one state, and a test checks both against Gymnasium's own ``CartPoleEnv``.
-The env's reward is a task reward (``task`` kwarg, a :data:`~oprl_cli.envs.task_rewards.TASK_REWARDS`
-name, default ``cartpole-balance``) of the observation after the step, so evaluation can count
+The env's reward is a task reward (``task`` kwarg, a
+:data:`~oprl_cli.envs.task_rewards.TASK_REWARDS` name, default ``cartpole-balance``) of the observation after the step, so evaluation can count
 any behaviour.
 
 The observation is the state ``(x, x_dot, theta, theta_dot)``. With ``angle="raw"`` (the

@@ -16,8 +16,8 @@ environment is built: MuJoCo has parsed it into the model by then, and neither `
 rendering reads it again. Environments that other libraries build inside their own functions
 (Minari's ``create_dataset_from_buffers`` makes the env and the eval env from their specs, so
 every maze dataset written as Minari left two) are out of reach of :func:`drop_maze_xml`: run
-such calls inside :func:`oprl_cli.paths.maze_xml_sandbox`, which points :mod:`tempfile` at a private folder
-for the call and removes that folder after it.
+such calls inside :func:`oprl_cli.paths.maze_xml_sandbox`, which points :mod:`tempfile` at a
+private folder for the call and removes that folder after it.
 """
 
 from __future__ import annotations

@@ -38,23 +38,31 @@ from oprl_cli.checks import check_model_fits
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.labels import Labels
 from oprl_cli.formats.queries import Queries
-from oprl_cli.reward.acquisition import get_acquisition
+from oprl_cli.reward.acquisition import Acquisition, get_acquisition
 from oprl_cli.reward.fit import fit_reward
 from oprl_cli.reward.model import RewardConfig
 from oprl_cli.reward.select import SearchResult, check_mc_masks, check_model_for, parse_acquisition
 from oprl_cli.reward.teachers import TeacherConfig, teach
 
 
-def model_kind_for(acq: str, kind: str | None = None) -> str:
+def acquisition_of(acq: str | Acquisition) -> Acquisition:
+    """``acq`` if it is an :class:`Acquisition`, else the one registered under that name: the
+    one place a name becomes an acquisition on its way down."""
+    return acq if isinstance(acq, Acquisition) else get_acquisition(acq)
+
+
+def model_kind_for(acq: str | Acquisition, kind: str | None = None) -> str:
     """Reward model kind an acquisition needs (``random`` takes ``kind``, default ensemble)."""
-    need, _ = parse_acquisition(acq)
+    a = acquisition_of(acq)
+    need, acq = a.posterior, a.name
     if need is not None and kind is not None and kind != need:
         raise OprlError(f"--acq {acq} scores with a {need} model but --kind is {kind}; drop "
                         f"--kind or pick a {kind} acquisition")
     return need or kind or "ensemble"
 
 
-def fit_for_acquisition(ds, labels, acq: str, seed: int, config=None, labels_path=None):
+def fit_for_acquisition(ds, labels, acq: str | Acquisition, seed: int, config=None,
+                        labels_path=None):
     """The uncertainty model an acquisition needs, fitted from ``labels`` as ``oprl fit-reward``
     would (its defaults, with the kind the acquisition implies)."""
     kind = model_kind_for(acq)
@@ -82,7 +90,7 @@ def usable_labels(labels) -> int:
     return 0 if labels is None else len(labels) - labels.counts()["skipped"]
 
 
-def scorer_for(acq: str, ds, *, model=None, model_ref: str | None = None, labels=None,
+def scorer_for(acq: str | Acquisition, ds, *, model=None, model_ref: str | None = None, labels=None,
                labels_ref: str | None = None, seed: int = 0, config=None) -> Scorer:
     """THE rule for "this acquisition needs a reward model": which model scores the pairs.
 
@@ -98,8 +106,10 @@ def scorer_for(acq: str, ds, *, model=None, model_ref: str | None = None, labels
 
     ``oprl query``, the ``learn-reward`` loop (its round 0 is case 3, every later round case 1)
     and live labelling (``label --interactive --active``) all decide with this function.
+    ``acq``: the :class:`Acquisition` (or its name).
     """
-    a = get_acquisition(acq)
+    a = acquisition_of(acq)
+    acq = a.name
     if not a.needs_model:
         return Scorer(None, acq, acq, None, None)
     if model is not None:
@@ -109,7 +119,7 @@ def scorer_for(acq: str, ds, *, model=None, model_ref: str | None = None, labels
     n = usable_labels(labels)
     if n > 0:
         where = labels_ref or "the labels"
-        m, _ = fit_for_acquisition(ds, labels, acq, seed, config=config, labels_path=labels_ref)
+        m, _ = fit_for_acquisition(ds, labels, a, seed, config=config, labels_path=labels_ref)
         return Scorer(m, acq, acq, "fitted", f"fitted from {where}",
                       f"fitting a {a.posterior} model from the {len(labels)} labels in {where} "
                       "(as fit-reward would; pass --model to reuse one)")

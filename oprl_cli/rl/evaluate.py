@@ -2,8 +2,8 @@
 
 * The environment is rebuilt from the ``eval_env_spec`` the policy file recorded from its
   dataset -- or, when the dataset has none, its ``env_spec`` (Minari's convention, with that
-  spec's ``max_episode_steps``) -- (through :func:`oprl_cli.envs.make.make_env`, which knows oprl's own envs), or a
-  gymnasium id given with ``env_id``. Episodes last ``eval_episode_steps`` from the dataset's
+  spec's ``max_episode_steps``) -- (through :func:`oprl_cli.envs.make.make_env`, which knows
+  oprl's own envs), or a gymnasium id given with ``env_id``. Episodes last ``eval_episode_steps`` from the dataset's
   metadata (maze2d: 300 / 600 / 800), else the spec's ``max_episode_steps``; a longer
   ``max_steps`` raises the env's time limit to it (the episode is not cut at the old limit).
 * Actions are deterministic: the Gaussian mean (clipped to the action bounds) or the most
