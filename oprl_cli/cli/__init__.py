@@ -2,6 +2,10 @@
 
 ``main`` runs the typer app with csvkit-style behaviour: SIGPIPE ends quietly, bad input is one
 line on stderr with exit code 2 (a traceback only with ``--verbose``).
+
+Lazy imports here are for start-up time: ``oprl --help`` (and every command) imports every
+command module, so a command imports the API (and through it the domain: torch, gymnasium,
+MuJoCo) inside its function, when it runs.
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ import typer
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
-from oprl_cli.cli.common import emit, ForceOpt, InputArg, JsonOpt, log, read_input_path, SeedOpt
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, SeedOpt, emit, log,
+                                 read_input_path)
 from oprl_cli.paths import derive_output
 from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
 from oprl_cli.device import use_device

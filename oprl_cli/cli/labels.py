@@ -14,7 +14,8 @@ import typer
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.examples import epilog
-from oprl_cli.cli.common import emit, ForceOpt, InputArg, JsonOpt, log, OutputOpt, read_input_path
+from oprl_cli.cli.common import (ForceOpt, InputArg, JsonOpt, OutputOpt, emit, log,
+                                 read_input_path)
 from oprl_cli.paths import derive_output
 from oprl_cli.errors import OprlError
 

@@ -19,6 +19,9 @@ dataset when the model is first fitted). With ``use_actions`` the input is the s
 the action (one-hot for a discrete action space).
 
 Files are weights + JSON config in HDF5 (:mod:`oprl_cli.formats.reward_model`); never pickle.
+
+torch is imported inside the functions that need it (start-up time): this module's
+:class:`RewardConfig` gives the commands their option defaults, so ``oprl --help`` imports it.
 """
 
 from __future__ import annotations
