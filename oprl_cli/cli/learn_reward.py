@@ -16,7 +16,6 @@ from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt
 from oprl_cli.cli.query import AcqOpt
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
-from oprl_cli.reward.loop import LoopConfig, model_kind_for
 from oprl_cli.reward.model import RewardConfig, use_precision
 from oprl_cli.reward.pool import DEFAULT_HELDOUT, DEFAULT_LENGTH, DEFAULT_PAIRS, DEFAULT_SNIPPETS
 
@@ -103,6 +102,7 @@ def learn_reward_cmd(
     use_precision(precision)
     # lazy: the API imports the domain modules; `oprl --help` must not pay for them
     from oprl_cli import api
+    from oprl_cli.reward.loop import LoopConfig, model_kind_for
 
     if teacher != "oracle":
         raise OprlError(f"unknown --teacher '{teacher}'; learn-reward supports: oracle")
