@@ -196,8 +196,6 @@ def collect_maze(task: MazeTask, steps: int, seed: int = 0, noise: float = 0.0,
                  progress: Callable[[int, int], None] | None = None,
                  max_target_steps: int | None = None):
     """Run the controller for ``steps`` steps (see the module doc); returns a ``Dataset``."""
-    if steps <= 0:
-        raise OprlError(f"--steps must be positive, got {steps}")
     if noise < 0:
         raise OprlError(f"--noise must be >= 0 (a standard deviation), got {noise}")
     max_target_steps = int(max_target_steps or 2 * task.eval_steps)

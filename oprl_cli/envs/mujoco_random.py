@@ -21,7 +21,6 @@ import numpy as np
 
 from oprl_cli.envs.make import make_env
 from oprl_cli.envs.tasks import MujocoTask, mujoco_env_spec
-from oprl_cli.errors import OprlError
 from oprl_cli.formats.dataset_type import Dataset
 
 
@@ -45,8 +44,6 @@ def collect_mujoco(task: MujocoTask, steps: int, seed: int = 0,
                    progress: Callable[[int, int], None] | None = None):
     """``steps`` steps of uniformly random actions in the task's MuJoCo env (one long run of
     episodes, reset as the env resets); returns a ``Dataset`` with the env's own reward."""
-    if steps <= 0:
-        raise OprlError(f"--steps must be positive, got {steps}")
     env = make_env(mujoco_env_spec(task))
     u = env.unwrapped
     hopper = task.gym_id.startswith("Hopper")
