@@ -40,10 +40,17 @@ def run_inproc(*args: str, input: str | None = None, capsys=None,
                monkeypatch=None) -> Result:
     """Run ``oprl ARGS`` inside this process (fast: no interpreter or torch start-up).
 
-    Needs pytest's ``capsys`` and ``monkeypatch`` fixtures.
+    Needs pytest's ``capsys`` and ``monkeypatch`` fixtures. The process settings a command
+    makes (``--precision``, ``--device``) are undone when the test ends, so that a later test
+    in the same process does not inherit them (``--precision auto`` is bfloat16 where the CPU
+    has it, which made test_fit_reward fail after test_api in one process).
     """
+    from oprl_cli import device
     from oprl_cli.cli import main
+    from oprl_cli.reward import model
 
+    monkeypatch.setattr(model, "DEFAULT_PRECISION", model.DEFAULT_PRECISION)
+    monkeypatch.setattr(device, "_CURRENT", list(device._CURRENT))
     if input is not None:
         monkeypatch.setattr(sys, "stdin", io.StringIO(input))
     code = 0
