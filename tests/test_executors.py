@@ -74,24 +74,48 @@ def _table(path):
         {j["key"]: j["return"] for j in res["jobs"]}
 
 
-def test_ray_sweep_gives_the_local_table(cli, tmp_path, maze):
+def test_ray_address_where_nothing_listens_fails_fast(cli, tmp_path, maze):
     pytest.importorskip("ray")
+    r = cli("degradation", maze, "--executor", "ray", "--ray-address", "127.0.0.1:1",
+            "--seeds", "1", *BUDGET, "-o", tmp_path / "x.json")
+    assert r.code == 2 and "--ray-address" in r.err  # before any Ray starts
+    assert len(r.err.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def ray_here():
+    """One local Ray (2 CPUs), started as ``--executor ray`` starts it, for this module's
+    sweeps (an executor uses a Ray already started in its process, and leaves it running):
+    Ray's start-up and its workers' imports are paid once."""
+    pytest.importorskip("ray")
+    from oprl_cli.executors import RayExecutor
+
+    ray, started = RayExecutor(workers=2)._init()
+    yield ray
+    if started:
+        ray.shutdown()
+
+
+def test_ray_sweep_gives_the_local_table(cli, tmp_path, maze, ray_here):
+    """The suite installs ray (the test extra), so CI runs one small sweep through Ray: 3
+    trainings as Ray tasks on 2 CPUs give the table of the same trainings in this process
+    (batches of 2 AWR runs and 1 on both sides: a batched run and a single one differ by
+    float rounding)."""
     loc, ray_out = tmp_path / "local.json", tmp_path / "ray.json"
-    r = cli("degradation", maze, "--seeds", "3", "--workers", "2", *BUDGET, "-o", loc)
+    r = cli("degradation", maze, "--seeds", "1", "--workers", "1", "--batch-runs", "2",
+            *BUDGET, "-o", loc)
     assert r.code == 0, r.err
-    r = cli("degradation", maze, "--seeds", "3", "--workers", "2", "--executor", "ray",
-            *BUDGET, "-o", ray_out)
+    r = cli("degradation", maze, "--seeds", "1", "--workers", "2", "--batch-runs", "2",
+            "--executor", "ray", *BUDGET, "-o", ray_out)
     assert r.code == 0, r.err
     assert "ray (local)" in r.err
     a, b = _table(loc), _table(ray_out)
-    assert len(a[3]) == 9  # 3 seeds x (GT, Avg, Zero)
+    assert sorted(a[3]) == ["avg-s0", "gt-s0", "zero-s0"]
     assert a == b
     # every result was written by its task into the work folder
     wd = Path(json.loads(ray_out.read_text())["work_dir"])
-    assert sorted(p.name for p in wd.glob("*.json")) == sorted(f"{k}.json" for k in a[3])
-    r = cli("degradation", maze, "--executor", "ray", "--ray-address", "127.0.0.1:1",
-            "--seeds", "1", *BUDGET, "-o", tmp_path / "x.json")
-    assert r.code == 2 and "--ray-address" in r.err
+    assert sorted(p.name for p in wd.glob("*-s0.json")) == sorted(f"{k}.json" for k in a[3])
+    assert all((wd / f"{k}.policy.h5").exists() for k in a[3])
 
 
 def _ray_task_pids() -> list[int]:
@@ -108,14 +132,15 @@ def _ray_task_pids() -> list[int]:
 
 
 @pytest.mark.slow
-def test_killing_a_ray_worker_mid_sweep_still_completes_the_table(tmp_path, maze):
-    """One worker is SIGKILLed while it trains; Ray retries its task, the table completes."""
+def test_killing_a_ray_worker_mid_sweep_still_completes_the_table(tmp_path, maze, ray_here):
+    """One worker is SIGKILLed while it trains; Ray retries its task, the table completes.
+    (CI: 1 seed, 3 tasks; OPRL_SLOW=1: 3 seeds and a local run beside it.)"""
     pytest.importorskip("ray")
     from conftest import slow_scale
     from oprl_cli.executors import RayExecutor
     from oprl_cli.rl.degradation import run_degradation
 
-    iters = slow_scale(15, 60)
+    iters, seeds = slow_scale(15, 60), slow_scale(1, 3)
     cfg = {"actor_steps": 20, "critic_steps": 10, "actor_hidden": [16], "critic_hidden": [16]}
     killed: list[int] = []
 
@@ -124,7 +149,7 @@ def test_killing_a_ray_worker_mid_sweep_still_completes_the_table(tmp_path, maze
         while time.time() - t0 < 300 and not killed:
             pids = _ray_task_pids()
             if pids:
-                time.sleep(1.0)  # let it get into training
+                time.sleep(0.2)  # let it get into its work (warm workers start at once)
                 pids = _ray_task_pids()
                 if pids:
                     os.kill(pids[0], signal.SIGKILL)
@@ -133,14 +158,17 @@ def test_killing_a_ray_worker_mid_sweep_still_completes_the_table(tmp_path, maze
 
     th = threading.Thread(target=killer, daemon=True)
     th.start()
-    res = run_degradation(str(maze), algo="awr", seeds=3, config=cfg, total=iters,
+    res = run_degradation(str(maze), algo="awr", seeds=seeds, config=cfg, total=iters,
                           eval_episodes=2, max_steps=40, work_dir=tmp_path / "ray",
                           executor=RayExecutor(workers=2, max_retries=3))
     th.join(timeout=5)
     assert killed, "no Ray task process was found to kill"
-    assert len(res.jobs) == 9 and all(len(res.table[c]["returns"]) == 3 for c in res.table)
-    local = run_degradation(str(maze), algo="awr", seeds=3, config=cfg, total=iters,
-                            eval_episodes=2, max_steps=40, work_dir=tmp_path / "local",
-                            executor=LocalExecutor(2))
-    print(f"killed pid {killed[0]}; ray table == local table: {res.table == local.table}")
-    assert {j["key"] for j in res.jobs} == {j["key"] for j in local.jobs}
+    keys = sorted(f"{c}-s{s}" for c in ("gt", "avg", "zero") for s in range(seeds))
+    assert sorted(j["key"] for j in res.jobs) == keys
+    assert all(len(res.table[c]["returns"]) == seeds for c in res.table)
+    if os.environ.get("OPRL_SLOW") == "1":
+        local = run_degradation(str(maze), algo="awr", seeds=seeds, config=cfg, total=iters,
+                                eval_episodes=2, max_steps=40, work_dir=tmp_path / "local",
+                                executor=LocalExecutor(2))
+        print(f"killed pid {killed[0]}; ray table == local table: {res.table == local.table}")
+        assert {j["key"] for j in res.jobs} == {j["key"] for j in local.jobs}
