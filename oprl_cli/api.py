@@ -533,7 +533,8 @@ class LearnRewardResult:
 def learn_reward(dataset: PathLike, output: PathLike | None = None, *, config=None,
                  length: int | None = None, snippets: int | None = None,
                  pairs: int | None = None, heldout: int | None = None, force: bool = False,
-                 log: Callable[[str], None] = lambda s: None) -> LearnRewardResult:
+                 log: Callable[[str], None] = lambda s: None,
+                 on_round: Callable[[dict], None] | None = None) -> LearnRewardResult:
     """The active reward-learning loop in one process (``oprl learn-reward``).
 
     ``dataset``: a dataset, or a pool (then its dataset is found and checked). ``config``: a
@@ -543,7 +544,8 @@ def learn_reward(dataset: PathLike, output: PathLike | None = None, *, config=No
     beside the input, ``<stem>.learn-<acq>``); with ``force`` its old contents are removed. The
     folder's labels file is locked (:func:`oprl_cli.locking.labels_lock`) for the whole run,
     before anything in the folder is removed, so that no labelling session writing to it loses
-    its answers and no answer reaches it during the run.
+    its answers and no answer reaches it during the run. ``on_round(row)`` is called after
+    every round with its row of the summary's ``history``.
     """
     cfg = (config or LoopConfig()).validate()
     src = str(dataset)
@@ -580,7 +582,7 @@ def learn_reward(dataset: PathLike, output: PathLike | None = None, *, config=No
         log(f"learn-reward: {cfg.acq}, {cfg.initial} initial + {cfg.rounds} x {cfg.per_round} "
             f"queries of {the_pool.snippet_length} steps from {the_pool.num_pairs} candidate "
             f"pairs; teacher {cfg.teacher.describe()}; {len(the_pool.heldout)} held-out pairs")
-        summary = _run_rounds(ds, ds_path, the_pool, pool_path, cfg, out, log)
+        summary = _run_rounds(ds, ds_path, the_pool, pool_path, cfg, out, log, on_round)
     return LearnRewardResult(summary, Path(summary["reward"]), out, the_pool, notes)
 
 
@@ -594,7 +596,8 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg,
         return _run_rounds(ds, dataset_path, pool, pool_path, cfg.validate(), out, log)
 
 
-def _run_rounds(ds, dataset_path, pool, pool_path, cfg, out: Path, log) -> dict:
+def _run_rounds(ds, dataset_path, pool, pool_path, cfg, out: Path, log,
+                on_round=None) -> dict:
     """The rounds (the caller holds the labels file's lock): each round is this module's
     stages on objects -- :func:`choose_queries`, the teacher's answers appended as
     :func:`label` appends them, :func:`fit_reward`."""
@@ -619,6 +622,8 @@ def _run_rounds(ds, dataset_path, pool, pool_path, cfg, out: Path, log) -> dict:
         model, row = _one_round(r, ds, ds_eval, pool, pool_path, cfg, rcfg, model, heldout,
                                 labels_path, reward_path, out, cmd, log)
         rounds.append(row)
+        if on_round is not None:
+            on_round(row)
     return _write_summary(ds, dataset_path, pool, pool_path, cfg, rcfg, rounds, labels_path,
                           reward_path, out, cmd, time.perf_counter() - t_start)
 

@@ -246,3 +246,21 @@ RayAddressOpt = Annotated[Optional[str], typer.Option(
 
 def _algos_in(unit: str) -> list[str]:
     return [n for n in ALGORITHM_REGISTRY.builtin_names() if get_algorithm(n).unit == unit] or [unit]
+
+
+# ---- runs you can watch (oprl_cli.runs) ---------------------------------------------------------
+def _tensorboard_installed(value: Optional[Path]) -> Optional[Path]:
+    if value is not None:
+        from oprl_cli.runs import require
+
+        require()  # one line naming `pip install 'oprl[tensorboard]'`, before any work
+    return value
+
+
+TensorboardOpt = Annotated[Optional[Path], typer.Option(
+    "--tensorboard", callback=_tensorboard_installed, metavar="DIR",
+    help="Write TensorBoard scalars into DIR/<run>, the run named after the output without "
+    "its extension (degradation: DIR/<output>/<training> for each training, and "
+    "DIR/<output>/table): losses, held-out accuracy per round, returns, units per second. "
+    "`tensorboard --logdir DIR` follows them live. Needs pip install 'oprl[tensorboard]'.",
+    show_default=False)]

@@ -12,9 +12,11 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (AlgorithmHelpCommand, DeviceOpt, ExecutorOpt, ForceOpt, InputArg,
                                  JsonOpt, OutputOpt, RayAddressOpt, console, emit, log, preset_opt,
-                                 progress, read_input_path, training_length)
+                                 progress, read_input_path, training_length, TensorboardOpt)
 from oprl_cli.device import use_device
+from oprl_cli.paths import derive_output
 from oprl_cli.rl import get_algorithm
+from oprl_cli.runs import SweepScalars
 
 
 def _cell(st: dict) -> str:
@@ -42,6 +44,75 @@ def degradation_table(res) -> Table:
                   pct(res.table["avg"]["success_rate"]), pct(res.table["zero"]["success_rate"]),
                   pct(res.random.get("success_rate")), "")
     return t
+
+
+class SweepBar:
+    """A sweep's progress on stderr, fed by its ``progress(key, done, total, metrics)``.
+
+    On a terminal: a bar for the whole sweep (the units of every training still to train,
+    with its ETA) above one bar per training (units done, rate, ETA, the latest metrics; its
+    return once evaluated). Off a terminal (a log file, CI): a line per training at most every
+    ``every_s`` seconds and when it is evaluated, with its rate and the sweep's ETA. A job
+    reported only when finished (reused from the work folder, or run on Ray, which reports
+    finished jobs only) counts as all its units at once.
+
+    The rate is rich's estimate, shown in the info text; ``format_metrics`` formats metrics.
+    """
+
+    def __init__(self, p, jobs: int, length: int, unit: str, format_metrics,
+                 every_s: float = 60.0):
+        self.p, self.jobs, self.length, self.format = p, jobs, length, format_metrics
+        self.unit = "it" if unit == "iteration" else unit
+        self.every_s = every_s
+        self.interactive = console.is_terminal
+        self.all = p.add_task("all trainings", total=jobs * length, info="")
+        self.tasks: dict[str, int] = {}
+        self.totals: dict[str, int] = {}
+        self.start: dict[str, int] = {}  # a resumed training's first report: not this run's
+        self.done: dict[str, int] = {}
+        self.finished: set[str] = set()
+        self.last_log: dict[str, float] = {}
+
+    def _speed(self, tid: int) -> float | None:
+        return next((t.speed for t in self.p.tasks if t.id == tid), None)
+
+    def _eta(self) -> str:
+        left = next((t.time_remaining for t in self.p.tasks if t.id == self.all), None)
+        return "-" if left is None else f"{left:.0f} s"
+
+    def __call__(self, key: str, done: int, tot: int, metrics: dict) -> None:
+        p = self.p
+        evaluated = "return" in metrics and done == tot == 1
+        if key not in self.tasks:
+            self.totals[key] = self.length if evaluated else tot
+            self.tasks[key] = p.add_task(key, total=self.totals[key], info="")
+            if not evaluated:
+                self.start[key] = done
+                self.last_log[key] = p.get_time()  # a first line after every_s
+        tid = self.tasks[key]
+        if evaluated:
+            self.finished.add(key)
+            self.done[key] = self.length
+            info = f"return {metrics['return']:.4g}"
+            p.update(tid, completed=self.totals[key], info=info)
+        else:
+            self.done[key] = done
+            self.totals[key] = tot
+            p.update(tid, completed=done, total=tot)
+            speed = self._speed(tid)
+            info = ("" if speed is None else f"{speed:.3g} {self.unit}/s  ") + \
+                self.format(metrics)
+            p.update(tid, info=info)
+        p.update(self.all, completed=sum(d - self.start.get(k, 0) for k, d in self.done.items()),
+                 total=self.jobs * self.length - sum(self.start.values()),
+                 info=f"{len(self.finished)}/{self.jobs} trainings done")
+        if not self.interactive:
+            now = p.get_time()
+            if evaluated or now - self.last_log.get(key, 0.0) > self.every_s:
+                what = info if evaluated else f"{self.unit} {done}/{tot} {info}"
+                log(f"{key}: {what} ({len(self.finished)}/{self.jobs} trainings done, "
+                    f"ETA {self._eta()})")
+                self.last_log[key] = now
 
 
 @app.command("degradation", cls=AlgorithmHelpCommand)
@@ -89,6 +160,7 @@ def degradation_cmd(
         "Zero, Random), the paper's AWR table), abs-gt (|GT|, the paper's BCQ / BEAR / CQL "
         "tables) or paper (range for awr, abs-gt otherwise).")] = "range",
     preset: preset_opt("degradation") = None,
+    tensorboard: TensorboardOpt = None,
 ) -> None:
     """Train on the GT, Avg and Zero rewards (SEEDS each, in parallel workers), evaluate each
     and a uniform random policy, and print the paper's table with the degradation %
@@ -98,8 +170,10 @@ def degradation_cmd(
     from oprl_cli.cli.train_policy import format_metrics, parse_sets
     from oprl_cli import api
     from oprl_cli.executors import make_executor
+    from oprl_cli.rl.degradation import CONDITIONS
 
-    total = training_length(get_algorithm(algo), iterations, steps)
+    algo_cls = get_algorithm(algo)
+    total = training_length(algo_cls, iterations, steps)
     src0 = read_input_path(dataset, "dataset")
     overrides, total = api.preset_training(preset, algo, src0, parse_sets(sets), total)
     if workers is None:
@@ -108,27 +182,27 @@ def degradation_cmd(
         workers = default_workers(algo, batch_runs)
     ex = make_executor(executor, workers=workers, ray_address=ray_address)
     src = src0
+    length = algo_cls.default_length if total is None else total
+    # the results file api.degradation would choose, found here: it names the TensorBoard runs
+    output = derive_output(output, src0, "degradation", ".json", force)
     t0 = time.perf_counter()
-    with progress(transient=False) as p:
-        tasks: dict[str, int] = {}
-        interactive = console.is_terminal
-        last_log: dict[str, float] = {}
+    with SweepScalars(tensorboard, output, algo_cls.unit, length) as tb, \
+            progress(transient=False) as p:
+        bar = SweepBar(p, len(CONDITIONS) * max(seeds, 0), length, algo_cls.unit,
+                       format_metrics)
 
         def cb(key, done, tot, metrics):
-            if key not in tasks:
-                tasks[key] = p.add_task(key, total=tot, info="")
-            p.update(tasks[key], completed=done, total=tot, info=format_metrics(metrics))
-            if not interactive:
-                now = time.perf_counter()
-                if done == tot or now - last_log.get(key, 0) > 60:
-                    log(f"{key}: {done}/{tot} {format_metrics(metrics)}")
-                    last_log[key] = now
+            bar(key, done, tot, metrics)
+            tb(key, done, tot, metrics)
 
         run = api.degradation(src, algo, output, seeds=seeds, workers=workers,
                               config=overrides, length=total, pct_denominator=pct_denominator,
                               eval_episodes=eval_episodes, max_steps=max_steps,
                               work_dir=work_dir, force=force, progress=cb, executor=ex,
                               batch_runs=batch_runs)
+        res = run.result
+        tb.summary({**{f"return/{c}": res.table[c]["mean"] for c in res.table},
+                    "return/random": res.random["mean"], "degradation_pct": res.degradation_pct})
     res, out = run.result, run.path
     console.print(degradation_table(res))
     log(f"{len(res.jobs)} trainings in {time.perf_counter() - t0:.0f}s with {ex.describe()} "

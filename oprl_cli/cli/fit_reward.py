@@ -10,9 +10,12 @@ import typer
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (DeviceOpt, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, emit,
-                                 log, parse_hidden, preset_opt, progress, read_input_path)
+                                 log, parse_hidden, preset_opt, progress, read_input_path,
+                                 TensorboardOpt)
 from oprl_cli.device import use_device
+from oprl_cli.paths import derive_output
 from oprl_cli.reward.model import RewardConfig
+from oprl_cli.runs import TrainingScalars, scalars
 
 
 @app.command("fit-reward")
@@ -68,6 +71,7 @@ def fit_reward_cmd(
     json_: JsonOpt = False,
     device: DeviceOpt = "auto",
     preset: preset_opt("fit-reward") = None,
+    tensorboard: TensorboardOpt = None,
 ) -> None:
     """Fit a Bradley-Terry reward model to preference labels.
 
@@ -95,15 +99,23 @@ def fit_reward_cmd(
                             use_actions=use_actions, dropout=dropout, mc_samples=mc_samples,
                             lr=lr, epochs=epochs, batch_size=batch_size, bootstrap=bootstrap,
                             normalize=normalize_inputs)
-    with progress() as p:
+    output = derive_output(output, labels_path, "reward", force=force)  # names the run
+    with scalars(tensorboard, output) as tb, progress() as p:
         task = p.add_task("fit-reward", total=cfg.epochs, info="")
+        tb_cb = TrainingScalars(tb, "epoch")  # train/loss, speed/epochs_per_s
 
         def on_epoch(ep, loss):
             p.update(task, advance=1, info=f"loss {loss:.4f}")
+            tb_cb(ep + 1, cfg.epochs, {"loss": loss})
 
         res = api.fit_reward(labels_path, output, dataset=dataset, config=cfg, init=init_model,
                              init_ref=None if init is None else str(init), pool=pool, seed=seed,
                              force=force, on_epoch=on_epoch)
+        m = res.metrics
+        tb.add_all({k: m[k] for k in ("final_loss", "train_accuracy", "heldout_accuracy")
+                    if k in m}, cfg.epochs, "fit/")
+        if m.get("fit_s"):
+            tb.add("speed/steps_per_s", m["steps"] / m["fit_s"], cfg.epochs)
     model, metrics, out, ds_path = res.model, res.metrics, res.path, res.dataset_path
     pool, pool_via = res.heldout_pool, res.heldout_pool_via
     msg = (f"fit-reward: {model.describe()}; {metrics['pairs']} pairs "

@@ -10,15 +10,18 @@ import typer
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (DeviceOpt, ForceOpt, InputArg, JsonOpt, McMasksOpt, PrecisionOpt,
-                                 SeedOpt, emit, log, parse_hidden, preset_opt, read_input_path)
+                                 SeedOpt, emit, log, parse_hidden, preset_opt, read_input_path,
+                                 TensorboardOpt)
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
                                 teacher_config)
 from oprl_cli.cli.query import AcqOpt
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
+from oprl_cli.paths import derive_output
 from oprl_cli.reward.loop import LoopConfig, model_kind_for
 from oprl_cli.reward.model import RewardConfig, use_precision
 from oprl_cli.reward.pool import DEFAULT_HELDOUT, DEFAULT_LENGTH, DEFAULT_PAIRS, DEFAULT_SNIPPETS
+from oprl_cli.runs import scalars
 
 
 @app.command("learn-reward")
@@ -90,6 +93,7 @@ def learn_reward_cmd(
     device: DeviceOpt = "auto",
     precision: PrecisionOpt = "auto",
     preset: preset_opt("learn-reward") = None,
+    tensorboard: TensorboardOpt = None,
 ) -> None:
     """Active reward learning in one process: ask --initial random pairs, fit, then for each of
     --rounds rounds pick --per-round queries with --acq, have the teacher answer, and refit.
@@ -115,9 +119,23 @@ def learn_reward_cmd(
                      teacher=teacher_config(task, beta, gamma, mistake, skip_below, equal_within),
                      acq_beta=acq_beta, budget_s=budget_s, seed=seed, keep_models=keep_models,
                      mc_masks=mc_masks)
-    res = api.learn_reward(read_input_path(dataset, "dataset or pool"), output, config=cfg,
-                           length=length, snippets=snippets, pairs=pairs, heldout=heldout,
-                           force=force, log=log)
+    src = read_input_path(dataset, "dataset or pool")
+    # the folder api.learn_reward would choose, found here: it names the TensorBoard run
+    output = derive_output(output, src, f"learn-{cfg.validate().acq}", ext="", force=force)
+    with scalars(tensorboard, output) as tb:
+        def on_round(row):  # step: the round; labels, accuracy, loss and times as scalars
+            r = row["round"]
+            tb.add_all({"heldout_accuracy": row["heldout_accuracy"], "labels": row["labels"],
+                        "train_loss": row["train_loss"]}, r, "round/")
+            tb.add_all({k: row[k] for k in ("select_s", "label_s", "fit_s")}, r, "time/")
+            spent = row["select_s"] + row["label_s"] + row["fit_s"]
+            if spent > 0:
+                tb.add("speed/rounds_per_s", 1.0 / spent, r)
+            tb.flush()
+
+        res = api.learn_reward(src, output, config=cfg, length=length, snippets=snippets,
+                               pairs=pairs, heldout=heldout, force=force, log=log,
+                               on_round=on_round)
     summary, acc = res.summary, res.summary["final_heldout_accuracy"]
     log(f"final held-out accuracy {acc if acc is None else f'{acc:.3f}'} after "
         f"{summary['labels']} labels ({summary['seconds']:.1f} s) -> {res.folder}")

@@ -11,11 +11,12 @@ import typer
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (AlgorithmHelpCommand, DeviceOpt, ForceOpt, InputArg, JsonOpt,
                                  OutputOpt, SeedOpt, console, emit, log, parse_hidden, preset_opt,
-                                 progress, read_input_path, training_length)
+                                 progress, read_input_path, training_length, TensorboardOpt)
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 from oprl_cli.paths import checkpoint_path_for, derive_output
 from oprl_cli.rl import get_algorithm
+from oprl_cli.runs import TrainingScalars, scalars
 
 
 def parse_sets(items: list[str] | None) -> dict:
@@ -82,6 +83,7 @@ def train_policy_cmd(
     as_json: JsonOpt = False,
     device: DeviceOpt = "auto",
     preset: preset_opt("train-policy") = None,
+    tensorboard: TensorboardOpt = None,
 ) -> None:
     """Train a policy offline on DATASET's rewards and write it as a policy file (weights +
     JSON config + shapes + dataset SHA-256 + evaluation env, HDF5)."""
@@ -99,16 +101,20 @@ def train_policy_cmd(
     unit = algo_cls.unit
     out = derive_output(output, src, "policy", ".h5", force)
     ckpt = checkpoint_path_for(out)
-    if ckpt.exists() and not restart:
+    resuming = ckpt.exists() and not restart
+    if resuming:
         log(f"resuming from checkpoint {ckpt}")
     interactive = console.is_terminal
     state = {"next_log": 0.0, "t0": time.perf_counter()}
 
-    with progress(transient=False) as p:
+    # a resumed run's scalars join its earlier ones; a fresh one replaces them
+    with scalars(tensorboard, out, fresh=not resuming) as tb, progress(transient=False) as p:
         task = p.add_task(f"{algo} {unit}s", total=total_units, info="")
+        tb_cb = TrainingScalars(tb, unit)
 
         def cb(done, tot, metrics):
             p.update(task, completed=done, info=format_metrics(metrics))
+            tb_cb(done, tot, metrics)
             if not interactive:
                 frac = done / tot
                 now = time.perf_counter() - state["t0"]
