@@ -57,31 +57,41 @@ def run_name(output: str | Path) -> str:
 
 
 class Scalars:
-    """One TensorBoard run (a folder of event files): ``add(tag, value, step)``."""
+    """One TensorBoard run (a folder of event files): ``add(tag, value, step)``. The folder
+    and its event file are made at the first scalar, so that a command that fails before it
+    has anything to say leaves nothing behind (and replaces nothing)."""
 
     def __init__(self, folder: str | Path, fresh: bool = True):
         require()
+        # the optional dependency (oprl[tensorboard]): imported only when a run is asked for
         from tensorboard.compat.proto.event_pb2 import Event
         from tensorboard.compat.proto.summary_pb2 import Summary
         from tensorboard.summary.writer.event_file_writer import EventFileWriter
 
+        self._Event, self._Summary, self._EventFileWriter = Event, Summary, EventFileWriter
         self.folder = Path(folder)
         if self.folder.exists() and not self.folder.is_dir():
             raise OprlError(f"{self.folder}: exists and is not a folder; pass another "
                             "--tensorboard DIR")
-        self.folder.mkdir(parents=True, exist_ok=True)
-        if fresh:
-            for old in self.folder.glob(EVENT_GLOB):
-                old.unlink()
-        self._Event, self._Summary = Event, Summary
-        self._w = EventFileWriter(str(self.folder), max_queue_size=100,
-                                  flush_secs=FLUSH_S)
+        self.fresh = fresh
+        self._w = None
         self.closed = False
 
+    def _writer(self):
+        if self._w is None:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            if self.fresh:
+                for old in self.folder.glob(EVENT_GLOB):
+                    old.unlink()
+            self._w = self._EventFileWriter(str(self.folder), max_queue_size=100,
+                                            flush_secs=FLUSH_S)
+        return self._w
+
     def add(self, tag: str, value: float, step: int) -> None:
-        v = float(value)
-        summ = self._Summary(value=[self._Summary.Value(tag=tag, simple_value=v)])
-        self._w.add_event(self._Event(summary=summ, wall_time=time.time(), step=int(step)))
+        S = self._Summary
+        summ = S(value=[S.Value(tag=tag, simple_value=float(value))])
+        self._writer().add_event(self._Event(summary=summ, wall_time=time.time(),
+                                             step=int(step)))
 
     def add_all(self, values: dict, step: int, prefix: str = "") -> None:
         """Every finite number of ``values`` as ``prefix + key`` (other values are left
@@ -91,12 +101,14 @@ class Scalars:
                 self.add(prefix + k, v, step)
 
     def flush(self) -> None:
-        self._w.flush()
+        if self._w is not None:
+            self._w.flush()
 
     def close(self) -> None:
         if not self.closed:
             self.closed = True
-            self._w.close()  # flushes
+            if self._w is not None:
+                self._w.close()  # flushes
 
     def __enter__(self) -> "Scalars":
         return self

@@ -154,6 +154,15 @@ def test_without_tensorboard_the_option_says_what_to_install(cli, pend, tmp_path
     assert not (tmp_path / "tb").exists() and not (tmp_path / "never").exists()
 
 
+def test_a_command_that_fails_early_leaves_no_run(cli, pend, tmp_path):
+    tb = tmp_path / "tb"
+    r = cli("fit-reward", tmp_path / "missing.labels.h5", "--tensorboard", tb)
+    assert r.code == 2 and len(r.err.strip().splitlines()) == 1
+    r = cli("train-policy", pend, "--algo", "awr", "--iterations", "0", "--tensorboard", tb)
+    assert r.code == 2 and "--iterations" in r.err
+    assert not tb.exists()
+
+
 def test_a_run_is_flushed_when_interrupted(tmp_path):
     """Ctrl-C (KeyboardInterrupt) inside the run: what was added is on disk at once (the
     periodic flush would come only after runs.FLUSH_S seconds)."""
