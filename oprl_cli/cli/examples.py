@@ -85,6 +85,8 @@ EXAMPLES: dict[str, list[tuple[str, str]]] = {
          "oprl degradation umaze --algo awr --seeds 3"),
         ("The same trainings as Ray tasks on an existing cluster",
          "oprl degradation umaze --seeds 3 --executor ray --ray-address auto"),
+        ("Follow the nine trainings side by side in TensorBoard while they run "
+         "(`tensorboard --logdir runs`)", "oprl degradation umaze --tensorboard runs"),
     ],
     "table": [
         ("The paper's tables (markdown, JSON, CSV) and learning curves from a results folder",
