@@ -177,6 +177,33 @@ def test_a_run_is_flushed_when_interrupted(tmp_path):
         (0, 1.0), (1, 0.5), (2, pytest.approx(1 / 3))]
 
 
+def test_train_policy_interrupted_has_its_scalars_on_disk(cli, pend, tmp_path, monkeypatch):
+    """Ctrl-C during train-policy (a KeyboardInterrupt raised in its progress callback right
+    after its third report was written): exit 130, and every report is in the event file.
+    (Whether the run was closed rather than flushed when garbage-collected is checked by
+    test_a_run_is_flushed_when_interrupted, where the writer is still referenced.)"""
+    from oprl_cli import runs
+    from oprl_cli.cli import train_policy
+
+    seen = []
+
+    class Interrupting(runs.TrainingScalars):
+        def __call__(self, done, total, metrics):
+            super().__call__(done, total, metrics)
+            if metrics:
+                seen.append(done)
+                if len(seen) == 3:  # 0.5 s after the first report: before a periodic flush
+                    raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_policy, "TrainingScalars", Interrupting)
+    tb = tmp_path / "tb"
+    r = cli("train-policy", pend, "--algo", "awr", *AWR[:1], "100000", *AWR[2:],
+            "-o", tmp_path / "p.h5", "--tensorboard", tb)
+    assert r.code == 130, r.err
+    s = scalars(tb / "p")
+    assert [st for st, _ in s["train/actor_loss"]] == seen
+
+
 def test_training_scalars_rate_and_a_resumed_run_appends(tmp_path):
     from oprl_cli import runs
 
