@@ -217,5 +217,7 @@ def test_training_scalars_rate_and_a_resumed_run_appends(tmp_path):
         tb.add("train/loss", 0.5, 40)
     s = scalars(tmp_path / "r.policy")
     assert s["speed/steps_per_s"] == [(10, 5.0), (30, 20.0)]
-    assert s["train/loss"] == [(10, 2.0), (30, 1.0), (40, 0.5)]
+    # two event files in one folder (TensorBoard reads them in file-name order, which in one
+    # process and one second follows a counter as text): compare the points, not the order
+    assert sorted(s["train/loss"]) == [(10, 2.0), (30, 1.0), (40, 0.5)]
     assert set(s) == {"speed/steps_per_s", "train/loss"}
