@@ -105,8 +105,9 @@ def test_ray_sweep_gives_the_local_table(cli, tmp_path, maze, ray_here):
     r = cli("degradation", maze, "--seeds", "1", "--workers", "1", "--batch-runs", "2",
             *BUDGET, "-o", loc)
     assert r.code == 0, r.err
+    tb = tmp_path / "tb"  # tensorboard: in the test extra, as ray is
     r = cli("degradation", maze, "--seeds", "1", "--workers", "2", "--batch-runs", "2",
-            "--executor", "ray", *BUDGET, "-o", ray_out)
+            "--executor", "ray", *BUDGET, "-o", ray_out, "--tensorboard", tb)
     assert r.code == 0, r.err
     assert "ray (local)" in r.err
     a, b = _table(loc), _table(ray_out)
@@ -116,6 +117,13 @@ def test_ray_sweep_gives_the_local_table(cli, tmp_path, maze, ray_here):
     wd = Path(json.loads(ray_out.read_text())["work_dir"])
     assert sorted(p.name for p in wd.glob("*-s0.json")) == sorted(f"{k}.json" for k in a[3])
     assert all((wd / f"{k}.policy.h5").exists() for k in a[3])
+    # Ray reports finished jobs only: each training's run holds its return
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    for k, ret in b[3].items():
+        ea = EventAccumulator(str(tb / "ray" / k))
+        ea.Reload()
+        assert [e.value for e in ea.Scalars("eval/return")] == [pytest.approx(ret, rel=1e-5)]
 
 
 def _ray_task_pids() -> list[int]:
