@@ -131,7 +131,7 @@ def test_env_override_and_bad_inputs_exit_2(cli, tmp_path, files):
     r = cli("eval", str(files["pol"]), "--seeds", "x", "-o", str(tmp_path / "u.h5"))
     assert r.code == 2 and "--seeds" in r.err
     r = cli("eval", str(files["dir"] / "pend.h5"), "-o", str(tmp_path / "t.h5"))
-    assert r.code == 2 and "not a 'policy' file" in r.err
+    assert r.code == 2 and "is a dataset file, not a policy" in r.err and "train-policy" in r.err
 
 
 class PointEnv(gym.Env):

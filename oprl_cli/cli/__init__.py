@@ -14,7 +14,7 @@ import sys
 import traceback
 
 import typer
-from typer._click.exceptions import ClickException  # typer 0.29 vendors click
+from typer._click.exceptions import ClickException, NoArgsIsHelpError  # typer 0.29 vendors click
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import STATE
@@ -50,6 +50,28 @@ from oprl_cli.cli.examples import attach as _attach_examples  # noqa: E402
 _attach_examples(app)  # each command's EXAMPLES: its --help epilog and its man page's section
 
 
+#: Every option of every command can also be given as an environment variable
+#: ``OPRL_<COMMAND>_<OPTION>`` (upper case, dashes as underscores: ``OPRL_COLLECT_STEPS=3000``,
+#: ``OPRL_TRAIN_POLICY_ITERATIONS=5``); an option on the command line wins. The README's docs
+#: test (tests/test_readme.py) runs the README's pipeline as written at small sizes this way.
+ENVVAR_PREFIX = "OPRL"
+
+
+def _command_path(e: ClickException) -> str:
+    ctx = getattr(e, "ctx", None)
+    return ctx.command_path if ctx is not None and ctx.command_path else "oprl"
+
+
+def usage_message(e: ClickException) -> str:
+    """typer's (click's) own error as oprl's one line: what is wrong in which command, and
+    where the options are documented (``oprl: error: eval: No such option: --bogus; see
+    `oprl eval --help```)."""
+    where = _command_path(e)
+    sub = where[len("oprl"):].strip() if where.startswith("oprl") else where
+    msg = " ".join(e.format_message().split())
+    return f"{sub + ': ' if sub else ''}{msg.rstrip('.')}; see `{where} --help`"
+
+
 def _fail(msg: str, code: int) -> None:
     sys.stderr.write(f"oprl: error: {msg}\n")
     sys.stderr.flush()
@@ -70,7 +92,8 @@ def main(argv: list[str] | None = None) -> None:
 
     set_command(list(sys.argv[1:] if argv is None else argv))
     try:
-        rc = app(args=args, prog_name="oprl", standalone_mode=False)
+        rc = app(args=args, prog_name="oprl", standalone_mode=False,
+                 auto_envvar_prefix=ENVVAR_PREFIX)
     except OprlError as e:
         if STATE.verbose:
             traceback.print_exc()
@@ -81,14 +104,14 @@ def main(argv: list[str] | None = None) -> None:
     except (typer.Abort, KeyboardInterrupt):
         sys.stderr.write("oprl: interrupted\n")
         raise SystemExit(130)
-    except ClickException as e:
+    except NoArgsIsHelpError as e:  # `oprl` or `oprl labels` alone: the help, then one line
+        sys.stderr.write(e.format_message().rstrip() + "\n")
+        where = _command_path(e)
+        _fail(f"no command given; choose one of the commands above (`{where} COMMAND --help`)", 2)
+    except ClickException as e:  # typer's own: unknown option, missing argument, bad value
         if STATE.verbose:
             traceback.print_exc()
-        ctx = getattr(e, "ctx", None)
-        where = f" {ctx.command_path}" if ctx is not None else ""
-        sys.stderr.write(f"oprl{where[5:] if where.startswith(' oprl') else where}: error: "
-                         f"{e.format_message()} (see --help)\n")
-        raise SystemExit(e.exit_code)
+        _fail(usage_message(e), 2)
     except BrokenPipeError:
         try:
             sys.stdout = None  # type: ignore[assignment]

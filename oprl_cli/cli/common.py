@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,8 +17,9 @@ from typing import Annotated, Iterator, Optional
 
 import typer
 from rich.console import Console
-from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                           TimeElapsedColumn, TimeRemainingColumn)
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn,
+                           TextColumn, TimeElapsedColumn, TimeRemainingColumn)
+from rich.text import Text
 
 from oprl_cli.errors import OprlError
 
@@ -163,14 +165,59 @@ def log(msg: str) -> None:
     console.print(msg)
 
 
+class RateColumn(ProgressColumn):
+    """Units per second (``12.3 it/s``), the task's finished speed once it is done."""
+
+    def __init__(self, unit: str = "it"):
+        super().__init__()
+        self.unit = unit
+
+    def render(self, task) -> Text:
+        speed = task.finished_speed or task.speed
+        if speed is None:
+            return Text(f"- {self.unit}/s")
+        return Text(f"{speed:.3g} {self.unit}/s")
+
+
 @contextmanager
-def progress(transient: bool = True) -> Iterator[Progress]:
-    """A rich progress bar on stderr (silent when stderr is not a terminal)."""
-    p = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                 TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
-                 console=console, transient=transient, disable=not console.is_terminal)
+def progress(transient: bool = True, rate_unit: str | None = None) -> Iterator[Progress]:
+    """A rich progress bar on stderr (silent when stderr is not a terminal); ``rate_unit``
+    adds a rate column (``4.1 it/s``) before the elapsed time and the ETA."""
+    cols = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn()]
+    if rate_unit:
+        cols.append(RateColumn(rate_unit))
+    cols += [TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+             TextColumn("{task.fields[info]}")]
+    p = Progress(*cols, console=console, transient=transient, disable=not console.is_terminal,
+                 speed_estimate_period=60.0)
     with p:
         yield p
+
+
+class ProgressLines:
+    """Progress for a stderr that is not a terminal (a log file, CI): one line at most every
+    ``every_s`` seconds with the count, rate and ETA, so short runs stay quiet (their final
+    summary line is enough) and long ones show they are alive. Call it as the bar is updated;
+    it does nothing when stderr is a terminal (the live bar shows the same)."""
+
+    def __init__(self, what: str, unit: str, every_s: float = 10.0):
+        self.what, self.unit, self.every_s = what, unit, every_s
+        self.t0 = time.perf_counter()
+        self.start: int | None = None
+        self.next_t = self.t0 + every_s
+        self.enabled = not console.is_terminal
+
+    def __call__(self, done: int, total: int, info: str = "") -> None:
+        if self.start is None:
+            self.start = done  # a resumed run starts its rate at the checkpoint
+        now = time.perf_counter()
+        if not self.enabled or now < self.next_t or done >= total:
+            return
+        self.next_t = now + self.every_s
+        rate = (done - self.start) / max(now - self.t0, 1e-9)
+        eta = f"{(total - done) / rate:.0f} s" if rate > 0 else "-"
+        log(f"{self.what}: {self.unit} {done}/{total} ({100 * done / total:.0f}%), "
+            f"{rate:.3g} {self.unit}s/s, ETA {eta}{'; ' + info if info else ''}")
 
 
 def check_positive(value: int | float, name: str) -> None:

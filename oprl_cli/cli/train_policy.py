@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import json
-import time
 from typing import Annotated, Optional
 
 import typer
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import builtin_names
-from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt, console,
-                                 derive_output, emit, log, progress, read_input_path)
+from oprl_cli.cli.common import (training_length, ForceOpt, InputArg, JsonOpt, OutputOpt, SeedOpt,
+                                 derive_output, emit, log, progress, ProgressLines,
+                                 read_input_path)
 from oprl_cli.cli.common import DeviceOpt, preset_opt
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
@@ -111,20 +111,14 @@ def train_policy_cmd(
     ckpt = checkpoint_path_for(out)
     if ckpt.exists() and not restart:
         log(f"resuming from checkpoint {ckpt}")
-    interactive = console.is_terminal
-    state = {"next_log": 0.0, "t0": time.perf_counter()}
+    lines = ProgressLines(algo, unit)  # stderr not a terminal: a line every 10 s, rate, ETA
 
-    with progress(transient=False) as p:
+    with progress(transient=False, rate_unit="it" if unit == "iteration" else unit) as p:
         task = p.add_task(f"{algo} {unit}s", total=total_units, info="")
 
         def cb(done, tot, metrics):
             p.update(task, completed=done, info=format_metrics(metrics))
-            if not interactive:
-                frac = done / tot
-                now = time.perf_counter() - state["t0"]
-                if frac >= state["next_log"] or done == tot:
-                    log(f"{algo}: {unit} {done}/{tot} ({now:.0f}s) {format_metrics(metrics)}")
-                    state["next_log"] = frac + 0.1
+            lines(done, tot, format_metrics(metrics))
 
         run = api.train_policy(src, algo, out, length=total, config=config, seed=seed,
                                threads=threads, checkpoint_every=checkpoint_every,

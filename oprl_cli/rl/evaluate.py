@@ -14,7 +14,7 @@
 * Episode ``i`` of evaluation seed ``s`` resets its environment with a seed derived from
   ``(s, i)``: results do not depend on how many environments run side by side.
 * Scores: raw return, D4RL-normalised ``100 (R - min) / (max - min)`` where the dataset has
-  reference scores, the paper's ``100 (R - random) / (gt - random)`` when both references are
+  reference scores and the reward summed is the dataset's own (not for a task reward), the paper's ``100 (R - random) / (gt - random)`` when both references are
   given; success rate for mazes (came within ``success_radius`` = 0.5 of the goal).
   Aggregates over units (policy x seed): mean, standard error, interquartile mean.
 """
@@ -348,12 +348,49 @@ def rebuild_policy(algo: str, desc: dict):
     return policy_from_config(desc)
 
 
+#: the command that writes each oprl file kind (for "eval wants a policy" messages)
+MADE_BY = {"dataset": "oprl collect", "pool": "oprl pool", "queries": "oprl query",
+           "labels": "oprl label", "reward-model": "oprl fit-reward",
+           "eval-report": "oprl eval", "policy": "oprl train-policy"}
+
+
+def _check_is_policy(path: str | Path) -> None:
+    """OprlError saying what ``path`` is and what eval wants, for a dataset (a Minari folder,
+    a D4RL-style or oprl dataset file) or another oprl file given where a policy is wanted."""
+    from oprl_cli.formats.common import open_h5, peek_kind
+
+    p = Path(path)
+    want = ("eval rolls out a policy file made by `oprl train-policy DATASET -o policy.h5`; "
+            "to evaluate a uniform random policy in this dataset's env, add --uniform-random")
+    if p.is_dir():
+        if (p / "data" / "main_data.hdf5").exists() or (p / "main_data.hdf5").exists():
+            raise OprlError(f"{path}: is a dataset folder (Minari, as `oprl collect` writes), "
+                            f"not a policy; {want}")
+        return
+    if not p.is_file():
+        return
+    try:
+        kind = peek_kind(p)
+        if kind is None:  # a D4RL-style flat file has no kind
+            with open_h5(p) as h5:
+                kind = "dataset" if "observations" in h5 and "actions" in h5 else None
+    except (OprlError, OSError):
+        return  # read_policy says what is wrong with the file
+    if kind == "dataset":
+        raise OprlError(f"{path}: is a dataset file, not a policy; {want}")
+    if kind is not None and kind != "policy":
+        made = f" (made by `{MADE_BY[kind]}`)" if kind in MADE_BY else ""
+        raise OprlError(f"{path}: is an oprl '{kind}' file{made}, not a policy; eval rolls out "
+                        "a policy file made by `oprl train-policy`")
+
+
 def load_policy(path: str | Path) -> Evaluated:
     from oprl_cli.formats.common import sha256_file
     from oprl_cli.formats.dataset import evaluation_env_spec
     from oprl_cli.formats.policy import read_policy
     from oprl_cli.formats.weights import to_torch_state
 
+    _check_is_policy(path)
     pf = read_policy(path)
     try:
         actor = rebuild_policy(pf.algo, pf.policy)
@@ -486,6 +523,10 @@ def evaluate(targets: list[Evaluated], *, episodes: int = 10, seeds=(0,), env_id
     if env_id is not None and spec:
         # --env replaces the env the dataset recorded: the dataset's references may not apply
         # (a dataset that records none, such as a D4RL flat file, keeps its references)
+        refs["d4rl_min"] = refs["d4rl_max"] = None
+    if reward_label != resolve_reward(None, meta)[0]:
+        # D4RL's reference scores are returns of the dataset's own reward: a task reward
+        # (--task orbit-ccw) or --task env on a dataset whose ground truth is a task has none
         refs["d4rl_min"] = refs["d4rl_max"] = None
     rows_r, rows_l, rows_s, up, us = [], [], [], [], []
     rows_m: dict[str, list[np.ndarray]] = {}
