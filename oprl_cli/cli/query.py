@@ -51,8 +51,8 @@ def query_cmd(
         "--model they train the scoring model.", show_default=False)] = None,
     acq_beta: Annotated[Optional[float], typer.Option(
         "--acq-beta", help="Bradley-Terry temperature of information gain [default: the "
-        "model's beta, 1, the temperature it is trained with; the paper's code used 10, which "
-        "did worse on maze2d-umaze].", show_default=False)] = None,
+        "model's beta, 1, the temperature it is trained with; the paper's code used 10: "
+        "PAPER_DIFFERENCES.md compares the two].", show_default=False)] = None,
     normalize_inputs: Annotated[Optional[bool], typer.Option(
         "--normalize-inputs/--raw-inputs", help="For the model fitted from --labels (no "
         "--model): standardise its inputs with the dataset's per-feature mean and std "

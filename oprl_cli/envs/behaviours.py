@@ -23,8 +23,8 @@ that the state-only reward model can represent them.
   that lead on (RESULTS.md section 4); along the corridors it rises all the way. ``GOAL_REACH``
   (3 cells) makes it rise visibly far from the goal too: with ``exp(-D)`` the bottom-left
   corridor, 5-7 cells from the goal, scored 0.001-0.009, too flat for the teacher's answers or
-  for AWR on the true reward to favour the long route (AWR 50 iterations on the true reward
-  reached the goal in 0.50 of episodes, with ``GOAL_REACH = 3`` in 0.80; RESULTS.md section 4).
+  for AWR on the true reward to favour the long route (AWR 50 iterations on the true reward,
+  with a reach of 1 and of 3: RESULTS.md section 4, its log results/constrained-maze.md).
   The penalty still outweighs the goal term everywhere (``exp(.) <= 1``). Metric: share
   of steps inside the region and final (straight-line) distance to the goal, beside the eval
   report's own success rate (came within 0.5 of the goal). The maze layout is the dataset's

@@ -12,15 +12,15 @@ which a behaviour is shown):
 
 * ``cartpole-balance``: 1 when the pole is within 24 degrees of upright (theta wrapped to
   [-pi, pi], so a pole that has swung all the way round counts again) and the cart is in view.
-  The paper's text says 24 degrees; on our random data this gives ~44.8 steps per trajectory
-  where the paper's "Offline Data" row reports 23.07.
+  The paper's text says 24 degrees; on our random data this counts about twice the steps of
+  the paper's "Offline Data" row (RESULTS.md section 3 has both).
 * ``cartpole-alive``: 1 when Gymnasium's CartPole-v1 would not have terminated
   (``|x| <= 2.4`` and the *unwrapped* ``|theta| <= 12`` degrees, its own test). On our random
-  data this gives ~22.3 (SE 0.37), matching the paper's 23.07 (SE 0.37): we believe the paper
+  data this matches the paper's "Offline Data" row (RESULTS.md section 3): we believe the paper
   counted this. Offered so that the table can be reproduced.
 * ``cartpole-windmill-cw`` / ``-ccw``: 1 when the cart is in view and the pole turns clockwise
   (``theta_dot > 0``) / counter-clockwise (``theta_dot < 0``), the paper's "sign of the angular
-  velocity". On our random data: 71.3 / 72.0 steps (paper: 71.39 / 72.12).
+  velocity" (the data's counts beside the paper's: RESULTS.md section 3).
 """
 
 from __future__ import annotations

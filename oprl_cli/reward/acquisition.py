@@ -16,9 +16,8 @@ ensemble member or an MC-dropout mask). No network runs here.
 
 ``beta`` is the Bradley-Terry temperature. oprl's default (``oprl query --acq-beta``) is the
 model's own ``config.beta`` = 1: the likelihood the model is trained with
-(``sigmoid(R_A - R_B)``). The paper's public code uses 10; on maze2d-umaze (rational oracle,
-5 + 10 queries, 3 seeds) ensem-info reached a mean held-out accuracy of 0.900 with beta 1 and
-0.868 with beta 10 (benchmarks/acquisition_table.py, ``--acq-beta 10``).
+(``sigmoid(R_A - R_B)``). The paper's public code uses 10 (``--acq-beta 10``); the two are
+measured side by side in PAPER_DIFFERENCES.md, row 1.
 """
 
 from __future__ import annotations

@@ -71,8 +71,8 @@ class RewardConfig:
         round when warm-started with ``init``).
     batch_size: labelled pairs per Adam step (each member draws its own batches). Default 1,
         as the paper's T-REX-style code steps once per pair: with lr 5e-5 and 1 epoch per round,
-        batches of 32 give too few steps (measured: held-out accuracy 0.80 vs 0.85 at 50 labels
-        on a synthetic 2-D task).
+        batches of 32 give too few steps (measured in PERFORMANCE.md, "Measurements behind
+        defaults").
     beta: Bradley-Terry temperature used by information-gain acquisition (not in training,
         whose likelihood is ``sigmoid(R(A) - R(B))``).
     bootstrap: each ensemble member trains on its own bootstrap resample of the labelled pairs

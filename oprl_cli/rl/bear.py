@@ -24,8 +24,7 @@ The exported policy (:class:`BEARPolicy`, kind "bear": the actor plus the twin c
 the paper's code does: the best under ``Q_1`` of ``eval_samples`` actor samples per state, drawn
 with a fixed, stored set of noise vectors so that evaluation is deterministic. This matters: the
 MMD constraint keeps the actor as wide as the data, so its tanh mean can be far from its best
-samples (halfcheetah-random, same weights after 14,000 steps: return -0.7 with the tanh mean,
-192 with best-of-10).
+samples (measured in PERFORMANCE.md, "Measurements behind defaults").
 ``eval_samples = 0`` exports the tanh mean as a plain "tanh-gaussian"
 :class:`~oprl_cli.rl.common.Actor` instead.
 
