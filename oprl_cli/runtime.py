@@ -8,9 +8,9 @@ that needs a setting calls :func:`ensure`, which applies the defaults once if no
 What is chosen:
 
 * ``OMP_WAIT_POLICY=PASSIVE`` (unless set in the environment): on a shared or oversubscribed
-  CPU, OpenMP threads that spin while waiting for a descheduled peer make torch 5-10x slower
-  (measured: one reward refit+rescore round 12.6 s spinning vs 2.9 s passive at load 7 on 2
-  cores); sleeping waits cost microseconds. OpenMP reads it when torch is imported, so it only
+  CPU, OpenMP threads that spin while waiting for a descheduled peer make torch several times
+  slower (measured: PERFORMANCE.md, "Measurements behind defaults"); sleeping waits cost
+  microseconds. OpenMP reads it when torch is imported, so it only
   takes effect when :func:`configure` runs before ``import torch``.
 * ``MUJOCO_GL``, the offscreen OpenGL platform for rendering MuJoCo (unless set in the
   environment): ``egl`` when an EGL library loads, else ``osmesa`` when an OSMesa library loads

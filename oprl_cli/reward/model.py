@@ -36,18 +36,17 @@ KINDS = ("ensemble", "dropout")
 #: rows per batched forward chunk; ~2k rows keeps each member's activations cache-friendly
 DEFAULT_CHUNK = 2048
 #: how the stacked networks run at inference: "loop" (one GEMM per member and layer on the shared
-#: chunk) measured ~15-20% faster than "bmm" (baddbmm over stacked weights) on the 2-core CPU
+#: chunk) measured faster than "bmm" (baddbmm over stacked weights) on the 2-core CPU
+#: (PERFORMANCE.md, "Measurements behind defaults")
 DEFAULT_BACKEND = "loop"
 #: rows per chunk and backend on a CUDA device (one big batched product per layer)
 CUDA_CHUNK = 1 << 16
 #: precision of inference (scoring, relabelling): "float32", "bfloat16" (hidden layers in
 #: bfloat16, the output layer and every sum in float32) or "auto" (bfloat16 where the hardware
 #: multiplies bfloat16 natively -- AMX / AVX512-BF16 CPUs and CUDA GPUs -- else float32); see
-#: :func:`resolve_precision`. benchmarks/bench_reward_forward.py --agreement measured bfloat16
-#: against float32 on maze2d-umaze's default pool (1,000 snippets, 10,000 pairs, 7 members, models
-#: of 5-40 labels): the same query chosen in 8 of 8 searches (ensem-dis and ensem-info), top-10
-#: overlap 9-10 of 10, Spearman of the pair scores >= 0.99998; relabelling: largest error 0.3% of
-#: the rewards' range (1.0% of their std), Spearman 0.999997. So the scoring commands (query,
+#: :func:`resolve_precision`. benchmarks/bench_reward_forward.py --agreement measures bfloat16
+#: against float32 (PERFORMANCE.md, "Measurements behind defaults": the same queries chosen,
+#: relabelling errors a fraction of a percent of the rewards' range). So the scoring commands (query,
 #: label --active, learn-reward) default to "auto"; relabelling and this library default to
 #: float32 (a relabelled dataset is reused across machines; no policy was trained on both).
 PRECISIONS = ("float32", "bfloat16", "auto")

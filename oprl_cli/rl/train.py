@@ -63,10 +63,8 @@ def default_threads(name: str) -> int:
     The networks here are small (batch 256, 64-400 units): a step is many short kernels, and
     every parallel region pays an OpenMP wake-up, which under oprl's ``OMP_WAIT_POLICY=PASSIVE``
     (set by :func:`oprl_cli.runtime.configure` so that shared machines do not spin) costs more than a
-    second thread gains. Measured with ``benchmarks/bench_rl.py`` on 2 idle cores (load 0.3),
-    steps/s with 1 vs 2 threads: CQL 11.9 vs 11.8 (float32) and 24.9 vs 13.4 (bfloat16); earlier
-    BC 554 vs 259, IQL 131 vs 70, AWR 283 vs 119, BCQ 29 vs 30. Under load two threads collapse
-    (CQL: 1.2-1.5 steps/s). ``--threads`` overrides.
+    second thread gains (``benchmarks/bench_rl.py``; the numbers: PERFORMANCE.md, "Measurements
+    behind defaults"). ``--threads`` overrides.
     """
     return 1
 
