@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import slow_scale
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 BIN = str(Path(sys.executable).parent)  # where `oprl` is installed
@@ -42,20 +41,18 @@ def commands(block: str) -> list[str]:
 
 
 def small_env() -> dict:
-    """Small sizes for the README's commands; OPRL_SLOW=1 runs the commands' own defaults
-    except the collection size."""
+    """Small sizes for the README's commands (the same under OPRL_SLOW=1: the point is that the
+    commands run as written, not how well they learn; `make demo` and examples/ run larger)."""
     env = dict(os.environ, PATH=BIN + os.pathsep + os.environ.get("PATH", ""), TERM="dumb",
                OPRL_IMAGES="none", OPRL_THREADS="1", PYTHONUNBUFFERED="1")
     for k in ("KITTY_WINDOW_ID", "TERM_PROGRAM", "LC_TERMINAL", "COLORTERM", "TMUX",
               "WEZTERM_EXECUTABLE", "OPRL_TTY"):
         env.pop(k, None)
-    env["OPRL_COLLECT_STEPS"] = str(slow_scale(3000, 20_000))
-    if os.environ.get("OPRL_SLOW") != "1":
-        env.update(OPRL_POOL_SNIPPETS="40", OPRL_POOL_PAIRS="200", OPRL_POOL_HELDOUT="20",
-                   OPRL_FIT_REWARD_EPOCHS="3", OPRL_FIT_REWARD_MEMBERS="2",
-                   OPRL_TRAIN_POLICY_ITERATIONS="3", OPRL_EVAL_MAX_STEPS="30",
-                   OPRL_DEGRADATION_ITERATIONS="2", OPRL_DEGRADATION_EVAL_EPISODES="1",
-                   OPRL_DEGRADATION_MAX_STEPS="30")
+    env.update(OPRL_COLLECT_STEPS="3000", OPRL_POOL_SNIPPETS="40", OPRL_POOL_PAIRS="200",
+               OPRL_POOL_HELDOUT="20", OPRL_FIT_REWARD_EPOCHS="3", OPRL_FIT_REWARD_MEMBERS="2",
+               OPRL_TRAIN_POLICY_ITERATIONS="3", OPRL_EVAL_MAX_STEPS="30",
+               OPRL_DEGRADATION_ITERATIONS="2", OPRL_DEGRADATION_EVAL_EPISODES="1",
+               OPRL_DEGRADATION_MAX_STEPS="30")
     return env
 
 
@@ -92,7 +89,7 @@ def pairs_of(x) -> set:
     return {(int(a), int(b), int(n)) for a, b, n in zip(x.start_a, x.start_b, x.length)}
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # about 45 s: 14 oprl processes, one of them answered through a pty
 def test_the_readme_pipeline_and_python_api_run_as_written(tmp_path):
     from oprl_cli.formats.labels import read_labels
     from oprl_cli.formats.queries import read_queries

@@ -57,6 +57,22 @@ _attach_examples(app)  # each command's EXAMPLES: its --help epilog and its man 
 ENVVAR_PREFIX = "OPRL"
 
 
+def _command():
+    """The click command typer builds from ``app``, with the environment variables left out of
+    each option's help (the rule above is documented once, in the README; the help and the man
+    pages stay the same)."""
+    cmd = typer.main.get_command(app)
+
+    def hide(c) -> None:
+        for prm in c.params:
+            prm.show_envvar = False
+        for sub in getattr(c, "commands", {}).values():
+            hide(sub)
+
+    hide(cmd)
+    return cmd
+
+
 def _command_path(e: ClickException) -> str:
     ctx = getattr(e, "ctx", None)
     return ctx.command_path if ctx is not None and ctx.command_path else "oprl"
@@ -92,8 +108,8 @@ def main(argv: list[str] | None = None) -> None:
 
     set_command(list(sys.argv[1:] if argv is None else argv))
     try:
-        rc = app(args=args, prog_name="oprl", standalone_mode=False,
-                 auto_envvar_prefix=ENVVAR_PREFIX)
+        rc = _command().main(args=args, prog_name="oprl", standalone_mode=False,
+                             auto_envvar_prefix=ENVVAR_PREFIX)
     except OprlError as e:
         if STATE.verbose:
             traceback.print_exc()
