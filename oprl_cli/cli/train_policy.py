@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import json
-import time
 from typing import Annotated, Optional
 
 import typer
 
 from oprl_cli.cli.app import app
 from oprl_cli.cli.common import (AlgorithmHelpCommand, DeviceOpt, ForceOpt, InputArg, JsonOpt,
-                                 OutputOpt, SeedOpt, console, emit, log, parse_hidden, preset_opt,
-                                 progress, read_input_path, training_length, TensorboardOpt)
+                                 OutputOpt, ProgressLines, SeedOpt, TensorboardOpt, emit,
+                                 log, parse_hidden, preset_opt, progress, read_input_path,
+                                 training_length)
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 from oprl_cli.paths import checkpoint_path_for, derive_output
@@ -104,23 +104,18 @@ def train_policy_cmd(
     resuming = ckpt.exists() and not restart
     if resuming:
         log(f"resuming from checkpoint {ckpt}")
-    interactive = console.is_terminal
-    state = {"next_log": 0.0, "t0": time.perf_counter()}
+    lines = ProgressLines(algo, unit)  # stderr not a terminal: a line every 10 s, rate, ETA
 
     # a resumed run's scalars join its earlier ones; a fresh one replaces them
-    with scalars(tensorboard, out, fresh=not resuming) as tb, progress(transient=False) as p:
+    with scalars(tensorboard, out, fresh=not resuming) as tb, \
+            progress(transient=False, rate_unit="it" if unit == "iteration" else unit) as p:
         task = p.add_task(f"{algo} {unit}s", total=total_units, info="")
         tb_cb = TrainingScalars(tb, unit)
 
         def cb(done, tot, metrics):
             p.update(task, completed=done, info=format_metrics(metrics))
             tb_cb(done, tot, metrics)
-            if not interactive:
-                frac = done / tot
-                now = time.perf_counter() - state["t0"]
-                if frac >= state["next_log"] or done == tot:
-                    log(f"{algo}: {unit} {done}/{tot} ({now:.0f}s) {format_metrics(metrics)}")
-                    state["next_log"] = frac + 0.1
+            lines(done, tot, format_metrics(metrics))
 
         run = api.train_policy(src, algo_cls, out, length=total, config=config, seed=seed,
                                threads=threads, checkpoint_every=checkpoint_every,
