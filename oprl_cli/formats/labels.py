@@ -23,10 +23,12 @@ from oprl_cli.formats.schema import Attr, Field, Schema
 
 LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP = 0, 1, 2, -1
 LABEL_NAMES = {LABEL_A: "A", LABEL_B: "B", LABEL_EQUAL: "equal", LABEL_SKIP: "skipped"}
+LABEL_NOT_GOLD = -2  # `gold` of a row that was not a gold-check pair
+_GOLD_VALUES = (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_NOT_GOLD)
 
 SCHEMA = Schema(
     kind="labels",
-    version=1,
+    version=2,
     fields=(
         Field("start_a", "int64", "(N,)", "absolute dataset row of snippet A's first step"),
         Field("start_b", "int64", "(N,)", "absolute dataset row of snippet B's first step"),
@@ -38,6 +40,12 @@ SCHEMA = Schema(
         Field("teacher", "str", "(N,)", "who answered, e.g. `oracle:gt beta=inf gamma=1 "
               "mistake=0` or `human:<user>`"),
         Field("time", "float64", "(N,)", "when the answer was given, Unix seconds"),
+        Field("annotator", "str", "(N,)", "who answered, a plain name (`alice`, `oracle-3`); "
+              "a version-1 file reads with the row's `teacher`", required=False),
+        Field("watch_s", "float64", "(N,)", "seconds from the pair being shown to the answer "
+              "(NaN = unknown; a version-1 file reads as NaN)", required=False),
+        Field("gold", "int8", "(N,)", "for a gold-check pair (`--gold`), the gold answer "
+              "(0 A, 1 B, 2 equal); -2 otherwise (and in a version-1 file)", required=False),
     ),
     attrs=(
         Attr("dataset", "str", "the dataset's path or Minari id"),
@@ -65,6 +73,10 @@ class Labels:
     time: np.ndarray  # (N,) float64
     history: list = field(default_factory=list)
     source: str = ""
+    # schema v2; None fills the defaults (annotator = teacher, watch_s NaN, gold not-gold)
+    annotator: list[str] | None = None
+    watch_s: np.ndarray | None = None  # (N,) float64, NaN = unknown
+    gold: np.ndarray | None = None  # (N,) int8, LABEL_NOT_GOLD unless a gold-check pair
 
     def __post_init__(self):
         for k in ("start_a", "start_b", "length", "pair_index"):
@@ -72,6 +84,13 @@ class Labels:
         self.label = np.asarray(self.label, np.int8).reshape(-1)
         self.time = np.asarray(self.time, np.float64).reshape(-1)
         self.teacher = [str(t) for t in self.teacher]
+        n = self.label.shape[0]
+        self.annotator = (list(self.teacher) if self.annotator is None
+                          else [str(a) for a in self.annotator])
+        self.watch_s = (np.full(n, np.nan) if self.watch_s is None
+                        else np.asarray(self.watch_s, np.float64).reshape(-1))
+        self.gold = (np.full(n, LABEL_NOT_GOLD, np.int8) if self.gold is None
+                     else np.asarray(self.gold, np.int8).reshape(-1))
         if self.pool_sha256 == "":
             self.pool_sha256 = None
 
@@ -90,13 +109,21 @@ class Labels:
     def check(self, path: str | None = None) -> None:
         where = path or self.source or None
         N = len(self)
-        for k in ("start_a", "start_b", "length", "pair_index", "time"):
+        for k in ("start_a", "start_b", "length", "pair_index", "time", "watch_s", "gold"):
             if getattr(self, k).shape[0] != N:
                 raise FormatError(where, f"'{k}' has a different length from 'label'",
                                   "the labels file is inconsistent; re-create it")
-        if len(self.teacher) != N:
-            raise FormatError(where, "'teacher' has a different length from 'label'",
-                              "the labels file is inconsistent; re-create it")
+        for k in ("teacher", "annotator"):
+            if len(getattr(self, k)) != N:
+                raise FormatError(where, f"'{k}' has a different length from 'label'",
+                                  "the labels file is inconsistent; re-create it")
+        if N and not np.isin(self.gold, _GOLD_VALUES).all():
+            bad = sorted(set(self.gold.tolist()) - set(_GOLD_VALUES))
+            raise FormatError(where, f"unknown gold values {bad}",
+                              "gold must be 0 (A), 1 (B), 2 (equal) or -2 (not a gold pair)")
+        if N and (np.isinf(self.watch_s).any() or (self.watch_s < 0).any()):
+            raise FormatError(where, "'watch_s' has negative or infinite values",
+                              "seconds watched are >= 0, or NaN when unknown")
         if N and not np.isin(self.label, list(LABEL_NAMES)).all():
             bad = sorted(set(self.label.tolist()) - set(LABEL_NAMES))
             raise FormatError(where, f"unknown label values {bad}",
@@ -122,6 +149,10 @@ def _write(labels: Labels, path: str | os.PathLike, prov: Provenance) -> Path:
             h5.create_dataset("teacher", data=np.array(labels.teacher, dtype=object),
                               dtype=h5py.string_dtype())
             h5.create_dataset("time", data=labels.time.astype(np.float64))
+            h5.create_dataset("annotator", data=np.array(labels.annotator, dtype=object),
+                              dtype=h5py.string_dtype())
+            h5.create_dataset("watch_s", data=labels.watch_s.astype(np.float64))
+            h5.create_dataset("gold", data=labels.gold.astype(np.int8))
             h5.flush()
         with open(tmp, "rb+") as f:  # durable before the rename makes it visible
             os.fsync(f.fileno())
@@ -141,11 +172,23 @@ def write_labels(labels: Labels, path: str | os.PathLike, prov: Provenance) -> P
     return _write(labels, path, prov)
 
 
+def _strings(h5, name: str) -> list[str]:
+    return [t.decode() if isinstance(t, bytes) else str(t) for t in h5[name][()]]
+
+
 def read_labels(path: str | os.PathLike) -> Labels:
-    """Read and validate a labels file; an empty file reads as zero labels."""
+    """Read and validate a labels file; an empty file reads as zero labels.
+
+    A schema-version-1 file (no `annotator`, `watch_s`, `gold`) reads with the defaults:
+    annotator = teacher, watch_s NaN, gold -2 (not a gold pair).
+    """
     p = str(path)
     with open_kind(path, SCHEMA) as (h5, _):
-        teacher = [t.decode() if isinstance(t, bytes) else str(t) for t in h5["teacher"][()]]
+        teacher = _strings(h5, "teacher")
+        annotator = _strings(h5, "annotator") if "annotator" in h5 else None
+        # NaN is a legal "unknown" here, so not read_array (which rejects non-finite floats)
+        watch_s = h5["watch_s"][()].astype(np.float64) if "watch_s" in h5 else None
+        gold = read_array(h5, "gold", p, np.int8) if "gold" in h5 else None
         lab = Labels(
             dataset=str_attr(h5, "dataset"), dataset_sha256=str_attr(h5, "dataset_sha256"),
             pool_sha256=str_attr(h5, "pool_sha256"),
@@ -158,9 +201,20 @@ def read_labels(path: str | os.PathLike) -> Labels:
             time=read_array(h5, "time", p, np.float64),
             history=json_attr(h5, "history", []) or [],
             source=p,
+            annotator=annotator, watch_s=watch_s, gold=gold,
         )
     lab.check(p)
     return lab
+
+
+def take_labels(lab: Labels, idx) -> Labels:
+    """The rows ``idx`` (indices or a boolean mask) of ``lab``, every field kept."""
+    idx = np.arange(len(lab))[idx]
+    return Labels(lab.dataset, lab.dataset_sha256, lab.pool_sha256, lab.start_a[idx],
+                  lab.start_b[idx], lab.length[idx], lab.pair_index[idx], lab.label[idx],
+                  [lab.teacher[i] for i in idx], lab.time[idx], list(lab.history), lab.source,
+                  annotator=[lab.annotator[i] for i in idx], watch_s=lab.watch_s[idx],
+                  gold=lab.gold[idx])
 
 
 def concat_labels(old: Labels, new: Labels, path: str | None = None) -> Labels:
@@ -186,6 +240,9 @@ def concat_labels(old: Labels, new: Labels, path: str | None = None) -> Labels:
         teacher=old.teacher + new.teacher,
         time=np.concatenate([old.time, new.time]),
         history=list(old.history),
+        annotator=old.annotator + new.annotator,
+        watch_s=np.concatenate([old.watch_s, new.watch_s]),
+        gold=np.concatenate([old.gold, new.gold]),
     )
 
 

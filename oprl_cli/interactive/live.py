@@ -32,7 +32,7 @@ import numpy as np
 
 from oprl_cli.errors import FormatError, OprlError
 from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, Labels,
-                                     concat_labels)
+                                     concat_labels, take_labels)
 from oprl_cli.interactive.session import LabelStore, Pair, Progress
 
 BRANCH_ORDER_TAIL = (LABEL_SKIP, LABEL_EQUAL)
@@ -44,10 +44,7 @@ def step_seed(seed: int, step: int, salt: int) -> int:
 
 
 def labels_slice(lab: Labels, sl) -> Labels:
-    idx = np.arange(len(lab))[sl]
-    return Labels(lab.dataset, lab.dataset_sha256, lab.pool_sha256, lab.start_a[idx],
-                  lab.start_b[idx], lab.length[idx], lab.pair_index[idx], lab.label[idx],
-                  [lab.teacher[i] for i in idx], lab.time[idx])
+    return take_labels(lab, sl)
 
 
 @dataclass(eq=False)

@@ -31,8 +31,9 @@ from typing import Callable, Protocol
 import numpy as np
 
 from oprl_cli.errors import FormatError, OprlError
-from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, Labels,
-                                     concat_labels, read_labels, write_labels)
+from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_NOT_GOLD, LABEL_SKIP,
+                                     Labels, concat_labels, read_labels, take_labels,
+                                     write_labels)
 
 KEYMAP = {"1": "A", "a": "A", "A": "A", "left": "A",
           "2": "B", "b": "B", "B": "B", "right": "B",
@@ -156,10 +157,14 @@ class LabelStore:
             self.labels = labels
             self.writes += 1
 
-    def add(self, pair: Pair, label: int, teacher: str, when: float | None = None) -> None:
+    def add(self, pair: Pair, label: int, teacher: str, when: float | None = None,
+            annotator: str | None = None, watch_s: float = float("nan"),
+            gold: int = LABEL_NOT_GOLD) -> None:
         new = Labels(self.labels.dataset, self.labels.dataset_sha256, self._pool_sha,
                      [pair.start_a], [pair.start_b], [pair.length], [pair.pair_index], [label],
-                     [teacher], [time.time() if when is None else when])
+                     [teacher], [time.time() if when is None else when],
+                     annotator=[teacher if annotator is None else annotator],
+                     watch_s=[watch_s], gold=[gold])
         merged = concat_labels(self.labels, new, str(self.path))
         self._write(merged)
 
@@ -167,9 +172,7 @@ class LabelStore:
         lab = self.labels
         keep = np.ones(len(lab), bool)
         keep[i] = False
-        out = Labels(lab.dataset, lab.dataset_sha256, lab.pool_sha256, lab.start_a[keep],
-                     lab.start_b[keep], lab.length[keep], lab.pair_index[keep], lab.label[keep],
-                     [t for t, k in zip(lab.teacher, keep) if k], lab.time[keep])
+        out = take_labels(lab, keep)
         if i < self.resumed:
             self.resumed -= 1
         self._write(out)
