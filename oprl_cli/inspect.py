@@ -130,7 +130,27 @@ def _labels(p) -> dict:
            "writes": len(lab.history)}
     if t.size:
         out["answered"] = {"first": _iso(t.min()), "last": _iso(t.max())}
+    out["agreement"] = _agreement(lab, p)
     return out
+
+
+def _agreement(lab, p) -> dict:
+    """Per annotator: answers, agreement with the others, with gold pairs and with the
+    rational teacher on the dataset's rewards (when the dataset is found)."""
+    from oprl_cli.errors import OprlError
+    from oprl_cli.reward.agreement import agreement_report
+    from oprl_cli.reward.pool import load_dataset_checked
+
+    ds, note = None, None
+    if len(lab):
+        try:
+            ds, _ = load_dataset_checked(lab.dataset, lab.dataset_sha256, near=p)
+        except (OprlError, OSError) as e:
+            note = f"dataset not found ({str(e).split(';')[0]}): no agreement with the teacher"
+    rep = agreement_report(lab, ds)
+    if note:
+        rep["rational_teacher"] = note
+    return rep
 
 
 def _iso(t: float) -> str:
@@ -303,6 +323,10 @@ def render_table(d: dict):
             continue
         if k == "teachers" and isinstance(v, dict):
             v = "; ".join(f"{n} x {t}" for t, n in v.items())
+        if k == "agreement" and isinstance(v, dict):
+            for row in _agreement_rows(v):
+                add(*row)
+            continue
         add(k.replace("_", " "), v)
     for row in d.get("scores") or []:
         cells = []
@@ -323,6 +347,36 @@ def render_table(d: dict):
         for ip, h in (prov.get("inputs") or {}).items():
             add("input", f"{ip}  sha256 {str(h)[:16]}…")
     return t
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f} %"
+
+
+def _agreement_rows(a: dict) -> list[tuple[str, str]]:
+    """Table rows of :func:`_agreement`: one per annotator, one per pair of annotators."""
+    rows = []
+    for e in a.get("annotators") or []:
+        parts = [f"{e['pairs']} pairs ({e['skipped']} skipped)"]
+        g = e.get("gold") or {}
+        if g.get("pairs"):
+            parts.append(f"gold {_pct(g['agreement'])} of {g['pairs']}")
+        t = e.get("rational_teacher")
+        if t and t.get("pairs"):
+            parts.append(f"rational teacher {_pct(t['agreement'])} of {t['pairs']}")
+        rows.append((f"annotator {e['name']}", "; ".join(parts)))
+    for w in a.get("pairwise") or []:
+        k = w.get("cohen_kappa")
+        rows.append((f"  {w['a']} ~ {w['b']}", f"{_pct(w['agreement'])} of {w['shared']} shared "
+                     f"pairs, Cohen's kappa {'n/a' if k is None else f'{k:.3f}'}"))
+    f = a.get("fleiss_kappa") or {}
+    if f.get("pairs"):
+        k = f.get("kappa")
+        rows.append(("Fleiss' kappa", f"{'n/a' if k is None else f'{k:.3f}'} over {f['pairs']} "
+                     f"pairs rated by more than 2 annotators"))
+    if isinstance(a.get("rational_teacher"), str):
+        rows.append(("rational teacher", a["rational_teacher"]))
+    return rows
 
 
 def _space(sp: dict) -> str:

@@ -114,6 +114,13 @@ EXAMPLES: dict[str, list[tuple[str, str]]] = {
          "uni-rlhf-fake -o hopper_fake_labels"),
         ("As an .npz of index arrays", "oprl labels export labels.h5 --format npz -o labels.npz"),
     ],
+    "labels merge": [
+        ("Five annotators' answers, one label per pair by majority",
+         "oprl labels merge crowd.h5 -o merged.h5"),
+        ("Leave out annotators below 80 % on the gold pairs; keep every vote",
+         "oprl labels merge alice.h5 bob.h5 --rule soft --min-gold-accuracy 0.8 -o soft.h5"),
+        ("Then fit a reward to them", "oprl fit-reward merged.h5 -o reward.h5"),
+    ],
     "man": [
         ("A command's manual page", "oprl man query"),
         ("Its roff source", "oprl man query --roff > oprl-query.1"),

@@ -1,4 +1,5 @@
-"""`oprl labels import|export`: label sets of Uni-RLHF, Preference Transformer, LiRE and npz.
+"""`oprl labels import|export|merge`: label sets of Uni-RLHF, Preference Transformer, LiRE and
+npz, and one labels file from several annotators' answers.
 
 Thin glue over :mod:`oprl_cli.formats.foreign_labels`, which documents the layouts, the index
 space (``d4rl.qlearning_dataset`` rows) and why their pickles are read through a restricted
@@ -21,7 +22,8 @@ from oprl_cli.errors import OprlError
 labels_app = typer.Typer(
     name="labels", no_args_is_help=True, add_completion=False, rich_markup_mode=None,
     help="Import and export preference label sets in other tools' layouts (Uni-RLHF, "
-    "Preference Transformer, LiRE, npz).", epilog=epilog("labels"))
+    "Preference Transformer, LiRE, npz); merge several annotators' answers into one labels "
+    "file.", epilog=epilog("labels"))
 app.add_typer(labels_app, name="labels")
 
 FORMAT_HELP = ("uni-rlhf (crowdsourced human_label), uni-rlhf-fake (scripted fake_label), pt "
@@ -163,3 +165,62 @@ def export_cmd(
     log(f"labels export: {len(fl)} pairs of {fl.length} steps as {fmt} -> "
         f"{', '.join(str(f) for f in files)}")
     emit(out, json_, format=fmt, pairs=len(fl), files=[str(f) for f in files], **left)
+
+
+@labels_app.command("merge", epilog=epilog("labels merge"))
+def merge_cmd(
+    inputs: Annotated[list[str], typer.Argument(
+        help="Labels files of one dataset (several annotators, or one file holding several).",
+        show_default=False)],
+    output: OutputOpt = None,
+    rule: Annotated[str, typer.Option(
+        "--rule", help="majority: one row per pair, the label most annotators gave (A over B "
+        "or B over A; a tie between A and B, or only 'equal' votes, gives equal; an equal vote "
+        "counts for neither side); soft: every annotator's answer kept as its own row, so "
+        "fit-reward learns the fraction of votes; annotator=NAME: only NAME's answers.")
+    ] = "majority",
+    min_gold_accuracy: Annotated[Optional[float], typer.Option(
+        "--min-gold-accuracy", help="Leave out annotators whose agreement with the gold-check "
+        "pairs (the `gold` field) is below this fraction in [0, 1]; an annotator without a "
+        "gold answer is kept.", show_default=False)] = None,
+    force: ForceOpt = False,
+    json_: JsonOpt = False,
+) -> None:
+    """Merge several annotators' answers into one labels file that fit-reward reads.
+
+    A pair is the unordered question (two snippet starts, length): an answer given with A and
+    B the other way round counts for the same pair, flipped. When one annotator answered a
+    pair more than once, their last answer counts; skipped answers are no vote. Majority rows
+    take the orientation of the pair's first row, the annotator `majority` and a teacher
+    `merge:majority A=.. B=.. equal=..`; a pair with only skips is left out. All inputs must
+    be labels of one dataset. Prints the merged file's path.
+    """
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.labels import read_labels, write_labels
+    from oprl_cli.reward.agreement import merge_labels, parse_rule
+
+    try:
+        parse_rule(rule)
+    except ValueError as e:
+        raise OprlError(str(e)) from None
+    if min_gold_accuracy is not None and not 0.0 <= min_gold_accuracy <= 1.0:
+        raise OprlError(f"--min-gold-accuracy must be a fraction in [0, 1], got "
+                        f"{min_gold_accuracy}")
+    paths = [str(p) for p in inputs]
+    labs = [read_labels(p) for p in paths]
+    out = derive_output(output, paths[0], "merged", force=force)
+    try:
+        res = merge_labels(labs, rule, min_gold_accuracy, sources=[str(p) for p in paths])
+    except ValueError as e:
+        msg = str(e)
+        raise OprlError(msg if msg.startswith(tuple(str(p) for p in paths)) else
+                        f"{paths[0]}: {msg}") from None
+    for name, why in res.left_out.items():
+        log(f"[yellow]note:[/] left out {name}: {why}")
+    write_labels(res.labels, out, Provenance.make(inputs=paths, seed=-1))
+    c = res.labels.counts()
+    log(f"labels merge ({rule}): {res.rows_in} answers on {res.pairs} pairs by "
+        f"{len(res.kept)} annotator(s) -> {len(res.labels)} rows ({c['A']} A, {c['B']} B, "
+        f"{c['equal']} equal) in {out}")
+    emit(out, json_, rule=rule, rows=len(res.labels), pairs=res.pairs, answers=res.rows_in,
+         annotators=res.kept, left_out=res.left_out)
