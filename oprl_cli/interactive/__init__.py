@@ -134,6 +134,7 @@ def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
     from oprl_cli.formats.common import Provenance
     from oprl_cli.interactive.session import (HeadlessUI, LabelStore, OracleAnswerer, Pair,
                                               Session, StaticSource, human_teacher, run_session)
+    from oprl_cli.interactive.terminal import acquisition_phrase
     from oprl_cli.reward.pool import load_dataset_checked
 
     log = log or (lambda s: None)
@@ -158,6 +159,7 @@ def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
         live = _live_source(opt, ds, pool, store, log)
         source = live
         mode = f"live {opt.acq}"
+        about = acquisition_phrase(opt.acq)
     else:
         from oprl_cli.formats.queries import read_queries
 
@@ -174,6 +176,7 @@ def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
                       int(q.pair_index[i]), float(q.score[i])) for i in range(len(q))]
         source = StaticSource(pairs)
         mode = f"{len(q)} queries"
+        about = acquisition_phrase(q.acquisition, live=False)
     teacher = opt.oracle.describe() if opt.oracle is not None else human_teacher()
     session = Session(store, source, teacher)
     p = session.progress()
@@ -212,7 +215,8 @@ def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
             with tty:
                 proto = opt.images or detect_protocol(tty)
                 ui = TerminalUI(tty, proto, opt.fps, opt.gif_dir, opt.viewer,
-                                _title(ds, mode), keep_gifs=bool(opt.gif_dir))
+                                _title(ds, mode).rsplit(" \u00b7 ", 1)[0],
+                                keep_gifs=bool(opt.gif_dir), about=about, live=live is not None)
                 cache = RenderCache(ds, opt.size, opt.fps,
                                     want_gif=proto in ("iterm", "none", "blocks") or
                                     bool(opt.viewer or opt.gif_dir), prepare=ui.prepare)

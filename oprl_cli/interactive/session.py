@@ -269,6 +269,7 @@ class Session:
         self.teacher = teacher
         self.clock = clock
         self.answered_now = 0  # answers given in this run (not counting resumed ones)
+        self.on_saved: Callable[[Pair, int], None] | None = None  # the answer is on disk
 
     def current(self) -> Pair | None:
         return self.source.current(self.store)
@@ -288,6 +289,8 @@ class Session:
             label = ANSWERS[action]
             self.store.add(pair, label, self.teacher, self.clock())  # on disk before anything
             self.answered_now += 1
+            if self.on_saved is not None:  # say so before the next pair is chosen
+                self.on_saved(pair, label)
             self.source.after_answer(self.store, pair, label)
             return Event("answered", pair, label, f"saved: {LABEL_TEXT[label]}")
         if action == "undo":
@@ -376,6 +379,7 @@ def run_session(session: Session, ui, answerer=None, title: str = "",
     ``on_shown(pair, seconds)`` receives the time from an answer to the next pair on screen.
     """
     answerer = answerer or ui
+    session.on_saved = getattr(ui, "saved", None)
     msg = ""
     t_answer = None
     while True:

@@ -381,20 +381,57 @@ def open_viewer(cmd: str, path: str) -> None:
         raise OprlError(f"--viewer {cmd!r} could not be started ({e.strerror})") from e
 
 
+# ---- words for a labeller ----------------------------------------------------------------------
+
+#: what each built-in acquisition means to the person answering (the header's plain words)
+ACQUISITION_PHRASES = {
+    "random": "picked at random",
+    "ensem-dis": "chosen where the reward models disagree most",
+    "ensem-info": "chosen to teach the reward models the most",
+    "drop-dis": "chosen where the reward model is least sure",
+    "drop-info": "chosen to teach the reward model the most",
+}
+
+
+def acquisition_phrase(acq: str | None, live: bool = True) -> str:
+    """Plain words for how the pairs were chosen (``ensem-dis`` -> "chosen where the reward
+    models disagree most"); an acquisition without a phrase (a plugin's) is named as
+    "chosen by NAME". ``live=False``: pairs of a queries file, chosen before the session."""
+    if not acq:
+        return "from the queries file"
+    phrase = ACQUISITION_PHRASES.get(acq, f"chosen by {acq}")
+    return phrase if live else f"{phrase} (in advance)"
+
+
+def wrap(text: str, width: int) -> list[str]:
+    """``text`` in lines of at most ``width`` characters, broken at spaces (a longer word is
+    broken inside); never an empty list."""
+    import textwrap
+
+    width = max(10, int(width))
+    return textwrap.wrap(text, width, break_on_hyphens=False) or [""]
+
+
 # ---- the prompt ---------------------------------------------------------------------------------
 
 class TerminalUI:
     """Shows pairs on the terminal and turns keys into actions (see :mod:`..session`).
 
-    Screen (not in plain mode): line 1 progress, line 2 keys, line 3 the last message, then the
-    picture. Plain mode (``TERM=dumb``): lines only, no escape sequences.
+    Screen (not in plain mode), every part wrapped to the terminal's width: the header (which
+    pair of how many, and in plain words how it was chosen: ``about``), the keys, the last
+    message, then the picture below them. Plain mode (``TERM=dumb``): lines only, wrapped, no
+    escape sequences.
+
+    After an answer, :meth:`saved` says at once that it is on disk and (``live``) that the next
+    pair is being chosen; keys pressed before the next pair is on screen are dropped (and
+    counted in its message), so a key pressed again while waiting never answers a pair unseen.
     """
 
     IMAGE_ID = 4242
 
     def __init__(self, tty: Tty, protocol: str = "none", fps: float = 12.0,
                  gif_dir: str | None = None, viewer: str | None = None, title: str = "",
-                 keep_gifs: bool = False):
+                 keep_gifs: bool = False, about: str = "", live: bool = False):
         from oprl_cli.interactive.session import KEYMAP
 
         self.tty = tty
@@ -404,7 +441,11 @@ class TerminalUI:
         self.fps = float(fps)
         self.viewer = viewer
         self.title = title
+        self.about = about
+        self.live = live
         self.keymap = KEYMAP
+        self._msg_rows = (3, 1)  # (first row, rows) of the message area
+        self.dropped_keys = 0  # keys pressed before their pair was on screen (all told)
         self._tmpdir = None
         if gif_dir is None and (protocol in ("none", "blocks") or viewer):
             import tempfile
@@ -439,32 +480,76 @@ class TerminalUI:
             shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     # ---- drawing ---------------------------------------------------------------------------
+    def _width(self) -> int:
+        return max(10, self.tty.size()[0] - 1)
+
     def _line(self, row: int, text: str, style: str = "", cut: bool = True) -> None:
         if cut:  # one screen line (paths are never cut: they wrap)
-            text = text[: max(10, self.tty.size()[0] - 1)]
+            text = text[: self._width()]
         self.tty.write(f"{ESC}[{row};1H{ESC}[2K{style}{text}{ESC}[0m")
 
-    def show(self, view) -> None:
-        from oprl_cli.interactive.session import KEYS_LINE
+    def header(self, view) -> str:
+        """Which pair of how many, how it was chosen (plain words), and the title."""
+        parts = [view.progress.text()]
+        if self.about:
+            parts.append(self.about)
+        if self.title:
+            parts.append(self.title)
+        return " \u00b7 ".join(parts)
 
+    def _drain_keys(self) -> int:
+        """Drop the keys typed so far (before the pair is on screen); how many there were."""
+        n = 0
+        while self.tty.read_key(0.0) is not None:
+            n += 1
+        self.tty.flush_input()
+        return n
+
+    def show(self, view) -> None:
         self._view = view
         self._anim = None
-        head = (f"{self.title} \u00b7 " if self.title else "") + view.progress.text()
-        if self.plain:
-            out = f"\r\n{head}\r\n"
-            if view.message:
-                out += f"{view.message}\r\n"
-            self.tty.write(out)
-        else:
-            if self.protocol == "kitty":
-                self.tty.write(kitty_delete(self.IMAGE_ID))
-            self.tty.write(f"{ESC}[H{ESC}[2J")
-            self._line(1, head, f"{ESC}[1m")
-            self._line(2, KEYS_LINE, f"{ESC}[2m")
-            self._line(3, view.message)
-        self._draw_image(view)
+        dropped = self._drain_keys()
+        self.dropped_keys += dropped
+        msg = view.message
+        if dropped:
+            msg = (msg + "; " if msg else "") + (
+                f"{dropped} key{'s' if dropped != 1 else ''} pressed before this pair was "
+                "shown: not taken, answer this pair")
+        self._layout(view, msg)
         if self.plain:
             self.tty.write("answer [1/a 2/b = s u r ? q]: ")
+
+    def _layout(self, view, msg: str, style: str = "", reopen: bool = True) -> None:
+        """Draw the header, keys and ``msg`` (each wrapped) and the picture below them."""
+        from oprl_cli.interactive.session import KEYS_LINE
+
+        head = self.header(view)
+        if self.plain:
+            w = self._width()
+            out = "\r\n" + "\r\n".join(wrap(head, w)) + "\r\n"
+            if msg:
+                out += "\r\n".join(wrap(msg, w)) + "\r\n"
+            self.tty.write(out)
+            self._draw_image(view, replay=not reopen)
+            return
+        if self.protocol == "kitty":
+            self.tty.write(kitty_delete(self.IMAGE_ID))
+        self.tty.write(f"{ESC}[H{ESC}[2J")
+        w = self._width()
+        row = 1
+        for ln in wrap(head, w):
+            self._line(row, ln, f"{ESC}[1m")
+            row += 1
+        for ln in wrap(KEYS_LINE, w):
+            self._line(row, ln, f"{ESC}[2m")
+            row += 1
+        lines = wrap(msg, w) if msg else [""]
+        self._msg_rows = (row, len(lines))
+        for ln in lines:
+            self._line(row, ln, style)
+            row += 1
+        self._image_row = row + 1  # one row for the saved-file line
+        self._draw_image(view, replay=not reopen)
 
     def _draw_image(self, view, replay: bool = False) -> None:
         if view.render is None:
@@ -482,7 +567,7 @@ class TerminalUI:
                 self.tty.write(txt + "\r\n")
             else:
                 self._line(self._image_row, txt, cut=False)
-            if self.viewer and self.last_paths:
+            if self.viewer and self.last_paths and not replay:
                 open_viewer(self.viewer, self.last_paths[0])
             return
         self.tty.write(f"{ESC}[{self._image_row};1H")
@@ -499,10 +584,10 @@ class TerminalUI:
             self._anim_next = 0.0
             self._fit = (cols, rows, xpix)
             self._tick()
-        if self.viewer and self.last_paths:
+        if self.viewer and self.last_paths and not replay:
             open_viewer(self.viewer, self.last_paths[0])
         if self.last_paths and proto in ("sixel", "blocks", "kitty", "iterm"):
-            self._line(4, f"saved: {self.last_paths[0]}", f"{ESC}[2m")
+            self._line(self._image_row - 1, f"saved: {self.last_paths[0]}", f"{ESC}[2m")
 
     def prepare(self, pr) -> None:
         """Encode what showing ``pr`` will need (runs in the render thread, ahead of time)."""
@@ -580,16 +665,41 @@ class TerminalUI:
         self._anim_next = time.monotonic() + delay
         return delay
 
-    def message(self, text: str) -> None:
+    def message(self, text: str, style: str = f"{ESC}[33m") -> None:
+        """A message under the keys, wrapped to the width; when it needs more rows than the
+        message area has, the screen is laid out again with the picture below it."""
+        w = self._width()
+        lines = wrap(text, w)
         if self.plain:
-            self.tty.write(f"\r\n{text}\r\nanswer [1/a 2/b = s u r ? q]: ")
-        else:
-            self._line(3, text, f"{ESC}[33m")
+            self.tty.write("\r\n" + "\r\n".join(lines) + "\r\nanswer [1/a 2/b = s u r ? q]: ")
+            return
+        first, n = self._msg_rows
+        if len(lines) > n and self._view is not None:
+            self._layout(self._view, text, style, reopen=False)
+            return
+        for i in range(n):
+            self._line(first + i, lines[i] if i < len(lines) else "", style)
 
     def help(self, view) -> None:
+        """Every key, wrapped to the terminal's width (all of it visible)."""
         from oprl_cli.interactive.session import HELP
 
-        self.message(HELP)
+        self.message(HELP, "")
+
+    def saved(self, pair, label: int) -> None:
+        """Called once the answer is on disk, before the next pair is chosen: say so at once
+        (with --active the refit and choice of the next pair may take seconds)."""
+        from oprl_cli.interactive.session import LABEL_TEXT
+
+        what = LABEL_TEXT.get(int(label), str(label))
+        nxt = ("choosing the next pair (refitting the reward model on your answers)\u2026"
+               if self.live else "next pair\u2026")
+        text = f"saved: {what} \u00b7 {nxt} keys pressed meanwhile are not taken"
+        if self.plain:
+            self.tty.write("\r\n".join(wrap(text, self._width())) + "\r\n")
+        else:
+            self._anim = None  # the old pair's animation stops: it is answered
+            self.message(text, f"{ESC}[32m")
 
     def replay(self, view) -> None:
         if self._anim:

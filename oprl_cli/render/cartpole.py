@@ -6,7 +6,9 @@ the pole may swing below the track (the track sits mid-height, so a hanging pole
 visible) and the cart may leave the visible track: it is then drawn greyed at the edge, with an
 arrow and its true position (``x=+4.3``), so the pole's motion stays visible. The tip of the
 pole leaves a short fading trail so the direction of rotation reads at a glance. The marks at
-+-2.4 on the track are Gymnasium's track limits.
++-2.4 on the track are Gymnasium's track limits. The summary adds, per snippet, the pole's
+direction as a spiral out in time with arrows (:func:`angle_dial`): a windmill clockwise and
+one counter-clockwise look different even when they overlap on the angle plot.
 """
 
 from __future__ import annotations
@@ -16,8 +18,8 @@ import math
 import numpy as np
 from PIL import Image, ImageDraw
 
-from oprl_cli.render.compose import (COLOR_A, COLOR_B, Series, font, legend_ab, line_plot,
-                                     vstack, with_title)
+from oprl_cli.render.compose import (COLOR_A, COLOR_B, Series, draw_path, font, hstack,
+                                     legend_ab, line_plot, vstack, with_title)
 
 TRACK_LIMIT = 2.4
 POLE_LEN = 1.0  # 2 * Gymnasium's half-length 0.5
@@ -123,11 +125,42 @@ class CartPoleRenderer:
         sb = self.obs[int(start_b):int(start_b) + int(length)]
         px = line_plot((w, ph), [Series(sa[:, 0], COLOR_A), Series(sb[:, 0], COLOR_B)],
                        title="cart position x (track limits shaded)",
-                       band=(-TRACK_LIMIT, TRACK_LIMIT))
+                       band=(-TRACK_LIMIT, TRACK_LIMIT), marks=True)
         th = line_plot((w, ph), [Series(np.degrees(np.unwrap(sa[:, 2])), COLOR_A),
                                  Series(np.degrees(np.unwrap(sb[:, 2])), COLOR_B)],
                        title="pole angle \u03b8 in degrees, unwrapped (\u00b124\u00b0 shaded)",
-                       band=(-24.0, 24.0))
-        out = with_title(vstack([px, th]), "both snippets")
+                       band=(-24.0, 24.0), marks=True)
+        ph2 = max(120, min(w // 2 - 4, 200))
+        dials = hstack([angle_dial(sa[:, 2], COLOR_A, ph2, "A"),
+                        angle_dial(sb[:, 2], COLOR_B, ph2, "B")], gap=8)
+        out = with_title(vstack([px, th, dials]), "both snippets")
         legend_ab(ImageDraw.Draw(out), (out.width - 92, 5))
         return out
+
+
+def angle_dial(theta: np.ndarray, color, size: int, letter: str = "") -> Image.Image:
+    """The pole's direction over a snippet as a spiral: the pole tip's direction seen from the
+    axle (up = upright, right = tipped towards +x), at a distance from the centre that grows with
+    time (inner = start, outer = end), so turning the same way again and again draws separate
+    turns rather than one circle over itself; drawn with
+    :func:`~oprl_cli.render.compose.draw_path` (shaded by time, arrows evenly spaced in time,
+    ring = start, dot = end): clockwise and counter-clockwise swings read at a glance."""
+    im = Image.new("RGB", (size, size), (255, 255, 255))
+    d = ImageDraw.Draw(im)
+    c = size / 2.0
+    R = size / 2.0 - 10
+    d.ellipse((c - R, c - R, c + R, c + R), outline=(220, 220, 220))
+    d.ellipse((c - 0.35 * R, c - 0.35 * R, c + 0.35 * R, c + 0.35 * R), outline=(235, 235, 235))
+    d.line((c, c - R - 6, c, c - R + 6), fill=(120, 170, 120), width=2)  # upright
+    th = np.asarray(theta, np.float64).reshape(-1)
+    n = th.shape[0]
+    if n:
+        rad = R * (0.35 + 0.65 * np.arange(n) / max(1, n - 1))
+        pts = np.stack([c + rad * np.sin(th), c - rad * np.cos(th)], axis=1)
+        draw_path(d, pts, color, width=2, arrows=10, radius=4.0)
+    f = font(11)
+    d.text((4, 2), f"{letter} pole direction (up = upright)" if letter else
+           "pole direction", fill=(60, 60, 60), font=f, anchor="la")
+    d.text((4, size - 3), "inner = start, outer = end", fill=(120, 120, 120), font=f,
+           anchor="ld")
+    return im

@@ -208,8 +208,9 @@ class Series:
 
 def line_plot(size: tuple[int, int], series: Sequence[Series], title: str = "",
               band: tuple[float, float] | None = None, cursor: int | None = None,
-              ylim: tuple[float, float] | None = None) -> Image.Image:
-    """A minimal line plot: x = step, shared y axis, optional shaded band and step cursor."""
+              ylim: tuple[float, float] | None = None, marks: bool = False) -> Image.Image:
+    """A minimal line plot: x = step, shared y axis, optional shaded band and step cursor;
+    ``marks``: each series' start a ring, its end a dot (as in the maze summaries)."""
     w, h = size
     im = Image.new("RGB", (w, h), BG)
     d = ImageDraw.Draw(im)
@@ -248,6 +249,10 @@ def line_plot(size: tuple[int, int], series: Sequence[Series], title: str = "",
         elif len(y):
             pts = [(X(t), Y(v)) for t, v in enumerate(y)]
             d.line(pts, fill=s.color, width=s.width)
+            if marks:
+                (u0, v0), (u1, v1) = pts[0], pts[-1]
+                d.ellipse((u0 - 4, v0 - 4, u0 + 4, v0 + 4), outline=s.color, width=2)
+                d.ellipse((u1 - 3, v1 - 3, u1 + 3, v1 + 3), fill=shade(s.color, 1.0))
     if cursor is not None:
         d.line((X(cursor), top, X(cursor), top + ph), fill=(120, 120, 120))
     d.text((left - 4, top), f"{hi - pad:.3g}", fill=(90, 90, 90), font=f, anchor="ra")
@@ -288,3 +293,68 @@ def hstack(images: Sequence[Image.Image], gap: int = 4) -> Image.Image:
         out.paste(i.convert("RGB"), (x, 0))
         x += i.width + gap
     return out
+
+
+# ---- paths with direction and speed -------------------------------------------------------------
+
+def shade(color, t: float) -> tuple[int, int, int]:
+    """``color`` at time fraction ``t`` in [0, 1]: pale (mixed 70 % with white) at the start,
+    the colour itself at the middle, darker (mixed 35 % with black) at the end."""
+    c = np.asarray(color, np.float64)
+    t = float(min(1.0, max(0.0, t)))
+    if t < 0.5:
+        k = 0.7 * (1.0 - 2.0 * t)
+        out = c + (255.0 - c) * k
+    else:
+        out = c * (1.0 - 0.35 * (2.0 * t - 1.0))
+    return tuple(int(round(v)) for v in out)
+
+
+def draw_path(d: ImageDraw.ImageDraw, px: np.ndarray, color, width: int = 3,
+              arrows: int = 8, offset: float | None = None, radius: float = 4.0) -> None:
+    """A path that shows its direction and speed: each step's segment shaded by time (pale
+    start, dark end; :func:`shade`) and shifted a little to the left of its direction of travel
+    (``offset`` pixels, default ``width``), so a path that comes back along itself shows both
+    ways side by side instead of one stroke over the other; an arrowhead every
+    ``len(px) / arrows`` steps (far apart where it moves fast, bunched where slow); the start
+    a ring, the end a smaller filled dot (both visible where a path ends at its start)."""
+    px = np.asarray(px, np.float64).reshape(-1, 2)
+    n = px.shape[0]
+    if n == 0:
+        return
+    off = float(width + 1 if offset is None else offset)
+    seg = np.diff(px, axis=0)
+    ln = np.hypot(seg[:, 0], seg[:, 1]) if n > 1 else np.zeros(0)
+    # the left of the direction of travel in image coordinates (v grows downwards)
+    nrm = np.zeros_like(seg)
+    ok = ln > 1e-9
+    nrm[ok] = np.stack([seg[ok, 1], -seg[ok, 0]], axis=1) / ln[ok, None]
+    for i in range(n - 1):
+        if not ok[i]:
+            continue
+        p0, p1 = px[i] + off * nrm[i], px[i + 1] + off * nrm[i]
+        d.line((*p0, *p1), fill=shade(color, (i + 0.5) / max(1, n - 1)), width=width)
+    if arrows and n > 2:
+        every = max(1, int(round((n - 1) / float(arrows))))
+        size = max(7.0, 3.0 * width)
+        for i in range(every // 2, n - 1, every):
+            # direction over a few steps around i (a still point has none: no arrow)
+            j0, j1 = max(0, i - 1), min(n - 1, i + 2)
+            v = px[j1] - px[j0]
+            L = float(np.hypot(*v))
+            if L < 1e-6:
+                continue
+            u = v / L
+            left = np.array([u[1], -u[0]])
+            tip = px[i] + off * left + u * size * 0.6
+            base = tip - u * size
+            tri = [tuple(tip), tuple(base + left * size * 0.55), tuple(base - left * size * 0.55)]
+            d.polygon(tri, fill=shade(color, 0.5 + 0.5 * i / max(1, n - 1)),
+                      outline=(255, 255, 255))
+    # the start a ring larger than the end's dot, so both show where a path returns
+    r = float(radius)
+    u0, v0 = px[0]
+    R = 1.6 * r
+    d.ellipse((u0 - R, v0 - R, u0 + R, v0 + R), outline=color, width=2)
+    u, v = px[-1]
+    d.ellipse((u - r, v - r, u + r, v + r), fill=shade(color, 1.0), outline=(255, 255, 255))

@@ -4,7 +4,10 @@ What a frame shows: walls and free cells from the dataset's ``meta["maze_map"]``
 ``#`` wall, anything else free; known D4RL layouts are used when the map is missing), the
 fixed evaluation goal ``meta["goal"]`` (green ring), the controller's current target from
 ``infos`` when stored (red cross), the path so far as a trail that darkens with time, the
-snippet's start (hollow circle) and the current position (filled circle).
+snippet's start (hollow circle) and the current position (filled circle). The summary draws
+both snippets' paths with their direction and speed (:func:`~oprl_cli.render.compose.draw_path`:
+shaded pale to dark, each way of a back-and-forth on its own side, arrows evenly spaced in
+time).
 
 Coordinates follow Gymnasium-Robotics: cell (row, col) has its centre at
 ``x = (col + 0.5) * s - W*s/2``, ``y = H*s/2 - (row + 0.5) * s`` for a map W wide, H high and
@@ -17,7 +20,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from oprl_cli.errors import OprlError
-from oprl_cli.render.compose import COLOR_A, COLOR_B, font, legend_ab, with_title
+from oprl_cli.render.compose import COLOR_A, COLOR_B, draw_path, font, legend_ab, with_title
 
 # D4RL / Gymnasium-Robotics layouts, used when a dataset carries no maze_map
 KNOWN_MAPS = {
@@ -38,6 +41,7 @@ TRAIL0 = np.array([200, 180, 230], np.float64)  # trail colour at the snippet's 
 TRAIL1 = np.array([90, 30, 140], np.float64)  # ... and at its end
 POS = (20, 20, 20)
 
+ARROWS = 8  # arrowheads per snippet in the summary, evenly spaced in time
 CROP = 0.7  # cells of the outer wall ring not shown
 TARGET_KEYS = ("target", "current_target", "desired_goal", "goal", "waypoint_target")
 
@@ -181,20 +185,17 @@ class MazeRenderer:
         im = self._background(c)
         d = ImageDraw.Draw(im)
         rad = self._marker_radius(c)
-        lw = max(2, int(c / 24))
+        lw = max(3, int(c / 18))
         for s, col in ((start_a, COLOR_A), (start_b, COLOR_B)):
             px = self.to_px(self.pos[int(s):int(s) + int(length)], c)
-            if len(px) > 1:
-                d.line([tuple(p) for p in px], fill=col, width=lw, joint="curve")
-            u0, v0 = px[0]
-            d.ellipse((u0 - rad, v0 - rad, u0 + rad, v0 + rad), outline=col, width=2)
-            u, v = px[-1]
-            d.ellipse((u - rad, v - rad, u + rad, v + rad), fill=col)
+            draw_path(d, px, col, width=lw, arrows=ARROWS, radius=rad)
         for s, letter, col in ((start_a, "A", COLOR_A), (start_b, "B", COLOR_B)):
             u, v = self.to_px(self.pos[int(s) + int(length) - 1], c)[0]
             d.text((u + rad + 2, v - rad - 2), letter, fill=col, font=font(15), anchor="ld",
                    stroke_width=2, stroke_fill=(255, 255, 255))
-        out = with_title(im, "both snippets: \u25cb start, \u25cf end")
+        out = with_title(with_title(im, "pale \u2192 dark: early \u2192 late; arrows evenly "
+                                    "spaced in time", height=16),
+                         "both snippets: \u25cb start, \u25cf end")
         legend_ab(ImageDraw.Draw(out), (out.width - 92, 5))
         return out
 

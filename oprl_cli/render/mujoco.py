@@ -201,9 +201,9 @@ class MujocoRenderer:
         w = strips[0].width
         plot_x = line_plot((w, 110), [Series(qa[:, 0] - qa[0, 0], COLOR_A),
                                       Series(qb[:, 0] - qb[0, 0], COLOR_B)],
-                           title="forward progress: root x minus its start (m)")
+                           title="forward progress: root x minus its start (m)", marks=True)
         plot_z = line_plot((w, 110), [Series(qa[:, 1], COLOR_A), Series(qb[:, 1], COLOR_B)],
-                           title="root height z (m)" if self.model.nq > 1 else "")
+                           title="root height z (m)" if self.model.nq > 1 else "", marks=True)
         out = with_title(vstack([*strips, plot_x, plot_z]), "both snippets, start to end")
         legend_ab(ImageDraw.Draw(out), (out.width - 92, 5))
         return out
