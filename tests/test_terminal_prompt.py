@@ -216,3 +216,42 @@ def test_plain_terminal_says_saved_and_drops_early_keys(monkeypatch, tmp_path):
             assert ui.next_action(view(2, 3)) == "B"
     finally:
         p.close()
+
+
+def test_live_cli_header_and_saved_state(tmp_path):
+    """The real `oprl label --interactive --active` on a pty: the header's plain words and the
+    saved / choosing state after an answer, before the next pair."""
+    pexpect = pytest.importorskip("pexpect")
+    import signal
+    import sys
+
+    from conftest import run_cli
+
+    ds = tmp_path / "umaze.h5"
+    assert run_cli("collect", "maze2d-umaze", "--steps", "2000", "-o", ds).code == 0
+    pool = tmp_path / "pool.h5"
+    assert run_cli("pool", ds, "-o", pool, "--snippets", "16", "--pairs", "40", "--heldout",
+                   "4", "--length", "20").code == 0
+    lab = tmp_path / "live.h5"
+    env = dict(os.environ, TERM="dumb", OPRL_IMAGES="none", PYTHONUNBUFFERED="1")
+    for k in ("OPRL_TTY", "COLORTERM", "TMUX"):
+        env.pop(k, None)
+    c = pexpect.spawn(sys.executable, ["-m", "oprl_cli", "label", "--interactive", "--active",
+                                       str(pool), "--acq", "ensem-dis", "-n", "2", "-o",
+                                       str(lab)],
+                      cwd=str(tmp_path), env=env, encoding="utf-8", timeout=120,
+                      dimensions=(40, 100),
+                      preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    c.expect("pair 1 of 2")
+    c.expect("chosen where the reward models disagree most")
+    c.expect("answer \\[")
+    c.send("1")
+    c.expect("saved: A better")
+    c.expect("choosing the next pair")
+    c.expect("pair 2 of 2")
+    c.expect("answer \\[")
+    c.send("2")
+    c.expect(pexpect.EOF)
+    c.close()
+    assert c.exitstatus == 0
+    assert read_labels(lab).label.tolist() == [LABEL_A, LABEL_B]
