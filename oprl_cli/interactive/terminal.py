@@ -689,11 +689,15 @@ class TerminalUI:
     def saved(self, pair, label: int) -> None:
         """Called once the answer is on disk, before the next pair is chosen: say so at once
         (with --active the refit and choice of the next pair may take seconds)."""
-        from oprl_cli.interactive.session import LABEL_TEXT
+        from oprl_cli.interactive.session import LABEL_SKIP, LABEL_TEXT
 
         what = LABEL_TEXT.get(int(label), str(label))
-        nxt = ("choosing the next pair (refitting the reward model on your answers)\u2026"
-               if self.live else "next pair\u2026")
+        if not self.live:
+            nxt = "next pair\u2026"
+        elif int(label) == LABEL_SKIP:  # a skip refits nothing
+            nxt = "choosing the next pair\u2026"
+        else:
+            nxt = "choosing the next pair (refitting the reward model on your answers)\u2026"
         text = f"saved: {what} \u00b7 {nxt} keys pressed meanwhile are not taken"
         if self.plain:
             self.tty.write("\r\n".join(wrap(text, self._width())) + "\r\n")
