@@ -305,18 +305,17 @@ def label(queries, output: PathLike | None = None, *, teacher_config=None, task:
             if output is None and src is None:
                 raise OprlError("label: give output= for Queries objects")
             out = derive_output(output, src, "labels", force=force)
-            if force and out.exists():
-                out.unlink()
     if out is None:
         return _label(q, None, None, t, seed, dataset, src, provenance_inputs, command)
     from oprl_cli.locking import labels_lock
 
-    with labels_lock(out):  # one session at a time per labels file
-        return _label(q, out, read_labels(out) if out.exists() else None, t, seed, dataset, src,
-                      provenance_inputs, command)
+    with labels_lock(out):  # one session at a time; --force replaces the file under the lock
+        return _label(q, out, read_labels(out) if out.exists() and not force else None, t, seed,
+                      dataset, src, provenance_inputs, command, replace=force)
 
 
-def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command) -> LabelResult:
+def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command,
+           replace: bool = False) -> LabelResult:
     import numpy as np
 
     from oprl_cli.checks import check_same_dataset
@@ -346,7 +345,13 @@ def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command) -> La
 
         inputs = provenance_inputs if provenance_inputs is not None else \
             ([src] if src is not None else [])
-        append_labels(out, new, Provenance.make(inputs, seed=seed, command=command))
+        prov = Provenance.make(inputs, seed=seed, command=command)
+        if replace:  # atomic: temporary file + rename over the old one
+            from oprl_cli.formats.labels import write_labels
+
+            write_labels(new, out, prov)
+        else:
+            append_labels(out, new, prov)
     return LabelResult(new, out, total, already, t)
 
 

@@ -78,6 +78,17 @@ def label_cmd(
     epochs: ia.EpochsOpt = 1,
     no_speculate: ia.NoSpeculateOpt = False,
     latency_log: ia.LatencyLogOpt = None,
+    serve: ia.ServeOpt = False,
+    host: ia.HostOpt = "127.0.0.1",
+    port: ia.PortOpt = 0,
+    annotators: ia.AnnotatorsOpt = None,
+    per_pair: ia.PerPairOpt = 1,
+    gold: ia.GoldOpt = None,
+    gold_rate: ia.GoldRateOpt = 0.0,
+    instructions: ia.InstructionsOpt = None,
+    remote: ia.RemoteOpt = None,
+    annotator: ia.AnnotatorOpt = None,
+    max_answers: ia.MaxAnswersOpt = None,
     device: DeviceOpt = "auto",
     precision: PrecisionOpt = "auto",
 ) -> None:
@@ -88,14 +99,36 @@ def label_cmd(
     when --beta is inf, and with B-Pref's imperfections (--beta, --gamma, --mistake,
     --skip-below, --equal-within) otherwise. With --interactive a person answers at a
     terminal prompt (or --active: live active learning, refitting after each answer); the
-    simulated teacher can answer in that same flow (--interactive --oracle). Prints the labels
-    file's path.
+    simulated teacher can answer in that same flow (--interactive --oracle). With --serve
+    people answer in a browser page, one or many at once; --oracle --remote URL is a
+    simulated annotator of such a page. Prints the labels file's path.
     """
     if active:
         use_device(device)
         use_precision(precision)
     from oprl_cli.errors import OprlError
     from oprl_cli.formats.labels import LABEL_NAMES
+
+    if serve and (interactive or oracle or remote):
+        raise OprlError("--serve is for people in a browser; use it without --interactive/"
+                        "--oracle (simulated annotators join with --oracle --remote URL)")
+    if serve:
+        from oprl_cli.web.cli import label_serve
+
+        return label_serve(queries=queries, output=output, active=active, model=model, acq=acq,
+                           n=n, epochs=epochs, seed=seed, size=size, fps=fps, host=host,
+                           port=port, annotators=annotators, per_pair=per_pair, gold=gold,
+                           gold_rate=gold_rate, instructions=instructions, force=force,
+                           as_json=json_)
+    if remote:
+        if not oracle:
+            raise OprlError("--remote answers as a simulated annotator: add --oracle")
+        from oprl_cli.web.cli import label_remote
+
+        return label_remote(remote, annotator,
+                            teacher_config(task, beta, gamma, mistake, skip_below, equal_within),
+                            seed=seed, think_s=think_s, max_answers=max_answers,
+                            latency_log=latency_log, as_json=json_)
 
     if interactive:
         from oprl_cli.interactive import label_interactive

@@ -98,6 +98,7 @@ class InteractiveOptions:
     speculate: bool = True
     latency_log: str | None = None
     tty: str | None = None
+    force: bool = False  # replace the labels file (under its lock) instead of appending
     extra: dict = field(default_factory=dict)
 
 
@@ -126,7 +127,7 @@ def run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
         return _run_interactive(opt, log)
     out = Path(opt.output) if opt.output else \
         _default_out(src, "live-labels" if opt.active else "labels")
-    with labels_lock(out):
+    with labels_lock(out):  # --force replaces the file only under the lock (LabelStore)
         return _run_interactive(opt, log)
 
 
@@ -154,7 +155,8 @@ def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
         check_pool_dataset(pool, ds)
         out = Path(opt.output) if opt.output else _default_out(opt.active, "live-labels")
         prov = Provenance.make([opt.active] + ([opt.model] if opt.model else []), seed=opt.seed)
-        store = LabelStore(out, pool.dataset, pool.dataset_sha256, pool.sha256 or None, prov)
+        store = LabelStore(out, pool.dataset, pool.dataset_sha256, pool.sha256 or None, prov,
+                           replace=opt.force)
         live = _live_source(opt, ds, pool, store, log)
         source = live
         mode = f"live {opt.acq}"
@@ -169,7 +171,8 @@ def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
                                 f"({len(ds)} rows)")
         out = Path(opt.output) if opt.output else _default_out(opt.queries, "labels")
         prov = Provenance.make([opt.queries], seed=opt.seed)
-        store = LabelStore(out, q.dataset, q.dataset_sha256, q.pool_sha256 or None, prov)
+        store = LabelStore(out, q.dataset, q.dataset_sha256, q.pool_sha256 or None, prov,
+                           replace=opt.force)
         pairs = [Pair(int(q.start_a[i]), int(q.start_b[i]), int(q.length[i]),
                       int(q.pair_index[i]), float(q.score[i])) for i in range(len(q))]
         source = StaticSource(pairs)
@@ -338,16 +341,11 @@ def label_interactive(*, queries: str | None, output, active: str | None, model:
             raise OprlError("--model is for live active learning; add --active POOL")
         src = read_input_path(queries, "queries file")
     out = Path(output) if output else None
-    if force and out is not None and out.exists():
-        from oprl_cli.interactive.live import sidecar_path
-
-        out.unlink()
-        sidecar_path(out).unlink(missing_ok=True)
     opt = InteractiveOptions(queries=src, output=str(out) if out else None, active=active,
                              model=model, acq=acq, n=n, epochs=epochs, seed=seed, viewer=viewer,
                              images=images, gif_dir=str(gif_dir) if gif_dir else None,
                              size=size, fps=fps, oracle=teacher, think_s=think_s,
-                             speculate=speculate, latency_log=latency_log)
+                             speculate=speculate, latency_log=latency_log, force=force)
     try:
         res = run_interactive(opt, log)
     except KeyboardInterrupt:

@@ -104,6 +104,19 @@ class LiveLearner:
         self.picks += 1
         return int(r.idx[0]), float(r.scores[0]), "; ".join(r.notes)
 
+    def pick_many(self, model, asked: np.ndarray, step: int, n: int) -> list[int]:
+        """The best ``n`` free pairs, best first (the crowd's look-ahead ranking)."""
+        from oprl_cli import api
+
+        free = int((~asked).sum())
+        if free == 0:
+            return []
+        c = api.choose_queries(self.pool, self.acq, min(int(n), free), model=model,
+                               exclude=asked, dataset=self.ds,
+                               seed=step_seed(self.seed, step, 2), beta=self.beta, write=False)
+        self.picks += 1
+        return [int(i) for i in c.search.idx]
+
     def refit(self, model, labels: Labels, step: int):
         if model is None:
             return self.start_model(labels, step)

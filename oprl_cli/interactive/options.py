@@ -54,3 +54,40 @@ NoSpeculateOpt = Annotated[bool, typer.Option(
 LatencyLogOpt = Annotated[Optional[str], typer.Option(
     "--latency-log", help="Write answer -> next-pair latencies (JSON) to this file.",
     show_default=False, hidden=True)]
+
+# ---- the browser page (`--serve`, oprl_cli/web) and simulated remote annotators -------------------
+ServeOpt = Annotated[bool, typer.Option(
+    "--serve", help="Serve a labelling page in the browser (needs `oprl[web]`): the two snippets "
+    "play side by side in step (pause, scrub, 0.25-2x), with the static summary, keys and "
+    "buttons, undo and progress. Prints 'url: http://HOST:PORT/' on stderr and, when every pair "
+    "is answered or on Ctrl-C, the labels path on stdout. Several annotators may label at once "
+    "(--annotators, --per-pair); with --active the model is refitted on everyone's answers.")]
+HostOpt = Annotated[str, typer.Option(
+    "--host", help="Address to listen on with --serve. Off loopback every request needs its "
+    "token (403 otherwise).")]
+PortOpt = Annotated[int, typer.Option("--port", help="Port for --serve; 0 = any free one.")]
+AnnotatorsOpt = Annotated[Optional[str], typer.Option(
+    "--annotators", help="With --serve: comma-separated names (alice,bob); each gets a link with "
+    "their own secret token, and the token is required on every request. Without it, each "
+    "person opens the url with ?annotator=NAME (loopback only).", show_default=False)]
+PerPairOpt = Annotated[int, typer.Option(
+    "--per-pair", help="With --serve: ask each pair of this many different annotators (K); a "
+    "pair is never shown to two annotators at once unless K > 1.")]
+GoldOpt = Annotated[Optional[str], typer.Option(
+    "--gold", help="With --serve: a labels file of known answers; its pairs are mixed in at "
+    "--gold-rate and each answer to one records the gold answer (field `gold`).",
+    show_default=False)]
+GoldRateOpt = Annotated[float, typer.Option(
+    "--gold-rate", help="With --gold: the chance that an annotator's next pair is a gold pair.")]
+InstructionsOpt = Annotated[Optional[str], typer.Option(
+    "--instructions", help="With --serve: a Markdown file shown on the page above the pair "
+    "(raw HTML is escaped).", show_default=False)]
+RemoteOpt = Annotated[Optional[str], typer.Option(
+    "--remote", help="With --oracle: answer as a simulated annotator through the page's HTTP "
+    "API at this url (the one `--serve` printed), thinking --think-s per pair.",
+    show_default=False)]
+AnnotatorOpt = Annotated[Optional[str], typer.Option(
+    "--annotator", help="With --remote: the annotator's name (not needed when the url carries "
+    "a token).", show_default=False)]
+MaxAnswersOpt = Annotated[Optional[int], typer.Option(
+    "--max-answers", help="With --remote: stop after this many answers.", show_default=False)]

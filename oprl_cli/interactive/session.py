@@ -113,10 +113,16 @@ class LabelStore:
     """The output labels file, kept in memory and rewritten whole after every change."""
 
     def __init__(self, path: str | os.PathLike, dataset: str, dataset_sha256: str,
-                 pool_sha256: str | None, prov, command_note: str = ""):
+                 pool_sha256: str | None, prov, command_note: str = "", replace: bool = False):
+        """``replace`` (``--force``): start empty whatever the file holds; the first answer
+        replaces the file atomically (the caller holds the labels lock)."""
         self.path = Path(path)
         self.prov = prov
-        if self.path.exists():
+        if replace:
+            from oprl_cli.interactive.live import sidecar_path
+
+            sidecar_path(self.path).unlink(missing_ok=True)  # its live session is over
+        if self.path.exists() and not replace:
             lab = read_labels(self.path)
             if lab.dataset_sha256 != dataset_sha256:
                 raise FormatError(self.path, f"holds labels for another dataset ({lab.dataset}, "

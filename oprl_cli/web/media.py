@@ -1,0 +1,92 @@
+"""What the page plays: each snippet as a frame strip (a JPEG grid of its frames), and the pair's
+static summary (a PNG from :mod:`oprl_cli.render`).
+
+Why a frame strip and not a video file: the page plays the two snippets *in step*, scrubbed and
+slowed down frame by frame, and one clock drawing frame ``i`` of both strips on two canvases is
+exact, where two ``<video>`` elements drift apart and seek to the nearest key frame. It also
+needs no encoder: Pillow in oprl's dependencies cannot write H.264, VP8/VP9 or AV1 (the codecs
+Debian's Chromium plays), and an animated GIF/WebP in an ``<img>`` cannot be paused or
+scrubbed. A strip of 50 maze frames at 240 px is ~60-150 KiB of JPEG.
+
+Rendering runs on one background thread (MuJoCo's GL context belongs to the thread that made
+it), ahead of time for the pairs about to be asked; the last ``keep`` pairs are cached.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import threading
+from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+
+@dataclass
+class PairMedia:
+    a: bytes  # JPEG frame strip of snippet A
+    b: bytes
+    summary: bytes  # PNG
+    frames: int
+    cols: int
+    width: int
+    height: int
+
+
+def frame_strip(frames, cols: int, quality: int = 85) -> tuple[bytes, int, int]:
+    from PIL import Image
+
+    w, h = frames[0].size
+    rows = math.ceil(len(frames) / cols)
+    sheet = Image.new("RGB", (w * cols, h * rows), (255, 255, 255))
+    for i, f in enumerate(frames):
+        sheet.paste(f.convert("RGB"), ((i % cols) * w, (i // cols) * h))
+    buf = io.BytesIO()
+    sheet.save(buf, "JPEG", quality=quality)
+    return buf.getvalue(), w, h
+
+
+class MediaCache:
+    def __init__(self, ds, size: int = 240, kind: str | None = None, keep: int = 48):
+        self.ds, self.size, self.kind, self.keep = ds, int(size), kind, int(keep)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oprl-media")
+        self._lock = threading.Lock()
+        self._cache: OrderedDict = OrderedDict()
+        self._renderer = None
+
+    def _render(self, key) -> PairMedia:
+        from oprl_cli.render import png_bytes, renderer_for
+
+        if self._renderer is None:
+            self._renderer = renderer_for(self.ds, self.size, self.kind)
+        r = self._renderer
+        sa, sb, ln = key
+        fa, fb = r.frames(sa, ln), r.frames(sb, ln)
+        summ = r.summary(sa, sb, ln, frames_a=fa, frames_b=fb)
+        cols = min(10, len(fa))
+        a, w, h = frame_strip(fa, cols)
+        b, _, _ = frame_strip(fb, cols)
+        return PairMedia(a, b, png_bytes(summ), len(fa), cols, w, h)
+
+    def future(self, pair) -> Future:
+        key = (int(pair.start_a), int(pair.start_b), int(pair.length))
+        with self._lock:
+            f = self._cache.get(key)
+            if f is None or (f.done() and f.exception() is not None):
+                f = self._pool.submit(self._render, key)
+                self._cache[key] = f
+                while len(self._cache) > self.keep:
+                    self._cache.popitem(last=False)
+            else:
+                self._cache.move_to_end(key)
+            return f
+
+    def get(self, pair, timeout: float = 120.0) -> PairMedia:
+        return self.future(pair).result(timeout)
+
+    def prefetch(self, pairs) -> None:
+        for p in pairs:
+            self.future(p)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)

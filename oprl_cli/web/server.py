@@ -1,0 +1,275 @@
+"""`oprl label --serve`: the labelling page for one person or a crowd, served by uvicorn.
+
+:func:`serve` takes the labels file's lock (a second server on the same file exits 2), builds
+the :class:`~oprl_cli.interactive.hub.Hub` (static queries or live active learning on a pool),
+binds the socket, prints ``url: http://HOST:PORT/`` on stderr and serves until every pair is
+answered or Ctrl-C; then the labels file's path is printed on stdout.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import secrets
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from oprl_cli.errors import OprlError
+
+
+@dataclass
+class ServeOptions:
+    queries: str | None = None
+    output: str | None = None
+    active: str | None = None
+    model: str | None = None
+    acq: str = "ensem-dis"
+    n: int = 20
+    epochs: int = 1
+    seed: int = 0
+    size: int = 240
+    fps: float = 12.0
+    host: str = "127.0.0.1"
+    port: int = 0
+    annotators: list = field(default_factory=list)
+    per_pair: int = 1
+    gold: str | None = None
+    gold_rate: float = 0.0
+    instructions: str | None = None
+    force: bool = False
+    depth: int = 32
+    fresh_wait_s: float = 0.5
+    exit_when_done: bool = True
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", "localhost.localdomain"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_options(opt: ServeOptions) -> None:
+    if opt.port < 0 or opt.port > 65535:
+        raise OprlError(f"--port must be 0-65535 (0 = any free port), got {opt.port}")
+    if opt.per_pair < 1:
+        raise OprlError(f"--per-pair must be at least 1, got {opt.per_pair}")
+    if opt.n < 1:
+        raise OprlError(f"-n must be at least 1, got {opt.n}")
+    if opt.size < 32 or opt.size > 2048:
+        raise OprlError(f"--size must be between 32 and 2048 pixels, got {opt.size}")
+    if opt.fps <= 0:
+        raise OprlError(f"--fps must be positive, got {opt.fps}")
+    if not 0.0 <= opt.gold_rate < 1.0:
+        raise OprlError(f"--gold-rate must be in [0, 1), got {opt.gold_rate}")
+    if opt.gold_rate > 0 and not opt.gold:
+        raise OprlError("--gold-rate needs --gold LABELS (a labels file with the answers)")
+    from oprl_cli.web.app import NAME_RE
+
+    seen = set()
+    for a in opt.annotators:
+        if not NAME_RE.match(a):
+            raise OprlError(f"--annotators: '{a}' is not a plain name (1-40 letters, digits or "
+                            "_.@+- characters)")
+        if a in seen:
+            raise OprlError(f"--annotators: '{a}' is named twice")
+        seen.add(a)
+    if opt.per_pair > 1 and opt.annotators and opt.per_pair > len(opt.annotators):
+        raise OprlError(f"--per-pair {opt.per_pair} needs at least that many annotators; "
+                        f"--annotators names {len(opt.annotators)}")
+
+
+def output_path(opt: ServeOptions) -> Path:
+    from oprl_cli.interactive import _default_out
+
+    src = opt.active or opt.queries
+    if opt.output:
+        return Path(opt.output)
+    if not src:
+        raise OprlError("give QUERIES or --active POOL")
+    return _default_out(src, "live-labels" if opt.active else "labels")
+
+
+def build_hub(opt: ServeOptions, out: Path, log):
+    """(hub, dataset, title) for the options; the labels file at ``out`` is resumed."""
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.formats.labels import read_labels
+    from oprl_cli.interactive.hub import Hub, RankedPicker, StaticPicker
+    from oprl_cli.interactive.session import LabelStore, Pair
+    from oprl_cli.reward.pool import load_dataset_checked
+
+    gold = read_labels(opt.gold) if opt.gold else None
+    inputs = [opt.gold] if opt.gold else []
+    if opt.active:
+        from oprl_cli.formats.common import sha256_file
+        from oprl_cli.formats.pool import read_pool
+        from oprl_cli.interactive.live import LiveLearner, open_live_session, session_settings
+        from oprl_cli.reward.pool import check_labels_for_pool, check_pool_dataset
+
+        pool = read_pool(opt.active)
+        ds, ds_path = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=opt.active)
+        check_pool_dataset(pool, ds)
+        model = model_sha = None
+        if opt.model:
+            from oprl_cli.checks import check_model_fits
+            from oprl_cli.reward.model import load_reward_model
+
+            model = load_reward_model(opt.model)
+            model_sha = sha256_file(opt.model)
+            check_model_fits(model, ds, str(opt.model))
+        if opt.epochs < 0:
+            raise OprlError(f"--epochs must be >= 0, got {opt.epochs}")
+        prov = Provenance.make([opt.active] + ([opt.model] if opt.model else []) + inputs,
+                               seed=opt.seed)
+        store = LabelStore(out, pool.dataset, pool.dataset_sha256, pool.sha256 or None, prov,
+                           replace=opt.force)
+        if len(store.labels):
+            check_labels_for_pool(pool, store.labels, str(store.path))
+        if gold is not None and gold.dataset_sha256 != pool.dataset_sha256:
+            raise OprlError(f"{opt.gold}: gold labels of another dataset ({gold.dataset})")
+        learner = LiveLearner(ds, pool, opt.acq, model, opt.seed, opt.epochs,
+                              dataset_ref=pool.dataset, dataset_sha256=pool.dataset_sha256)
+        settings = session_settings(pool, opt.model, model_sha, opt.acq, opt.seed, opt.epochs)
+        first, resumed = open_live_session(store, settings)
+        picker = RankedPicker(learner, store.labels, opt.n, depth=opt.depth,
+                              fresh_wait_s=opt.fresh_wait_s, log=log)
+        picker.resume(store.labels, first)
+        hub = Hub(store, picker, opt.per_pair, first, gold, opt.gold_rate, opt.seed)
+        name = (ds.meta or {}).get("task") or (ds.meta or {}).get("name") or "dataset"
+        title = f"{name}: {opt.n} pairs chosen live"
+        if resumed:
+            log(f"resuming {out}: {len(store.labels) - first} answers of this session")
+        return hub, ds, title, str(Path(ds_path).resolve()), pool.dataset_sha256
+    from oprl_cli.formats.queries import read_queries
+
+    q = read_queries(opt.queries)
+    ds, ds_path = load_dataset_checked(q.dataset, q.dataset_sha256, near=opt.queries)
+    for i in range(len(q)):
+        if q.start_a[i] + q.length[i] > len(ds) or q.start_b[i] + q.length[i] > len(ds):
+            raise OprlError(f"{opt.queries}: query {i} reaches past the end of the dataset "
+                            f"({len(ds)} rows)")
+    if gold is not None and gold.dataset_sha256 != q.dataset_sha256:
+        raise OprlError(f"{opt.gold}: gold labels of another dataset ({gold.dataset})")
+    prov = Provenance.make([opt.queries] + inputs, seed=opt.seed)
+    store = LabelStore(out, q.dataset, q.dataset_sha256, q.pool_sha256 or None, prov,
+                       replace=opt.force)
+    pairs = [Pair(int(q.start_a[i]), int(q.start_b[i]), int(q.length[i]), int(q.pair_index[i]),
+                  float(q.score[i])) for i in range(len(q))]
+    hub = Hub(store, StaticPicker(pairs), opt.per_pair, 0, gold, opt.gold_rate, opt.seed)
+    name = (ds.meta or {}).get("task") or (ds.meta or {}).get("name") or "dataset"
+    if len(store.labels):
+        p = hub.progress()
+        log(f"resuming {out}: {p['done']} of {p['total']} answers given already")
+    return hub, ds, f"{name}: {len(q)} pairs", str(Path(ds_path).resolve()), q.dataset_sha256
+
+
+def serve(opt: ServeOptions, log=None) -> Path:
+    """Serve the page until done or Ctrl-C; returns the labels path."""
+    from oprl_cli.locking import labels_lock
+
+    log = log or (lambda s: sys.stderr.write(s + "\n"))
+    check_options(opt)
+    try:
+        import starlette  # noqa: F401
+        import uvicorn  # noqa: F401
+    except ImportError:
+        raise OprlError("--serve needs the web extra: pip install 'oprl[web]'") from None
+    loop = is_loopback(opt.host)
+    out = output_path(opt)
+    instructions = ""
+    if opt.instructions:
+        from oprl_cli.web.app import render_markdown
+
+        try:
+            text = Path(opt.instructions).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            raise OprlError(f"{opt.instructions}: cannot read the instructions ({e}); give a "
+                            "Markdown text file") from None
+        instructions = render_markdown(text)
+    with labels_lock(out):
+        hub, ds, title, ds_ref, ds_sha = build_hub(opt, out, log)
+        try:
+            return _run(opt, hub, ds, title, ds_ref, ds_sha, out, loop, instructions, log)
+        finally:
+            hub.close()
+
+
+def _run(opt, hub, ds, title, ds_ref, ds_sha, out, loop, instructions, log) -> Path:
+    import uvicorn
+
+    from oprl_cli.web.app import WebConfig, build_app
+    from oprl_cli.web.media import MediaCache
+
+    tokens = {secrets.token_urlsafe(18): a for a in opt.annotators}
+    shared = None if (loop or tokens) else secrets.token_urlsafe(18)
+    media = MediaCache(ds, opt.size)
+    server_box: list = []
+    done_at: list = []
+
+    def on_done():
+        if opt.exit_when_done and not done_at:
+            done_at.append(time.monotonic())
+
+            def stop():
+                time.sleep(0.5)  # the last answer's response goes out first
+                if server_box:
+                    server_box[0].should_exit = True
+            threading.Thread(target=stop, daemon=True).start()
+
+    cfg = WebConfig(hub, media, title=title, tokens=tokens, shared_token=shared,
+                    instructions_html=instructions, dataset=ds_ref, dataset_sha256=ds_sha,
+                    labels_path=str(Path(out).resolve()), fps=opt.fps, on_done=on_done, log=log)
+    app = build_app(cfg)
+    fam = socket.AF_INET6 if ":" in opt.host else socket.AF_INET
+    sock = socket.socket(fam, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((opt.host, opt.port))
+    except OSError as e:
+        sock.close()
+        raise OprlError(f"cannot listen on {opt.host}:{opt.port} ({e.strerror}); pick another "
+                        "--port (0 = any free one) or --host") from None
+    sock.listen(256)
+    port = sock.getsockname()[1]
+    h = f"[{opt.host}]" if fam == socket.AF_INET6 else opt.host
+    base = f"http://{h}:{port}/"
+    try:
+        media.prefetch([u.pair for u in hub.upcoming(2)])
+    except Exception:  # noqa: BLE001 - best effort
+        pass
+    if shared:
+        log(f"url: {base}?token={shared}")
+    else:
+        log(f"url: {base}")
+    for tok, a in tokens.items():
+        log(f"  {a}: {base}?token={tok}")
+    if not loop:
+        log(f"listening on {opt.host} (not loopback): every request needs its token")
+    config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off",
+                            timeout_keep_alive=30, limit_concurrency=512,
+                            timeout_graceful_shutdown=5)
+    server = uvicorn.Server(config)
+    server_box.append(server)
+    interrupted = False
+    try:
+        server.run(sockets=[sock])
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        media.close()
+        sock.close()
+        stats = {"answers": hub.answers_now, "requests": cfg.requests, "errors": cfg.errors}
+        lat = cfg.latencies
+        if lat:
+            import numpy as np
+
+            stats["p95_answer_s"] = round(float(np.percentile(lat, 95)), 4)
+        log(f"{'interrupted' if interrupted else 'stopped'}: {hub.answers_now} answers this run, "
+            f"{len(hub.store.labels)} labels in {out} ({stats['requests']} requests)")
+    return out
