@@ -269,10 +269,13 @@ class Session:
     """What each action does; the UI only shows pairs and delivers actions."""
 
     def __init__(self, store: LabelStore, source, teacher: str,
-                 clock: Callable[[], float] = time.time):
+                 clock: Callable[[], float] = time.time, annotator: str | None = None):
         self.store = store
         self.source = source
         self.teacher = teacher
+        # the labels' `annotator`: the user's plain name for a person (`human:bob` -> `bob`)
+        self.annotator = annotator or (teacher.split(":", 1)[1] if
+                                       teacher.startswith("human:") else teacher)
         self.clock = clock
         self.answered_now = 0  # answers given in this run (not counting resumed ones)
 
@@ -286,13 +289,14 @@ class Session:
     def done(self) -> bool:
         return self.current() is None
 
-    def apply(self, action: str) -> Event:
+    def apply(self, action: str, watch_s: float = math.nan) -> Event:
         pair = self.current()
         if action in ANSWERS:
             if pair is None:
                 return Event("done")
             label = ANSWERS[action]
-            self.store.add(pair, label, self.teacher, self.clock())  # on disk before anything
+            self.store.add(pair, label, self.teacher, self.clock(),  # on disk before anything
+                           annotator=self.annotator, watch_s=watch_s)
             self.answered_now += 1
             self.source.after_answer(self.store, pair, label)
             return Event("answered", pair, label, f"saved: {LABEL_TEXT[label]}")
@@ -394,6 +398,7 @@ def run_session(session: Session, ui, answerer=None, title: str = "",
         if t_answer is not None and on_shown is not None:
             on_shown(pair, time.perf_counter() - t_answer)
         t_answer = None
+        t_shown = time.perf_counter()
         if prefetch is not None:
             with contextlib.suppress(Exception):
                 prefetch(session.source.upcoming(session.store, 2))
@@ -401,7 +406,7 @@ def run_session(session: Session, ui, answerer=None, title: str = "",
             action = answerer.next_action(view)
             if action in ANSWERS or action == "undo":
                 t_answer = time.perf_counter()
-                ev = session.apply(action)
+                ev = session.apply(action, watch_s=t_answer - t_shown)
                 if ev.kind == "nothing-to-undo":
                     ui.message(ev.text)
                     t_answer = None

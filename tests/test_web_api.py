@@ -1,0 +1,319 @@
+"""`oprl label --serve`'s HTTP API: bad input gets the right 4xx, random requests change
+nothing, kill -9 loses no acknowledged answer and the session resumes, one server per labels
+file, tokens off loopback, --force under the lock, and a labels file begun at the terminal
+continues on the page (and the other way round)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("starlette")
+pytest.importorskip("uvicorn")
+
+from conftest import run_cli  # noqa: E402
+from oprl_cli.formats.labels import read_labels  # noqa: E402
+from web_helpers import PY, Server, api, make_setup, request  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    return make_setup(tmp_path_factory.mktemp("webapi"))
+
+
+def _token(link: str) -> str:
+    return link.split("token=", 1)[1]
+
+
+def test_bad_input_gets_the_right_4xx(setup, tmp_path):
+    out = tmp_path / "l.h5"
+    with Server(setup["q"], "-o", out, "--annotators", "alice,bob") as s:
+        assert s.url, s.err
+        assert set(s.links) == {"alice", "bob"}, s.err
+        tok = _token(s.links["alice"])
+        # no token, a wrong token (also on the page and its assets): 403
+        for path in ("api/state", "", "static/app.js", "api/health", "media/q0/a.jpg"):
+            code, body = api(s.url, path)
+            assert code == 403, (path, code, body)
+            code, body = api(s.url, path, token=tok[:-1] + ("x" if tok[-1] != "x" else "y"))
+            assert code == 403 and "token" in body["error"], (path, body)
+        code, st = api(s.url, "api/state", token=tok)
+        assert code == 200 and st["annotator"] == "alice"
+        pid = st["pair"]["id"]
+        # path traversal: nothing outside the served assets and the pair's media
+        for path in ("static/..%2f..%2fapi.py", "static/../../pyproject.toml",
+                     "static/%2e%2e/app.py", f"media/{pid}/..%2f..%2f..%2fetc%2fpasswd",
+                     "media/..%2f..%2fq.h5/a.jpg", "static/index.html%00.js", "../../etc/passwd"):
+            code, body = api(s.url, path, token=tok)
+            assert code == 404, (path, code)
+            assert isinstance(body, dict) and "error" in body
+        # a 1 MB body, malformed JSON, a non-object, wrong fields
+        code, body = api(s.url, "api/answer", token=tok, method="POST", raw=b"x" * 1_000_000)
+        assert code == 413, body
+        code, body = api(s.url, "api/answer", token=tok, method="POST", raw=b"{\"pair\": ")
+        assert code == 400 and "JSON" in body["error"]
+        code, body = api(s.url, "api/answer", token=tok, method="POST", raw=b"[1, 2]")
+        assert code == 400
+        code, body = api(s.url, "api/answer", token=tok, method="POST",
+                         body={"pair": pid, "label": "C"})
+        assert code == 400 and "label" in body["error"]
+        code, body = api(s.url, "api/answer", token=tok, method="POST",
+                         body={"pair": pid, "label": "A", "watch_s": -1})
+        assert code == 400
+        # an unknown pair: 404; not the caller's pair: 409
+        code, body = api(s.url, "api/answer", token=tok, method="POST",
+                         body={"pair": "q999", "label": "A"})
+        assert code == 404, body
+        code, body = api(s.url, "api/answer", token=tok, method="POST",
+                         body={"pair": "q3" if pid != "q3" else "q2", "label": "A"})
+        assert code == 409, body
+        # answered, then answered again: 409, and the saved answer stays
+        code, body = api(s.url, "api/answer", token=tok, method="POST",
+                         body={"pair": pid, "label": "B", "watch_s": 2.5})
+        assert code == 200, body
+        before = out.read_bytes()
+        code, body = api(s.url, "api/answer", token=tok, method="POST",
+                         body={"pair": pid, "label": "A"})
+        assert code == 409, body
+        assert out.read_bytes() == before
+        lab = read_labels(out)
+        assert lab.annotator == ["alice"] and lab.label.tolist() == [1]
+        assert lab.watch_s.tolist() == [2.5] and lab.teacher == ["human:alice"]
+        # bob, with his own token, is never given alice's pair at the same time
+        code, sa = api(s.url, "api/state", token=tok)
+        code, sb = api(s.url, "api/state", token=_token(s.links["bob"]))
+        assert sb["annotator"] == "bob" and sa["pair"]["id"] != sb["pair"]["id"]
+        code, _ = s.stop()
+        assert code == 0
+
+
+def test_off_loopback_needs_the_token(setup, tmp_path):
+    from oprl_cli.web.server import is_loopback
+
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
+    with Server(setup["q"], "-o", tmp_path / "l.h5", "--host", "0.0.0.0") as s:
+        assert s.url and "token=" in s.url, s.err
+        base = s.url.split("?")[0].replace("0.0.0.0", "127.0.0.1")
+        tok = _token(s.url)
+        assert api(base, "api/state", annotator="carol")[0] == 403
+        assert api(base, "", annotator="carol")[0] == 403
+        code, st = api(base, "api/state", annotator="carol", token=tok)
+        assert code == 200 and st["annotator"] == "carol"
+        code, _ = request(base + "?token=" + tok)
+        assert code == 200
+        s.stop()
+
+
+def _random_request(rng, pid):
+    methods = ["GET", "POST", "PUT", "DELETE", "PATCH", "HEAD", "OPTIONS"]
+    paths = ["api/state", "api/answer", "api/undo", "media/x/a.jpg", f"media/{pid}/zz.png",
+             "static/x.js", "static/%2e%2e%2fapp.py", "", "api/health", "nope/../../etc/passwd",
+             "api/answer?annotator=%00", "api/state?annotator=" + "z" * 300]
+    path = paths[rng.integers(len(paths))]
+    # random names: never the one that holds the pair on screen, so nothing is answered
+    q = {"annotator": "".join(rng.choice(list("abcdef!?/%"), rng.integers(0, 6)))}
+    kind = rng.integers(5)
+    if kind == 0:
+        raw = rng.bytes(int(rng.integers(0, 3000)))
+    elif kind == 1:
+        raw = json.dumps({"pair": str(rng.integers(-5, 100)),
+                          "label": ["A", "B", "equal", "skip", "x", 3][rng.integers(6)],
+                          "watch_s": [1.0, -3, "x", None, 1e308][rng.integers(5)]}).encode()
+    elif kind == 2:
+        raw = json.dumps({"pair": f"q{rng.integers(0, 4)}", "label": "A",
+                          "annotator": "mallory"}).encode()  # mallory holds no pair: 409
+    elif kind == 3:
+        raw = b"{" * int(rng.integers(1, 5000))
+    else:
+        raw = None
+    sep = "&" if "?" in path else "?"
+    return methods[rng.integers(len(methods))], path + sep + "annotator=" + q["annotator"], raw
+
+
+def test_1000_random_requests_leave_the_server_serving_and_the_file_unchanged(setup, tmp_path):
+    out = tmp_path / "l.h5"
+    with Server(setup["q"], "-o", out) as s:
+        assert s.url, s.err
+        code, st = api(s.url, "api/state", annotator="alice")
+        pid = st["pair"]["id"]
+        assert api(s.url, "api/answer", annotator="alice", method="POST",
+                   body={"pair": pid, "label": "A"})[0] == 200
+        code, st = api(s.url, "api/state", annotator="alice")  # alice now holds a second pair
+        before = out.read_bytes()
+        rng = np.random.default_rng(7)
+        codes = []
+        for _ in range(1000):
+            m, path, raw = _random_request(rng, st["pair"]["id"])
+            try:
+                code, _ = request(s.url + path, method=m, raw=raw, timeout=30)
+            except Exception as e:  # noqa: BLE001 - a dropped connection is a failure here
+                pytest.fail(f"{m} {path}: {e!r}")
+            codes.append(code)
+        assert s.proc.poll() is None, s.err
+        assert all(c < 500 for c in codes), sorted(set(codes))
+        assert out.read_bytes() == before
+        assert api(s.url, "api/health")[0] == 200
+        code, st2 = api(s.url, "api/state", annotator="alice")
+        assert code == 200 and st2["pair"]["id"] == st["pair"]["id"]
+        assert api(s.url, "api/answer", annotator="alice", method="POST",
+                   body={"pair": st2["pair"]["id"], "label": "B"})[0] == 200
+        assert len(read_labels(out)) == 2
+        s.stop()
+
+
+def test_kill_9_loses_no_acknowledged_answer_and_resumes(setup, tmp_path):
+    out = tmp_path / "live.h5"
+    args = ["--active", setup["pool"], "--acq", "ensem-dis", "-n", "5", "-o", out, "--seed", "3"]
+    acked = []
+    with Server(*args) as s:
+        assert s.url, s.err
+        for who in ("alice", "bob", "alice"):
+            code, st = api(s.url, "api/state", annotator=who)
+            assert code == 200 and st["pair"], st
+            code, body = api(s.url, "api/answer", annotator=who, method="POST",
+                             body={"pair": st["pair"]["id"], "label": "A"})
+            assert code == 200, body
+            acked.append((who, st["pair"]["start_a"], st["pair"]["start_b"]))
+        code, held = api(s.url, "api/state", annotator="bob")  # bob holds a pair, unanswered
+        s.proc.send_signal(signal.SIGKILL)
+        s.proc.wait(10)
+    lab = read_labels(out)
+    got = [(lab.annotator[i], int(lab.start_a[i]), int(lab.start_b[i])) for i in range(len(lab))]
+    assert got == acked
+    with Server(*args) as s2:
+        assert s2.url, s2.err
+        assert "resuming" in s2.err
+        seen = {(a, b) for _, a, b in acked}
+        for _ in range(2):  # two more pairs: never one answered before
+            code, st = api(s2.url, "api/state", annotator="bob")
+            p = st["pair"]
+            assert (p["start_a"], p["start_b"]) not in seen
+            seen.add((p["start_a"], p["start_b"]))
+            assert api(s2.url, "api/answer", annotator="bob", method="POST",
+                       body={"pair": p["id"], "label": "B"})[0] == 200
+        code, st = api(s2.url, "api/state", annotator="carol")
+        assert st["status"]["done"] and st["progress"]["done"] == 5
+        code, stdout = s2.wait(60)  # every pair answered: the server ends by itself
+        assert code == 0 and stdout.strip() == str(out), s2.err
+    lab = read_labels(out)
+    assert len(lab) == 5 and lab.annotator[:3] == ["alice", "bob", "alice"]
+
+
+def test_two_servers_on_one_labels_file_the_second_exits_2(setup, tmp_path):
+    out = tmp_path / "l.h5"
+    with Server(setup["q"], "-o", out) as s:
+        assert s.url, s.err
+        r = subprocess.run([PY, "-m", "oprl_cli", "label", str(setup["q"]), "-o", str(out),
+                            "--serve"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "another oprl session" in lines[0] and str(out) in lines[0]
+        assert r.stdout == ""
+        assert s.proc.poll() is None
+        s.stop()
+
+
+def test_force_takes_the_lock_before_replacing(setup, tmp_path):
+    """The old code deleted the file, then found the lock taken: the answers were gone."""
+    from oprl_cli.locking import labels_lock
+
+    out = tmp_path / "l.h5"
+    out.write_bytes(setup["lab0"].read_bytes())
+    before = out.read_bytes()
+    with labels_lock(out):  # another session holds it
+        for extra in ([], ["--interactive"]):
+            r = run_cli("label", "--oracle", *extra, setup["q"], "-o", out, "--force",
+                        env={"OPRL_TTY": "none"})
+            assert r.code == 2, r.err
+            assert "another oprl session" in r.err
+            assert out.exists() and out.read_bytes() == before
+    r = run_cli("label", "--oracle", setup["q"], "-o", out, "--force")
+    assert r.code == 0, r.err
+    assert len(read_labels(out)) == 4  # replaced, not appended to the 3 of lab0
+
+
+def test_a_file_begun_on_the_page_continues_at_the_terminal_and_back(setup, tmp_path):
+    out = tmp_path / "l.h5"
+    with Server(setup["q"], "-o", out) as s:
+        for _ in range(2):
+            code, st = api(s.url, "api/state", annotator="bob")
+            assert api(s.url, "api/answer", annotator="bob", method="POST",
+                       body={"pair": st["pair"]["id"], "label": "equal"})[0] == 200
+        s.stop()
+    r = run_cli("label", "--interactive", "--oracle", setup["q"], "-o", out,
+                env={"OPRL_TTY": "none"})
+    assert r.code == 0, r.err
+    assert "2 of 4 pairs already answered" in " ".join(r.err.split())
+    lab = read_labels(out)
+    assert len(lab) == 4 and lab.annotator[:2] == ["bob", "bob"]
+    assert lab.label[:2].tolist() == [2, 2]
+    assert lab.annotator[2].startswith("oracle:")
+    # and back: the page finds every pair answered and ends at once with the path
+    s2 = Server(setup["q"], "-o", out)
+    with s2:
+        code, st = api(s2.url, "api/state", annotator="bob")
+        assert st["status"]["done"]
+        code, stdout = s2.wait(60)
+        assert code == 0 and stdout.strip() == str(out)
+
+
+def test_remote_oracles_per_pair_and_gold(setup, tmp_path):
+    """Three simulated annotators through the HTTP API, K = 2, gold pairs mixed in."""
+    out = tmp_path / "crowd.h5"
+    s = Server(setup["q"], "-o", out, "--per-pair", "2", "--gold", setup["lab0"],
+               "--gold-rate", "0.3", "--seed", "1")
+    with s:
+        assert s.url, s.err
+        procs = [subprocess.Popen([PY, "-m", "oprl_cli", "label", "--oracle", "--remote", s.url,
+                                   "--annotator", name, "--mistake", m, "--seed", str(i),
+                                   "--latency-log", str(tmp_path / f"{name}.json")],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                 for i, (name, m) in enumerate((("ann", "0"), ("ben", "0.2"), ("cat", "0.4")))]
+        for p in procs:
+            o, e = p.communicate(timeout=120)
+            assert p.returncode == 0, e
+            assert o.strip() == str(out.resolve())
+        code, stdout = s.wait(60)
+        assert code == 0 and stdout.strip() == str(out)
+    lab = read_labels(out)
+    gold = lab.gold != -2
+    keys = [(int(lab.start_a[i]), int(lab.start_b[i])) for i in range(len(lab)) if not gold[i]]
+    assert len(keys) == 8 and len(set(keys)) == 4  # each pair exactly K = 2 times
+    for k in set(keys):
+        who = [lab.annotator[i] for i in range(len(lab)) if not gold[i] and
+               (int(lab.start_a[i]), int(lab.start_b[i])) == k]
+        assert len(set(who)) == 2  # by two different annotators
+    acked = sum(json.load(open(tmp_path / f"{n}.json"))["answers"] for n in ("ann", "ben", "cat"))
+    assert acked == len(lab)
+    g0 = read_labels(setup["lab0"])
+    gold_of = {(int(g0.start_a[i]), int(g0.start_b[i])): int(g0.label[i]) for i in range(len(g0))}
+    for i in np.flatnonzero(gold):
+        assert gold_of[(int(lab.start_a[i]), int(lab.start_b[i]))] == int(lab.gold[i])
+    assert set(lab.annotator) <= {"ann", "ben", "cat"}
+    assert all(t.startswith("oracle:gt") for t in lab.teacher)
+    assert np.isfinite(lab.watch_s).all()
+
+
+def test_bad_serve_options(setup, tmp_path):
+    cases = [
+        (["--per-pair", "0"], "--per-pair"),
+        (["--gold-rate", "0.5"], "--gold"),
+        (["--annotators", "al ice"], "plain name"),
+        (["--annotators", "a,a"], "twice"),
+        (["--port", "70000"], "--port"),
+        (["--instructions", str(tmp_path / "missing.md")], "instructions"),
+    ]
+    for extra, what in cases:
+        r = run_cli("label", setup["q"], "-o", tmp_path / "x.h5", "--serve", *extra)
+        assert r.code == 2, (extra, r.err)
+        assert what in r.err and len(r.err.strip().splitlines()) == 1, r.err
+    r = run_cli("label", "--remote", "http://127.0.0.1:1/", "--annotator", "x")
+    assert r.code == 2 and "--oracle" in r.err
+    r = run_cli("label", "--oracle", "--remote", "http://127.0.0.1:1/", "--annotator", "x")
+    assert r.code == 2 and "cannot reach" in r.err
