@@ -19,9 +19,9 @@ annotator answered a pair more than once, their last row counts.
   kappa ``(P_bar - P_e) / (1 - P_e)``; with a constant number of raters this is Fleiss' own;
 * :func:`merge_votes`: one answer per pair by a rule (majority, soft, one annotator).
 
-Nothing here reads files or needs statsmodels; :mod:`oprl_cli.labelling`-level glue
-(:func:`agreement_report`, :func:`merge_labels`) turns a :class:`~oprl_cli.formats.labels.Labels`
-into these arrays and back.
+Nothing here reads files or needs statsmodels; the glue at the end (:func:`agreement_report`
+for `oprl info`, :func:`merge_labels` for `oprl labels merge`) turns a
+:class:`~oprl_cli.formats.labels.Labels` into these arrays and back.
 """
 
 from __future__ import annotations
@@ -196,8 +196,7 @@ def parse_rule(rule: str) -> tuple[str, str | None]:
     raise ValueError(f"unknown --rule {rule!r}; use majority, soft or annotator=NAME")
 
 
-def gold_accuracy(table: VoteTable, gold_of_row: np.ndarray, label_of_row: np.ndarray,
-                  swapped_of_row: np.ndarray | None = None) -> dict:
+def gold_accuracy(table: VoteTable, gold_of_row: np.ndarray, label_of_row: np.ndarray) -> dict:
     """Per annotator ``(accuracy, n)`` on the rows that carry a gold answer (``gold != -2``):
     the row's rating compared with its gold answer (both in the row's own orientation)."""
     g = np.asarray(gold_of_row, np.int64)
