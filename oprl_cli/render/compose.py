@@ -334,9 +334,11 @@ def draw_path(d: ImageDraw.ImageDraw, px: np.ndarray, color, width: int = 3,
             continue
         p0, p1 = px[i] + off * nrm[i], px[i + 1] + off * nrm[i]
         d.line((*p0, *p1), fill=shade(color, (i + 0.5) / max(1, n - 1)), width=width)
-    if arrows and n > 2:
+    size = max(7.0, 3.0 * width)
+    # no more arrows than fit the path's length (a short path would be all arrowheads)
+    arrows = min(int(arrows), int(float(ln.sum()) / (2.5 * size))) if n > 1 else 0
+    if arrows > 0 and n > 2:
         every = max(1, int(round((n - 1) / float(arrows))))
-        size = max(7.0, 3.0 * width)
         for i in range(every // 2, n - 1, every):
             # direction over a few steps around i (a still point has none: no arrow)
             j0, j1 = max(0, i - 1), min(n - 1, i + 2)
