@@ -3,8 +3,9 @@ annotators by a seeded assignment; every annotator answers with `oprl label --or
 knobs (B-Pref's beta and mistake). Writes crowd.h5 (all answers, annotator names recorded)
 and assignment.json in OUT.
 
-usage: python results/crowd_offline.py OUT QUERIES   (after `oprl label --oracle` wrote
-OUT/raw-<name>.h5 for every annotator on every query; this keeps the assigned rows)
+usage: python results/crowd_offline.py OUT QUERIES [SEED]   (after `oprl label --oracle`
+wrote OUT/raw-<name>.h5 for every annotator on every query; this keeps the assigned rows;
+SEED, default 0, seeds the assignment)
 """
 
 import json
@@ -21,7 +22,9 @@ K = 3
 SEED = 0
 
 
-def main(out: str, queries: str) -> None:
+def main(out: str, queries: str, seed: str = "0") -> None:
+    global SEED
+    SEED = int(seed)
     out = Path(out)
     names = list(ANNOTATORS)
     raw = {n: read_labels(out / f"raw-{n}.h5") for n in names}
@@ -44,4 +47,4 @@ def main(out: str, queries: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:4])
