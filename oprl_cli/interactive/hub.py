@@ -72,14 +72,14 @@ class StaticPicker:
     def known(self) -> list[Item]:
         return self.items
 
-    def new_item(self, taken: set, wait: bool = True) -> Item | None:
+    def new_item(self, taken: set, wait: bool = True, need: int = 0) -> Item | None:
         return None  # every item is known from the start
 
     def upcoming(self, taken: set, k: int) -> list[Item]:
         return [it for it in self.items if it.pair.key not in taken][:k]
 
-    def answers_changed(self, labels: Labels) -> None:
-        pass
+    def answers_changed(self, labels: Labels) -> int:
+        return 0
 
     def status(self) -> dict:
         return {"refitting": False}
@@ -99,16 +99,18 @@ class RankedPicker:
     chosen with the answer they just gave, as at the terminal; with many, nobody waits long).
     """
 
-    def __init__(self, learner, labels: Labels, target: int, depth: int = 32,
+    def __init__(self, learner, labels: Labels, target: int, depth: int = 128,
                  fresh_wait_s: float = 0.5, log=None):
         self.learner = learner
         self.target = int(target)
         self.depth = int(depth)
         self.fresh_wait_s = float(fresh_wait_s)
+        # a fresher ranking is worth waiting for only when a model chooses (not random picks)
+        self.adaptive = bool(learner.needs_model or learner.model0 is not None)
         self.log = log or (lambda s: None)
         self._cv = threading.Condition()
         self._labels = labels
-        self._version = self._useful(labels)
+        self._version = 0  # +1 per change of the answers
         self._fitted_version = -1
         self._model = None
         self._have_model = False
@@ -144,10 +146,6 @@ class RankedPicker:
                 if idx not in self._items:
                     self._items[idx] = Item(f"p{idx}", self.learner.pair(idx))
 
-    @staticmethod
-    def _useful(labels: Labels) -> int:
-        return int((labels.label != LABEL_SKIP).sum()) + len(labels)  # any change re-ranks
-
     def known(self) -> list[Item]:
         with self._cv:
             return list(self._items.values())
@@ -160,11 +158,14 @@ class RankedPicker:
                 self._items[idx] = it
             return it
 
-    def answers_changed(self, labels: Labels) -> None:
+    def answers_changed(self, labels: Labels) -> int:
+        """New answers: refit and re-rank; returns the version a ranking must reach to
+        include them."""
         with self._cv:
             self._labels = labels
-            self._version = self._useful(labels)
+            self._version += 1
             self._cv.notify_all()
+            return self._version
 
     def _run(self):
         while True:
@@ -208,12 +209,20 @@ class RankedPicker:
                 self.cycle_s.append(time.perf_counter() - t0)
                 self._cv.notify_all()
 
-    def new_item(self, taken: set, wait: bool = True) -> Item | None:
-        """The best ranked pool pair whose key is not in ``taken``; None when none is ready."""
-        deadline = time.monotonic() + self.fresh_wait_s
+    def new_item(self, taken: set, wait: bool = True, need: int = 0) -> Item | None:
+        """The best ranked pool pair whose key is not in ``taken``; None when none is ready.
+        ``need``: the version (of :meth:`answers_changed`) that includes the asker's last
+        answer; a ranking that old or newer is *fresh* for them."""
+        with self._cv:
+            recent = self.cycle_s[-3:]
+        # wait for the refit that includes the latest answers only when refits are quick
+        # enough to arrive within fresh_wait_s (one person: as at the terminal); with a slow
+        # model or many annotators the look-ahead ranking answers at once
+        quick = self.adaptive and bool(recent) and float(np.median(recent)) <= self.fresh_wait_s
+        deadline = time.monotonic() + (self.fresh_wait_s if quick else 0.0)
         with self._cv:
             while True:
-                fresh = self._fitted_version == self._version
+                fresh = self._fitted_version >= need
                 if self._have_model and (fresh or time.monotonic() >= deadline or not wait):
                     while self._ranking:
                         idx = self._ranking.pop(0)
@@ -282,6 +291,7 @@ class Hub:
                     self.gold_items.append(Item(f"g{i}", p, int(gold.label[i])))
         self._gold_keys = {it.pair.key for it in self.gold_items}
         self._requests: dict[str, int] = {}
+        self._need: dict[str, int] = {}  # annotator -> picker version with their last answer
         self.answers_now = 0
         self._cache_writes = -1
         self._by_key: dict = {}
@@ -365,7 +375,7 @@ class Hub:
         # release the hub's lock while a ranking is awaited (answers keep being saved)
         self.lock.release()
         try:
-            it = self.picker.new_item(taken, wait=wait)
+            it = self.picker.new_item(taken, wait=wait, need=self._need.get(annotator, 0))
         finally:
             self.lock.acquire()
         if annotator in self.assigned:  # a second request of theirs got one meanwhile
@@ -406,7 +416,7 @@ class Hub:
             self.answers_now += 1
             row = len(self.store.labels) - 1
             labels = self.store.labels
-        self.picker.answers_changed(labels)
+            self._need[annotator] = self.picker.answers_changed(labels)
         return {"row": row, "pair": item_id, "label": int(label), "text": LABEL_TEXT[int(label)]}
 
     def session_rows(self, annotator: str) -> list[int]:
@@ -432,7 +442,7 @@ class Hub:
                 self.shown_at[annotator] = self.clock()
             self.answers_now = max(0, self.answers_now - 1)
             labels = self.store.labels
-        self.picker.answers_changed(labels)
+            self._need[annotator] = self.picker.answers_changed(labels)
         return {"pair": it.id if it else None, "label": label, "text": LABEL_TEXT[label]}
 
     def release(self, annotator: str) -> None:

@@ -31,6 +31,7 @@ import time
 from importlib import resources
 
 from oprl_cli.formats.labels import LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP
+from oprl_cli.web.media import strip_cols
 
 MAX_BODY = 16 * 1024
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.@+-]{0,39}$")
@@ -72,6 +73,7 @@ class WebConfig:
         self.on_done = on_done or (lambda: None)
         self.log = log or (lambda s: None)
         self.latencies: list[float] = []  # server side: answer received -> saved
+        self.state_s: list[float] = []  # server side: state request -> its answer
         self.requests = 0
         self.errors = 0
         self._lock = threading.Lock()
@@ -151,13 +153,11 @@ def state(cfg: WebConfig, name: str, q: str, wait: bool = True) -> dict:
     it = hub.current(name, wait=wait)
     meta = None
     if it is not None:
+        # the strip's layout is known without rendering it: the page reads the frame size
+        # from the image, so this answer never waits for the renderer (the media requests do)
+        meta = {"frames": int(it.pair.length), "cols": strip_cols(int(it.pair.length))}
         try:
-            m = cfg.media.get(it.pair)
-            meta = {"frames": m.frames, "cols": m.cols, "width": m.width, "height": m.height}
-        except Exception as e:  # noqa: BLE001 - the page shows the error, the server goes on
-            meta = {"error": str(e)}
-        try:
-            cfg.media.prefetch([u.pair for u in hub.upcoming(2)])
+            cfg.media.prefetch([it.pair] + [u.pair for u in hub.upcoming(2)])
         except Exception:  # noqa: BLE001 - best effort
             pass
     done = hub.done
@@ -233,7 +233,10 @@ def build_app(cfg: WebConfig):
     async def api_state(request):
         name = who(cfg, request)
         wait = request.query_params.get("wait", "1") != "0"
+        t0 = time.perf_counter()
         out = await run_in_threadpool(state, cfg, name, qs(request), wait)
+        with cfg._lock:
+            cfg.state_s.append(time.perf_counter() - t0)
         out["instructions_html"] = cfg.instructions_html
         return JSONResponse(out, headers={"Cache-Control": "no-store"})
 

@@ -33,6 +33,11 @@ class PairMedia:
     height: int
 
 
+def strip_cols(frames: int) -> int:
+    """Columns of a frame strip's grid (rows follow)."""
+    return max(1, min(10, int(frames)))
+
+
 def frame_strip(frames, cols: int, quality: int = 85) -> tuple[bytes, int, int]:
     from PIL import Image
 
@@ -63,7 +68,7 @@ class MediaCache:
         sa, sb, ln = key
         fa, fb = r.frames(sa, ln), r.frames(sb, ln)
         summ = r.summary(sa, sb, ln, frames_a=fa, frames_b=fb)
-        cols = min(10, len(fa))
+        cols = strip_cols(len(fa))
         a, w, h = frame_strip(fa, cols)
         b, _, _ = frame_strip(fb, cols)
         return PairMedia(a, b, png_bytes(summ), len(fa), cols, w, h)

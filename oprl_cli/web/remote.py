@@ -83,7 +83,10 @@ class Client:
 
 
 def run_remote(url: str, annotator: str | None, teacher, seed: int = 0, think_s: float = 0.0,
-               max_answers: int | None = None, log=None, poll_s: float = 0.25) -> RemoteResult:
+               max_answers: int | None = None, log=None, poll_s: float = 0.25,
+               dataset=None) -> RemoteResult:
+    """Answer until the server is done (or ``max_answers``); ``dataset``: the server's Dataset
+    when the caller has it loaded (many simulated annotators in one process share it)."""
     from oprl_cli.reward.pool import load_dataset_checked
     from oprl_cli.reward.teachers import teach
 
@@ -100,7 +103,8 @@ def run_remote(url: str, annotator: str | None, teacher, seed: int = 0, think_s:
     if code != 200:
         raise OprlError(f"--remote {url}: the server answered {code}: {st.get('error')}")
     res.labels_path = st.get("labels", "")
-    ds, _ = load_dataset_checked(st["dataset"], st["dataset_sha256"])
+    ds = dataset if dataset is not None else \
+        load_dataset_checked(st["dataset"], st["dataset_sha256"])[0]
     name = st.get("annotator", annotator)
     k = 0
     t_sent = None

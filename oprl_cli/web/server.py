@@ -41,7 +41,7 @@ class ServeOptions:
     gold_rate: float = 0.0
     instructions: str | None = None
     force: bool = False
-    depth: int = 32
+    depth: int = 128
     fresh_wait_s: float = 0.5
     exit_when_done: bool = True
 
@@ -265,11 +265,15 @@ def _run(opt, hub, ds, title, ds_ref, ds_sha, out, loop, instructions, log) -> P
         media.close()
         sock.close()
         stats = {"answers": hub.answers_now, "requests": cfg.requests, "errors": cfg.errors}
-        lat = cfg.latencies
-        if lat:
-            import numpy as np
+        import numpy as np
 
-            stats["p95_answer_s"] = round(float(np.percentile(lat, 95)), 4)
+        timing = ""
+        if cfg.latencies and cfg.state_s:
+            timing = (f"; server p95: saving an answer {np.percentile(cfg.latencies, 95):.3f} s,"
+                      f" the next pair {np.percentile(cfg.state_s, 95):.3f} s")
+        ps = getattr(hub.picker, "cycle_s", None)
+        if ps:
+            timing += f"; {len(ps)} refit+rank cycles, median {np.median(ps):.2f} s"
         log(f"{'interrupted' if interrupted else 'stopped'}: {hub.answers_now} answers this run, "
-            f"{len(hub.store.labels)} labels in {out} ({stats['requests']} requests)")
+            f"{len(hub.store.labels)} labels in {out} ({stats['requests']} requests{timing})")
     return out

@@ -110,12 +110,19 @@
     current = pair;
     player.ready = false;
     const strip = pair.strip || {};
-    if (strip.error) { setStatus("could not render this pair: " + strip.error, "error"); return; }
-    const [a, b] = await Promise.all([loadImage(pair.media.a), loadImage(pair.media.b)]);
+    let a, b;
+    try {
+      [a, b] = await Promise.all([loadImage(pair.media.a), loadImage(pair.media.b)]);
+    } catch (e) {
+      setStatus("could not load this pair's pictures: " + e.message + "; reload the page", "error");
+      return;
+    }
     if (current !== pair) return;
-    Object.assign(player, { frames: strip.frames, cols: strip.cols, w: strip.width,
-                            h: strip.height, fps: pair.fps, frame: 0, imgA: a, imgB: b });
-    for (const c of [$("canvas-a"), $("canvas-b")]) { c.width = strip.width; c.height = strip.height; }
+    const rows = Math.ceil(strip.frames / strip.cols);
+    const w = Math.floor(a.naturalWidth / strip.cols), h = Math.floor(a.naturalHeight / rows);
+    Object.assign(player, { frames: strip.frames, cols: strip.cols, w, h, fps: pair.fps,
+                            frame: 0, imgA: a, imgB: b });
+    for (const c of [$("canvas-a"), $("canvas-b")]) { c.width = w; c.height = h; }
     $("scrub").max = String(strip.frames - 1);
     $("summary").src = pair.media.summary;
     player.ready = true;
