@@ -53,7 +53,7 @@ from oprl_cli.formats.dataset import (dataset_sha256, open_dataset, output_forma
                                       write_dataset)
 from oprl_cli.formats.dataset_type import evaluation_env_spec
 from oprl_cli.formats.eval_report import write_eval_report
-from oprl_cli.formats.labels import append_labels, read_labels
+from oprl_cli.formats.labels import append_labels, read_labels, write_labels
 from oprl_cli.formats.minari import minari_id_output
 from oprl_cli.formats.pool import read_pool, write_pool
 from oprl_cli.formats.queries import read_queries, write_queries
@@ -309,16 +309,15 @@ def label(queries, output: PathLike | None = None, *, teacher_config=None, task:
             if output is None and src is None:
                 raise OprlError("label: give output= for Queries objects")
             out = derive_output(output, src, "labels", force=force)
-            if force and out.exists():
-                out.unlink()
     if out is None:
         return _label(q, None, None, t, seed, dataset, src, provenance_inputs, command)
-    with labels_lock(out):  # one session at a time per labels file
-        return _label(q, out, read_labels(out) if out.exists() else None, t, seed, dataset, src,
-                      provenance_inputs, command)
+    with labels_lock(out):  # one session at a time; --force replaces the file under the lock
+        return _label(q, out, read_labels(out) if out.exists() and not force else None, t, seed,
+                      dataset, src, provenance_inputs, command, replace=force)
 
 
-def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command) -> LabelResult:
+def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command,
+           replace: bool = False) -> LabelResult:
     if old is not None:
         check_same_dataset(old.dataset_sha256, q.dataset_sha256, out,
                            f"holds labels for another dataset ({old.dataset}) than the "
@@ -339,7 +338,11 @@ def _label(q, out, old, t, seed, dataset, src, provenance_inputs, command) -> La
     if out is not None:
         inputs = provenance_inputs if provenance_inputs is not None else \
             ([src] if src is not None else [])
-        append_labels(out, new, Provenance.make(inputs, seed=seed, command=command))
+        prov = Provenance.make(inputs, seed=seed, command=command)
+        if replace:  # atomic: temporary file + rename over the old one
+            write_labels(new, out, prov)
+        else:
+            append_labels(out, new, prov)
     return LabelResult(new, out, total, already, t)
 
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from oprl_cli.errors import FormatError, OprlError
 from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, Labels,
-                                     concat_labels)
+                                     concat_labels, take_labels)
 from oprl_cli.interactive.session import LabelStore, Pair, Progress
 
 BRANCH_ORDER_TAIL = (LABEL_SKIP, LABEL_EQUAL)
@@ -44,10 +44,7 @@ def step_seed(seed: int, step: int, salt: int) -> int:
 
 
 def labels_slice(lab: Labels, sl) -> Labels:
-    idx = np.arange(len(lab))[sl]
-    return Labels(lab.dataset, lab.dataset_sha256, lab.pool_sha256, lab.start_a[idx],
-                  lab.start_b[idx], lab.length[idx], lab.pair_index[idx], lab.label[idx],
-                  [lab.teacher[i] for i in idx], lab.time[idx])
+    return take_labels(lab, sl)
 
 
 @dataclass(eq=False)
@@ -106,6 +103,19 @@ class LiveLearner:
         r = c.search
         self.picks += 1
         return int(r.idx[0]), float(r.scores[0]), "; ".join(r.notes)
+
+    def pick_many(self, model, asked: np.ndarray, step: int, n: int) -> list[int]:
+        """The best ``n`` free pairs, best first (the crowd's look-ahead ranking)."""
+        from oprl_cli import api
+
+        free = int((~asked).sum())
+        if free == 0:
+            return []
+        c = api.choose_queries(self.pool, self.acq, min(int(n), free), model=model,
+                               exclude=asked, dataset=self.ds,
+                               seed=step_seed(self.seed, step, 2), beta=self.beta, write=False)
+        self.picks += 1
+        return [int(i) for i in c.search.idx]
 
     def refit(self, model, labels: Labels, step: int):
         if model is None:

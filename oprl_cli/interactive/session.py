@@ -31,8 +31,9 @@ from typing import Callable, Protocol
 import numpy as np
 
 from oprl_cli.errors import FormatError, OprlError
-from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, Labels,
-                                     concat_labels, read_labels, write_labels)
+from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_NOT_GOLD, LABEL_SKIP,
+                                     Labels, concat_labels, read_labels, take_labels,
+                                     write_labels)
 from oprl_cli.runtime import deferred_interrupt
 
 KEYMAP = {"1": "A", "a": "A", "A": "A", "left": "A",
@@ -93,10 +94,16 @@ class LabelStore:
     """The output labels file, kept in memory and rewritten whole after every change."""
 
     def __init__(self, path: str | os.PathLike, dataset: str, dataset_sha256: str,
-                 pool_sha256: str | None, prov, command_note: str = ""):
+                 pool_sha256: str | None, prov, command_note: str = "", replace: bool = False):
+        """``replace`` (``--force``): start empty whatever the file holds; the first answer
+        replaces the file atomically (the caller holds the labels lock)."""
         self.path = Path(path)
         self.prov = prov
-        if self.path.exists():
+        if replace:
+            from oprl_cli.interactive.live import sidecar_path
+
+            sidecar_path(self.path).unlink(missing_ok=True)  # its live session is over
+        if self.path.exists() and not replace:
             lab = read_labels(self.path)
             if lab.dataset_sha256 != dataset_sha256:
                 raise FormatError(self.path, f"holds labels for another dataset ({lab.dataset}, "
@@ -137,10 +144,14 @@ class LabelStore:
             self.labels = labels
             self.writes += 1
 
-    def add(self, pair: Pair, label: int, teacher: str, when: float | None = None) -> None:
+    def add(self, pair: Pair, label: int, teacher: str, when: float | None = None,
+            annotator: str | None = None, watch_s: float = float("nan"),
+            gold: int = LABEL_NOT_GOLD) -> None:
         new = Labels(self.labels.dataset, self.labels.dataset_sha256, self._pool_sha,
                      [pair.start_a], [pair.start_b], [pair.length], [pair.pair_index], [label],
-                     [teacher], [time.time() if when is None else when])
+                     [teacher], [time.time() if when is None else when],
+                     annotator=[teacher if annotator is None else annotator],
+                     watch_s=[watch_s], gold=[gold])
         merged = concat_labels(self.labels, new, str(self.path))
         self._write(merged)
 
@@ -148,9 +159,7 @@ class LabelStore:
         lab = self.labels
         keep = np.ones(len(lab), bool)
         keep[i] = False
-        out = Labels(lab.dataset, lab.dataset_sha256, lab.pool_sha256, lab.start_a[keep],
-                     lab.start_b[keep], lab.length[keep], lab.pair_index[keep], lab.label[keep],
-                     [t for t, k in zip(lab.teacher, keep) if k], lab.time[keep])
+        out = take_labels(lab, keep)
         if i < self.resumed:
             self.resumed -= 1
         self._write(out)
@@ -241,12 +250,16 @@ class Session:
     """What each action does; the UI only shows pairs and delivers actions."""
 
     def __init__(self, store: LabelStore, source, teacher: str,
-                 clock: Callable[[], float] = time.time):
+                 clock: Callable[[], float] = time.time, annotator: str | None = None):
         self.store = store
         self.source = source
         self.teacher = teacher
+        # the labels' `annotator`: the user's plain name for a person (`human:bob` -> `bob`)
+        self.annotator = annotator or (teacher.split(":", 1)[1] if
+                                       teacher.startswith("human:") else teacher)
         self.clock = clock
         self.answered_now = 0  # answers given in this run (not counting resumed ones)
+        self.on_saved: Callable[[Pair, int], None] | None = None  # the answer is on disk
 
     def current(self) -> Pair | None:
         return self.source.current(self.store)
@@ -258,14 +271,17 @@ class Session:
     def done(self) -> bool:
         return self.current() is None
 
-    def apply(self, action: str) -> Event:
+    def apply(self, action: str, watch_s: float = math.nan) -> Event:
         pair = self.current()
         if action in ANSWERS:
             if pair is None:
                 return Event("done")
             label = ANSWERS[action]
-            self.store.add(pair, label, self.teacher, self.clock())  # on disk before anything
+            self.store.add(pair, label, self.teacher, self.clock(),  # on disk before anything
+                           annotator=self.annotator, watch_s=watch_s)
             self.answered_now += 1
+            if self.on_saved is not None:  # say so before the next pair is chosen
+                self.on_saved(pair, label)
             self.source.after_answer(self.store, pair, label)
             return Event("answered", pair, label, f"saved: {LABEL_TEXT[label]}")
         if action == "undo":
@@ -354,6 +370,7 @@ def run_session(session: Session, ui, answerer=None, title: str = "",
     ``on_shown(pair, seconds)`` receives the time from an answer to the next pair on screen.
     """
     answerer = answerer or ui
+    session.on_saved = getattr(ui, "saved", None)
     msg = ""
     t_answer = None
     while True:
@@ -366,6 +383,7 @@ def run_session(session: Session, ui, answerer=None, title: str = "",
         if t_answer is not None and on_shown is not None:
             on_shown(pair, time.perf_counter() - t_answer)
         t_answer = None
+        t_shown = time.perf_counter()
         if prefetch is not None:
             with contextlib.suppress(Exception):
                 prefetch(session.source.upcoming(session.store, 2))
@@ -373,7 +391,7 @@ def run_session(session: Session, ui, answerer=None, title: str = "",
             action = answerer.next_action(view)
             if action in ANSWERS or action == "undo":
                 t_answer = time.perf_counter()
-                ev = session.apply(action)
+                ev = session.apply(action, watch_s=t_answer - t_shown)
                 if ev.kind == "nothing-to-undo":
                     ui.message(ev.text)
                     t_answer = None
