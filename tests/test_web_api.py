@@ -317,3 +317,49 @@ def test_bad_serve_options(setup, tmp_path):
     assert r.code == 2 and "--oracle" in r.err
     r = run_cli("label", "--oracle", "--remote", "http://127.0.0.1:1/", "--annotator", "x")
     assert r.code == 2 and "cannot reach" in r.err
+
+
+def test_one_annotator_live_on_the_page_is_the_terminal_sequence(setup, tmp_path):
+    """--serve --active with one named annotator runs the prompt's own live core: every pair
+    shown (with an undo on the way) is what a sequential refit-and-pick from the answers
+    before it chooses."""
+    from oprl_cli.formats.pool import read_pool
+    from oprl_cli.interactive.live import LiveLearner, labels_slice
+    from oprl_cli.reward.model import load_reward_model
+    from oprl_cli.reward.pool import load_dataset_checked
+
+    model = tmp_path / "reward.h5"
+    r = run_cli("fit-reward", setup["lab0"], "-o", model, "--members", "3", "--hidden", "32,32",
+                "--epochs", "3", "--lr", "1e-3")
+    assert r.code == 0, r.err
+    out = tmp_path / "live.h5"
+    with Server("--active", setup["pool"], "--model", model, "--acq", "ensem-dis", "-n", "4",
+                "--seed", "5", "-o", out, "--annotators", "solo") as s:
+        assert s.url, s.err
+        tok = _token(s.links["solo"])
+        shown = []
+        for lab in ["A", "B", "undo", "equal", "skip", "A", "B"]:
+            code, st = api(s.url, "api/state", token=tok)
+            assert code == 200
+            if st["status"]["done"]:
+                break
+            shown.append(st["pair"]["id"])
+            if lab == "undo":
+                code, body = api(s.url, "api/undo", token=tok, method="POST", body={})
+                assert code == 200, body
+                continue
+            code, body = api(s.url, "api/answer", token=tok, method="POST",
+                             body={"pair": st["pair"]["id"], "label": lab})
+            assert code == 200, body
+        code, stdout = s.wait(120)
+        assert code == 0 and stdout.strip() == str(out), s.err
+    rows = read_labels(out)
+    assert rows.label.tolist() == [0, 2, -1, 0, 1]  # B undone; skip does not count toward -n
+    assert shown[3] == shown[1] == f"p{int(rows.pair_index[1])}"  # after undo: asked again
+    pool = read_pool(setup["pool"])
+    ds, _ = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=setup["pool"])
+    ref = LiveLearner(ds, pool, "ensem-dis", load_reward_model(model), seed=5, epochs=1)
+    base = labels_slice(rows, slice(0, 0))
+    for j in range(len(rows)):
+        st = ref.replay(base, labels_slice(rows, slice(0, j)))
+        assert st.pair == int(rows.pair_index[j]), f"answer {j}: the page showed another pair"

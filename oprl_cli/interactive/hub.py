@@ -8,10 +8,13 @@ acknowledged), and for every annotator their current pair. Rules:
 * ``per_pair`` K: each pair is asked of K different annotators; a pair is never handed to two
   annotators at the same time unless K > 1 asks for it (then to at most K at once), and never
   twice to the same annotator;
-* a pair source (a *picker*): :class:`StaticPicker` (a queries file, in order) or
-  :class:`RankedPicker` (live active learning: a background thread refits the reward model on
-  every annotator's answers so far and ranks the pool; each annotator's next pair is the best
-  ranked pair that nobody has or is answering: the look-ahead, so a next pair is ready at once);
+* a pair source (a *picker*): :class:`StaticPicker` (a queries file, in order),
+  :class:`SequentialPicker` (one person, live: the terminal prompt's own
+  :class:`~oprl_cli.interactive.live.ActiveSource` with its Speculator, the exact sequential
+  refit-and-pick) or :class:`RankedPicker` (a crowd, live: a background thread refits the
+  reward model on every annotator's answers so far and ranks the pool; each annotator's next
+  pair is the best ranked pair that nobody has or is answering: the look-ahead, so a next pair
+  is ready at once);
 * gold pairs (``--gold LABELS``) are mixed in at ``gold_rate`` per annotator (seeded), recorded
   with their gold answer in the labels' ``gold`` field, and not counted in the progress;
 * undo removes the annotator's own last answer of this session and asks that pair again;
@@ -259,6 +262,82 @@ class RankedPicker:
         self._thread.join(60.0)
 
 
+class SequentialPicker:
+    """Live active learning for one annotator: exactly the terminal's sequence.
+
+    Wraps the prompt's :class:`~oprl_cli.interactive.live.ActiveSource` (the
+    :class:`~oprl_cli.interactive.live.LiveLearner` and its
+    :class:`~oprl_cli.interactive.live.Speculator`, which computes the successor of each
+    possible answer while the pair is watched): every pair shown is the one a sequential
+    refit-and-pick from the answers so far chooses, as at the terminal. The transition for an
+    answer runs when the next pair is asked for, so the answer's "saved" comes first.
+    """
+
+    def __init__(self, source, store: LabelStore):
+        self.src = source
+        self.store = store
+        self.target = int(source.n)
+        self._items: dict[int, Item] = {}
+        self._pending: tuple | None = None  # (pair, label) answered, not yet transitioned
+        self.fitting = False
+        self.cycle_s: list[float] = []
+
+    def known(self) -> list[Item]:
+        return list(self._items.values())
+
+    def _item(self, p: Pair) -> Item:
+        it = self._items.get(p.pair_index)
+        if it is None:
+            it = Item(f"p{p.pair_index}", Pair(p.start_a, p.start_b, p.length, p.pair_index))
+            self._items[p.pair_index] = it
+        return it
+
+    def on_answer(self, item: Item, label: int) -> None:
+        self._pending = (item.pair, int(label))
+
+    def on_undo(self, item: Item | None, label: int) -> None:
+        if self._pending is not None and item is not None and \
+                self._pending[0].key == item.pair.key:
+            self._pending = None  # never transitioned: the state is still at that pair
+        elif item is not None:
+            self.src.after_undo(self.store, item.pair, label)
+
+    def new_item(self, taken: set, wait: bool = True, need: int = 0) -> Item | None:
+        if self._pending is not None:
+            pair, label = self._pending
+            self.fitting = True
+            t0 = time.perf_counter()
+            try:
+                self.src.after_answer(self.store, pair, label)
+            finally:
+                self.fitting = False
+            self.cycle_s.append(time.perf_counter() - t0)
+            self._pending = None
+        p = self.src.current(self.store)
+        if p is None:
+            return None
+        it = self._item(p)
+        return None if it.pair.key in taken else it
+
+    def finished(self) -> bool:
+        given, _ = self.src._counts(self.store)
+        if given >= self.target:  # -n answers with a preference (skips do not count)
+            return True
+        return self._pending is None and self.src.current(self.store) is None
+
+    def upcoming(self, taken: set, k: int) -> list[Item]:
+        return [Item(f"p{p.pair_index}", p) for p in self.src.upcoming(self.store, k)]
+
+    def answers_changed(self, labels: Labels) -> int:
+        return 0
+
+    def status(self) -> dict:
+        return {"refitting": bool(self.fitting or self._pending is not None)}
+
+    def close(self) -> None:
+        self.src.close()
+
+
 # ---- the hub -----------------------------------------------------------------------------------
 
 class Hub:
@@ -369,7 +448,8 @@ class Hub:
             if annotator in got or len(got) + self._inflight(k) >= self.K:
                 continue
             return it
-        if len(self._session_pairs()) >= self.picker.target:
+        if not hasattr(self.picker, "finished") and \
+                len(self._session_pairs()) >= self.picker.target:
             return None
         taken = set(self._index()) | {it.pair.key for it in self.assigned.values()}
         # release the hub's lock while a ranking is awaited (answers keep being saved)
@@ -414,6 +494,8 @@ class Hub:
             del self.assigned[annotator]
             self.shown_at.pop(annotator, None)
             self.answers_now += 1
+            if hasattr(self.picker, "on_answer"):
+                self.picker.on_answer(it, int(label))
             row = len(self.store.labels) - 1
             labels = self.store.labels
             self._need[annotator] = self.picker.answers_changed(labels)
@@ -437,6 +519,12 @@ class Hub:
             it = next((x for x in list(self.picker.known()) + self.gold_items
                        if x.pair.key == key), None)
             self.store.remove(i)
+            if hasattr(self.picker, "on_undo"):
+                cur = self.assigned.get(annotator)
+                if cur is not None and cur is not it and hasattr(self.picker, "_items"):
+                    # the pair on screen goes back unasked (the sequence returns to `it`)
+                    self.picker._items.pop(cur.pair.pair_index, None)
+                self.picker.on_undo(it, label)
             if it is not None:
                 self.assigned[annotator] = it  # asked again (the pair they had goes back)
                 self.shown_at[annotator] = self.clock()
@@ -454,6 +542,8 @@ class Hub:
     @property
     def done(self) -> bool:
         with self.lock:
+            if hasattr(self.picker, "finished"):
+                return self.picker.finished() and not self.assigned
             items = self._session_pairs()
             if len(items) < self.picker.target:
                 return False

@@ -61,7 +61,9 @@ ServeOpt = Annotated[bool, typer.Option(
     "play side by side in step (pause, scrub, 0.25-2x), with the static summary, keys and "
     "buttons, undo and progress. Prints 'url: http://HOST:PORT/' on stderr and, when every pair "
     "is answered or on Ctrl-C, the labels path on stdout. Several annotators may label at once "
-    "(--annotators, --per-pair); with --active the model is refitted on everyone's answers.")]
+    "(--annotators, --per-pair); with --active the model is refitted on everyone's answers "
+    "(one named annotator: exactly the terminal's live sequence). Works in a Jupyter IFrame "
+    "(see examples/label_in_browser.md).")]
 HostOpt = Annotated[str, typer.Option(
     "--host", help="Address to listen on with --serve. Off loopback every request needs its "
     "token (403 otherwise).")]

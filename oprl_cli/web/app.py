@@ -268,6 +268,8 @@ def build_app(cfg: WebConfig):
                                         teacher)
         with cfg._lock:
             cfg.latencies.append(time.perf_counter() - t0)
+        if await run_in_threadpool(lambda: cfg.hub.done):
+            cfg.on_done()  # the last answer: the server ends after this response
         # the answer is on disk (atomic rewrite + fsync) before this response is sent
         return JSONResponse({"saved": saved}, headers={"Cache-Control": "no-store"})
 

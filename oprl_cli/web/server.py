@@ -85,6 +85,14 @@ def check_options(opt: ServeOptions) -> None:
                         f"--annotators names {len(opt.annotators)}")
 
 
+def sequential(opt: ServeOptions) -> bool:
+    """One named annotator, one answer per pair, no gold: live active learning exactly as at
+    the terminal (each pair chosen with every answer before it). Otherwise the crowd's
+    background refit and ranking."""
+    return bool(opt.active) and len(opt.annotators) == 1 and opt.per_pair == 1 and \
+        not opt.gold
+
+
 def output_path(opt: ServeOptions) -> Path:
     from oprl_cli.interactive import _default_out
 
@@ -133,13 +141,29 @@ def build_hub(opt: ServeOptions, out: Path, log):
             check_labels_for_pool(pool, store.labels, str(store.path))
         if gold is not None and gold.dataset_sha256 != pool.dataset_sha256:
             raise OprlError(f"{opt.gold}: gold labels of another dataset ({gold.dataset})")
-        learner = LiveLearner(ds, pool, opt.acq, model, opt.seed, opt.epochs,
-                              dataset_ref=pool.dataset, dataset_sha256=pool.dataset_sha256)
-        settings = session_settings(pool, opt.model, model_sha, opt.acq, opt.seed, opt.epochs)
-        first, resumed = open_live_session(store, settings)
-        picker = RankedPicker(learner, store.labels, opt.n, depth=opt.depth,
-                              fresh_wait_s=opt.fresh_wait_s, log=log)
-        picker.resume(store.labels, first)
+        if sequential(opt):
+            # one person: the terminal's own live core (LiveLearner + Speculator), so every
+            # pair shown is the one a sequential refit-and-pick chooses
+            import types
+
+            from oprl_cli.interactive import _live_source
+            from oprl_cli.interactive.hub import SequentialPicker
+
+            iopt = types.SimpleNamespace(model=opt.model, epochs=opt.epochs, active=opt.active,
+                                         acq=opt.acq, seed=opt.seed, n=opt.n, speculate=True)
+            src = _live_source(iopt, ds, pool, store, log)
+            picker = SequentialPicker(src, store)
+            first = src.first_row
+            resumed = first < len(store.labels)
+        else:
+            learner = LiveLearner(ds, pool, opt.acq, model, opt.seed, opt.epochs,
+                                  dataset_ref=pool.dataset, dataset_sha256=pool.dataset_sha256)
+            settings = session_settings(pool, opt.model, model_sha, opt.acq, opt.seed,
+                                        opt.epochs)
+            first, resumed = open_live_session(store, settings)
+            picker = RankedPicker(learner, store.labels, opt.n, depth=opt.depth,
+                                  fresh_wait_s=opt.fresh_wait_s, log=log)
+            picker.resume(store.labels, first)
         hub = Hub(store, picker, opt.per_pair, first, gold, opt.gold_rate, opt.seed)
         name = (ds.meta or {}).get("task") or (ds.meta or {}).get("name") or "dataset"
         title = f"{name}: {opt.n} pairs chosen live"
