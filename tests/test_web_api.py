@@ -88,8 +88,8 @@ def test_bad_input_gets_the_right_4xx(setup, tmp_path):
         code, sa = api(s.url, "api/state", token=tok)
         code, sb = api(s.url, "api/state", token=_token(s.links["bob"]))
         assert sb["annotator"] == "bob" and sa["pair"]["id"] != sb["pair"]["id"]
-        code, _ = s.stop()
-        assert code == 0
+        code, stdout = s.stop()  # Ctrl-C: the labels path on stdout, as when done
+        assert code == 0 and stdout.strip() == str(out), s.err
 
 
 def test_off_loopback_needs_the_token(setup, tmp_path):

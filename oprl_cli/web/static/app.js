@@ -85,6 +85,7 @@
     $("progress").max = Math.max(1, p.total);
     $("progress").value = p.done;
     $("progress-text").textContent = p.done + " of " + p.total + " answers \u00b7 yours: " + p.mine;
+    $("model-state").textContent = state.status.refitting ? "\u21bb model refitting with the latest answers" : "";
     if (state.instructions_html) {
       $("instructions").innerHTML = state.instructions_html;  // rendered server-side, HTML escaped
       $("instructions-box").hidden = false;
