@@ -319,19 +319,35 @@ def test_bad_serve_options(setup, tmp_path):
     assert r.code == 2 and "cannot reach" in r.err
 
 
-def test_one_annotator_live_on_the_page_is_the_terminal_sequence(setup, tmp_path):
-    """--serve --active with one named annotator runs the prompt's own live core: every pair
-    shown (with an undo on the way) is what a sequential refit-and-pick from the answers
-    before it chooses."""
+@pytest.fixture(scope="module")
+def model(setup):
+    m = setup["dir"] / "reward.h5"
+    r = run_cli("fit-reward", setup["lab0"], "-o", m, "--members", "3", "--hidden", "32,32",
+                "--epochs", "3", "--lr", "1e-3")
+    assert r.code == 0, r.err
+    return m
+
+
+def _check_sequential(setup, model, rows):
+    """Every row's pair is what a sequential refit-and-pick from the rows before it picks."""
     from oprl_cli.formats.pool import read_pool
     from oprl_cli.interactive.live import LiveLearner, labels_slice
     from oprl_cli.reward.model import load_reward_model
     from oprl_cli.reward.pool import load_dataset_checked
 
-    model = tmp_path / "reward.h5"
-    r = run_cli("fit-reward", setup["lab0"], "-o", model, "--members", "3", "--hidden", "32,32",
-                "--epochs", "3", "--lr", "1e-3")
-    assert r.code == 0, r.err
+    pool = read_pool(setup["pool"])
+    ds, _ = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=setup["pool"])
+    ref = LiveLearner(ds, pool, "ensem-dis", load_reward_model(model), seed=5, epochs=1)
+    base = labels_slice(rows, slice(0, 0))
+    for j in range(len(rows)):
+        st = ref.replay(base, labels_slice(rows, slice(0, j)))
+        assert st.pair == int(rows.pair_index[j]), f"answer {j}: another pair was shown"
+
+
+def test_one_annotator_live_on_the_page_is_the_terminal_sequence(setup, model, tmp_path):
+    """--serve --active with one named annotator runs the prompt's own live core: every pair
+    shown (with an undo on the way) is what a sequential refit-and-pick from the answers
+    before it chooses."""
     out = tmp_path / "live.h5"
     with Server("--active", setup["pool"], "--model", model, "--acq", "ensem-dis", "-n", "4",
                 "--seed", "5", "-o", out, "--annotators", "solo") as s:
@@ -356,10 +372,29 @@ def test_one_annotator_live_on_the_page_is_the_terminal_sequence(setup, tmp_path
     rows = read_labels(out)
     assert rows.label.tolist() == [0, 2, -1, 0, 1]  # B undone; skip does not count toward -n
     assert shown[3] == shown[1] == f"p{int(rows.pair_index[1])}"  # after undo: asked again
-    pool = read_pool(setup["pool"])
-    ds, _ = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=setup["pool"])
-    ref = LiveLearner(ds, pool, "ensem-dis", load_reward_model(model), seed=5, epochs=1)
-    base = labels_slice(rows, slice(0, 0))
-    for j in range(len(rows)):
-        st = ref.replay(base, labels_slice(rows, slice(0, j)))
-        assert st.pair == int(rows.pair_index[j]), f"answer {j}: the page showed another pair"
+    _check_sequential(setup, model, rows)
+
+
+def test_a_live_session_begun_at_the_terminal_continues_on_the_page(setup, model, tmp_path):
+    out = tmp_path / "live.h5"
+    common = ["--active", setup["pool"], "--model", model, "--acq", "ensem-dis", "--seed", "5",
+              "-o", out]
+    r = run_cli("label", "--interactive", "--oracle", *common, "-n", "2",
+                env={"OPRL_TTY": "none"})
+    assert r.code == 0, r.err
+    assert len(read_labels(out)) == 2
+    with Server(*common, "-n", "4", "--annotators", "solo") as s:
+        assert s.url, s.err
+        assert "resum" in s.err
+        tok = _token(s.links["solo"])
+        for k, lab in enumerate(("B", "A")):
+            code, st = api(s.url, "api/state", token=tok)
+            assert code == 200 and st["progress"]["done"] == 2 + k
+            assert st["progress"]["total"] == 4
+            assert api(s.url, "api/answer", token=tok, method="POST",
+                       body={"pair": st["pair"]["id"], "label": lab})[0] == 200
+        code, stdout = s.wait(120)
+        assert code == 0 and stdout.strip() == str(out), s.err
+    rows = read_labels(out)
+    assert len(rows) == 4 and rows.annotator[2:] == ["solo", "solo"]
+    _check_sequential(setup, model, rows)  # one sequence across the two faces

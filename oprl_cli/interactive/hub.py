@@ -319,6 +319,11 @@ class SequentialPicker:
         it = self._item(p)
         return None if it.pair.key in taken else it
 
+    def counts(self) -> tuple[int, int]:
+        """(answers with a preference, target) of the live session, as the prompt counts."""
+        given, _ = self.src._counts(self.store)
+        return given, self.target
+
     def finished(self) -> bool:
         given, _ = self.src._counts(self.store)
         if given >= self.target:  # -n answers with a preference (skips do not count)
@@ -551,9 +556,12 @@ class Hub:
 
     def progress(self, annotator: str | None = None) -> dict:
         with self.lock:
-            target = self.picker.target * self.K
-            got = sum(min(self.K, len(self._answered_by(it.pair.key)))
-                      for it in self._session_pairs())
+            if hasattr(self.picker, "counts"):
+                got, target = self.picker.counts()
+            else:
+                target = self.picker.target * self.K
+                got = sum(min(self.K, len(self._answered_by(it.pair.key)))
+                          for it in self._session_pairs())
             lab = self.store.labels
             mine = len(self.session_rows(annotator)) if annotator else 0
             return {"done": int(got), "total": int(target), "mine": int(mine),
