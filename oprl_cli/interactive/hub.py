@@ -120,6 +120,7 @@ class RankedPicker:
         self._ranking: list[int] = []
         self._items: dict[int, Item] = {}
         self.fitting = False
+        self.exhausted = False  # every pool pair is answered or handed out
         self.refits = 0
         self.rankings = 0
         self.cycle_s: list[float] = []
@@ -195,6 +196,7 @@ class RankedPicker:
                     for idx in self._items:  # handed out already: never ranked again
                         asked[idx] = True
                 ranking = self.learner.pick_many(model, asked, step, self.depth)
+                self.exhausted = bool(asked.all())
             except BaseException as e:  # noqa: BLE001 - reported to whoever waits
                 with self._cv:
                     self.error = e
@@ -550,6 +552,8 @@ class Hub:
             if hasattr(self.picker, "finished"):
                 return self.picker.finished() and not self.assigned
             items = self._session_pairs()
+            if getattr(self.picker, "exhausted", False) and len(items) < self.picker.target:
+                return all(self._complete(it.pair.key) for it in items)  # the pool ran out
             if len(items) < self.picker.target:
                 return False
             return all(self._complete(it.pair.key) for it in items[:self.picker.target])

@@ -9,7 +9,6 @@ answered or Ctrl-C; then the labels file's path is printed on stdout.
 from __future__ import annotations
 
 import ipaddress
-import os
 import secrets
 import socket
 import sys
