@@ -58,6 +58,8 @@ def test_bad_input_gets_the_right_4xx(setup, tmp_path):
         assert code == 400 and "JSON" in body["error"]
         code, body = api(s.url, "api/answer", token=tok, method="POST", raw=b"[1, 2]")
         assert code == 400
+        code, body = api(s.url, "api/answer", token=tok, method="POST", raw=b"[" * 16000)
+        assert code == 400 and "JSON" in body["error"]  # nesting deeper than the parser goes
         code, body = api(s.url, "api/answer", token=tok, method="POST",
                          body={"pair": pid, "label": "C"})
         assert code == 400 and "label" in body["error"]
@@ -128,7 +130,7 @@ def _random_request(rng, pid):
         raw = json.dumps({"pair": f"q{rng.integers(0, 4)}", "label": "A",
                           "annotator": "mallory"}).encode()  # mallory holds no pair: 409
     elif kind == 3:
-        raw = b"{" * int(rng.integers(1, 5000))
+        raw = (b"[" if rng.random() < 0.5 else b"{") * int(rng.integers(1, 16000))
     else:
         raw = None
     sep = "&" if "?" in path else "?"
@@ -397,3 +399,18 @@ def test_a_live_session_begun_at_the_terminal_continues_on_the_page(setup, model
     rows = read_labels(out)
     assert len(rows) == 4 and rows.annotator[2:] == ["solo", "solo"]
     _check_sequential(setup, model, rows)  # one sequence across the two faces
+
+
+def test_a_remote_annotator_who_stops_gives_back_its_pair(setup, tmp_path):
+    """--max-answers: the pair the server handed out after the last answer goes back, so the
+    others can finish (it used to stay held and the crowd waited for ever)."""
+    out = tmp_path / "l.h5"
+    with Server(setup["q"], "-o", out) as s:
+        r = run_cli("label", "--oracle", "--remote", s.url, "--annotator", "ann",
+                    "--max-answers", "1", timeout=120)
+        assert r.code == 0, r.err
+        r = run_cli("label", "--oracle", "--remote", s.url, "--annotator", "ben", timeout=120)
+        assert r.code == 0, r.err
+        code, stdout = s.wait(60)
+        assert code == 0 and stdout.strip() == str(out)
+    assert read_labels(out).annotator == ["ann", "ben", "ben", "ben"]

@@ -115,3 +115,19 @@ def test_gold_pairs_are_mixed_in_and_recorded(tmp_path):
     assert hub.done and hub.progress()["done"] == 20
     with pytest.raises(Exception):
         _hub(tmp_path, gold=None, rate=0.2, name="x.h5")
+
+
+def test_a_pair_held_too_long_goes_back(tmp_path):
+    t = [1000.0]
+    pairs = [Pair(10 * i, 500 + 10 * i, 10, i) for i in range(1)]
+    store = LabelStore(tmp_path / "l.h5", "d.h5", SHA, None, Provenance())
+    hub = Hub(store, StaticPicker(pairs), clock=lambda: t[0], hold_s=60)
+    it = hub.current("alice")
+    assert hub.current("bob") is None  # alice has it
+    t[0] += 61  # alice left
+    assert hub.current("bob").id == it.id
+    with pytest.raises(HubError) as e:
+        hub.answer("alice", it.id, LABEL_A)
+    assert e.value.status == 409
+    hub.answer("bob", it.id, LABEL_B)
+    assert hub.done and read_labels(tmp_path / "l.h5").annotator == ["bob"]

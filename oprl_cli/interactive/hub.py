@@ -350,7 +350,9 @@ class SequentialPicker:
 class Hub:
     def __init__(self, store: LabelStore, picker, per_pair: int = 1, first_row: int = 0,
                  gold: Labels | None = None, gold_rate: float = 0.0, seed: int = 0,
-                 clock=time.time):
+                 clock=time.time, hold_s: float = 900.0):
+        """``hold_s``: a pair handed out and not answered for this long goes back to the
+        others (its annotator left); their late answer is then a 409."""
         if per_pair < 1:
             raise OprlError(f"--per-pair must be at least 1, got {per_pair}")
         if not 0.0 <= gold_rate < 1.0:
@@ -363,6 +365,7 @@ class Hub:
         self.first_row = int(first_row)
         self.seed = int(seed)
         self.clock = clock
+        self.hold_s = float(hold_s)
         self.lock = threading.RLock()
         self.assigned: dict[str, Item] = {}
         self.shown_at: dict[str, float] = {}
@@ -445,6 +448,11 @@ class Hub:
             return it
 
     def _choose(self, annotator: str, wait: bool) -> Item | None:
+        now = self.clock()
+        for a, t in list(self.shown_at.items()):  # pairs of annotators who left go back
+            if a != annotator and now - t > self.hold_s:
+                self.assigned.pop(a, None)
+                self.shown_at.pop(a, None)
         if self._gold_turn(annotator):
             for it in self.gold_items:
                 if annotator not in self._answered_by(it.pair.key):

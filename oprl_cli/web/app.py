@@ -7,6 +7,7 @@ Routes (every response is JSON except the page, its assets and the media):
 * ``POST /api/answer`` ``{"pair": "p12", "label": "A"|"B"|"equal"|"skip", "watch_s": 3.2}``:
   saved to disk (atomic rewrite + fsync) before the 200 is sent;
 * ``POST /api/undo``: removes the caller's last answer and asks that pair again;
+* ``POST /api/leave``: gives the caller's current pair back (others may answer it);
 * ``GET /media/{pair}/{a.jpg,b.jpg,summary.png}``: a pair's frame strips and summary, rendered
   in memory; nothing a client names is ever looked up on the filesystem;
 * ``GET /api/health``.
@@ -134,7 +135,7 @@ async def read_json(request) -> dict:
         return {}
     try:
         obj = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):  # (deep nesting: RecursionError)
         raise ApiError(400, "the body is not valid JSON") from None
     if not isinstance(obj, dict):
         raise ApiError(400, "the body must be a JSON object")
@@ -281,6 +282,14 @@ def build_app(cfg: WebConfig):
         undone = await run_in_threadpool(cfg.hub.undo, name)
         return JSONResponse({"undone": undone}, headers={"Cache-Control": "no-store"})
 
+    async def api_leave(request):
+        if request.method != "POST":
+            raise ApiError(405, "POST to leave")
+        body = await read_json(request)
+        name = who(cfg, request, body)
+        await run_in_threadpool(cfg.hub.release, name)
+        return JSONResponse({"left": name}, headers={"Cache-Control": "no-store"})
+
     async def media(request):
         who(cfg, request, need_name=False)
         pid, part = request.path_params["pair"], request.path_params["part"]
@@ -307,6 +316,7 @@ def build_app(cfg: WebConfig):
         Route("/api/state", guarded(api_state)),
         Route("/api/answer", guarded(api_answer), methods=["POST", "GET", "PUT", "DELETE"]),
         Route("/api/undo", guarded(api_undo), methods=["POST", "GET", "PUT", "DELETE"]),
+        Route("/api/leave", guarded(api_leave), methods=["POST", "GET", "PUT", "DELETE"]),
         Route("/api/health", guarded(health)),
         Route("/media/{pair}/{part}", guarded(media)),
     ]

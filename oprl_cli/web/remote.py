@@ -82,6 +82,13 @@ class Client:
         raise AssertionError("unreachable")
 
 
+def _leave(c: Client) -> None:
+    try:
+        c.request("POST", "api/leave", {})
+    except OSError:
+        pass
+
+
 def run_remote(url: str, annotator: str | None, teacher, seed: int = 0, think_s: float = 0.0,
                max_answers: int | None = None, log=None, poll_s: float = 0.25,
                dataset=None) -> RemoteResult:
@@ -126,6 +133,7 @@ def run_remote(url: str, annotator: str | None, teacher, seed: int = 0, think_s:
             res.latencies.append(time.perf_counter() - t_sent)
             t_sent = None
         if max_answers is not None and res.answers >= max_answers:
+            _leave(c)
             break
         s = int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, k, pair["start_a"],
                                         pair["start_b"]]).generate_state(1)[0])
@@ -145,6 +153,14 @@ def run_remote(url: str, annotator: str | None, teacher, seed: int = 0, think_s:
         if code == 200:
             res.answers += 1
             res.acknowledged.append((pair["id"], LABEL_OUT[label]))
+            if max_answers is not None and res.answers >= max_answers:
+                try:  # the wait a person would have for the next pair, then leave
+                    c.request("GET", "api/state")
+                    res.latencies.append(time.perf_counter() - t_sent)
+                except OSError:
+                    pass
+                _leave(c)  # give back the pair the state handed out: others answer it
+                break
         elif code == 409:
             res.conflicts += 1
             t_sent = None
