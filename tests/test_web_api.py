@@ -316,6 +316,10 @@ def test_bad_serve_options(setup, tmp_path):
         assert what in r.err and len(r.err.strip().splitlines()) == 1, r.err
     r = run_cli("label", "--remote", "http://127.0.0.1:1/", "--annotator", "x")
     assert r.code == 2 and "--oracle" in r.err
+    r = run_cli("label", "--oracle", setup["q"], "-o", tmp_path / "y.h5", "--per-pair", "2")
+    assert r.code == 2 and "--serve" in r.err and not (tmp_path / "y.h5").exists()
+    r = run_cli("label", "--oracle", setup["q"], "-o", tmp_path / "y.h5", "--annotator", "x")
+    assert r.code == 2 and "--remote" in r.err
     r = run_cli("label", "--oracle", "--remote", "http://127.0.0.1:1/", "--annotator", "x")
     assert r.code == 2 and "cannot reach" in r.err
 

@@ -109,6 +109,18 @@ def label_cmd(
     from oprl_cli.errors import OprlError
     from oprl_cli.formats.labels import LABEL_NAMES
 
+    serve_only = [n for n, v in (("--annotators", annotators), ("--per-pair", per_pair != 1),
+                                 ("--gold", gold), ("--gold-rate", gold_rate != 0.0),
+                                 ("--instructions", instructions),
+                                 ("--host", host != "127.0.0.1"), ("--port", port != 0)) if v]
+    if serve_only and not serve:
+        raise OprlError(f"{', '.join(serve_only)} {'is' if len(serve_only) == 1 else 'are'} for "
+                        "the browser page: add --serve")
+    remote_only = [n for n, v in (("--annotator", annotator),
+                                  ("--max-answers", max_answers is not None)) if v]
+    if remote_only and not remote:
+        raise OprlError(f"{', '.join(remote_only)} {'is' if len(remote_only) == 1 else 'are'} "
+                        "for a simulated annotator of a page: add --oracle --remote URL")
     if serve and (interactive or oracle or remote):
         raise OprlError("--serve is for people in a browser; use it without --interactive/"
                         "--oracle (simulated annotators join with --oracle --remote URL)")
