@@ -256,12 +256,9 @@ def test_a_file_begun_on_the_page_continues_at_the_terminal_and_back(setup, tmp_
     assert lab.label[:2].tolist() == [2, 2]
     assert lab.annotator[2].startswith("oracle:")
     # and back: the page finds every pair answered and ends at once with the path
-    s2 = Server(setup["q"], "-o", out)
-    with s2:
-        code, st = api(s2.url, "api/state", annotator="bob")
-        assert st["status"]["done"]
-        code, stdout = s2.wait(60)
-        assert code == 0 and stdout.strip() == str(out)
+    r = run_cli("label", setup["q"], "-o", out, "--serve", timeout=60)
+    assert r.code == 0 and r.out.strip() == str(out), r.err
+    assert "answered already" in r.err and "url:" not in r.err
 
 
 def test_remote_oracles_per_pair_and_gold(setup, tmp_path):

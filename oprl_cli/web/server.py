@@ -217,6 +217,10 @@ def serve(opt: ServeOptions, log=None) -> Path:
         instructions = render_markdown(text)
     with labels_lock(out):
         hub, ds, title, ds_ref, ds_sha = build_hub(opt, out, log)
+        if hub.done and opt.exit_when_done:
+            hub.close()
+            log(f"{out}: every pair is answered already; nothing to ask")
+            return out
         try:
             return _run(opt, hub, ds, title, ds_ref, ds_sha, out, loop, instructions, log)
         finally:
