@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -59,6 +58,8 @@ def test_bad_input_gets_the_right_4xx(setup, tmp_path):
         assert code == 400 and "JSON" in body["error"]
         code, body = api(s.url, "api/answer", token=tok, method="POST", raw=b"[1, 2]")
         assert code == 400
+        code, body = api(s.url, "api/answer", token=tok, method="POST", raw=b"[" * 16000)
+        assert code == 400 and "JSON" in body["error"]  # nesting deeper than the parser goes
         code, body = api(s.url, "api/answer", token=tok, method="POST",
                          body={"pair": pid, "label": "C"})
         assert code == 400 and "label" in body["error"]
@@ -88,8 +89,8 @@ def test_bad_input_gets_the_right_4xx(setup, tmp_path):
         code, sa = api(s.url, "api/state", token=tok)
         code, sb = api(s.url, "api/state", token=_token(s.links["bob"]))
         assert sb["annotator"] == "bob" and sa["pair"]["id"] != sb["pair"]["id"]
-        code, _ = s.stop()
-        assert code == 0
+        code, stdout = s.stop()  # Ctrl-C: the labels path on stdout, as when done
+        assert code == 0 and stdout.strip() == str(out), s.err
 
 
 def test_off_loopback_needs_the_token(setup, tmp_path):
@@ -129,7 +130,7 @@ def _random_request(rng, pid):
         raw = json.dumps({"pair": f"q{rng.integers(0, 4)}", "label": "A",
                           "annotator": "mallory"}).encode()  # mallory holds no pair: 409
     elif kind == 3:
-        raw = b"{" * int(rng.integers(1, 5000))
+        raw = (b"[" if rng.random() < 0.5 else b"{") * int(rng.integers(1, 16000))
     else:
         raw = None
     sep = "&" if "?" in path else "?"
@@ -255,12 +256,9 @@ def test_a_file_begun_on_the_page_continues_at_the_terminal_and_back(setup, tmp_
     assert lab.label[:2].tolist() == [2, 2]
     assert lab.annotator[2].startswith("oracle:")
     # and back: the page finds every pair answered and ends at once with the path
-    s2 = Server(setup["q"], "-o", out)
-    with s2:
-        code, st = api(s2.url, "api/state", annotator="bob")
-        assert st["status"]["done"]
-        code, stdout = s2.wait(60)
-        assert code == 0 and stdout.strip() == str(out)
+    r = run_cli("label", setup["q"], "-o", out, "--serve", timeout=60)
+    assert r.code == 0 and r.out.strip() == str(out), r.err
+    assert "answered already" in r.err and "url:" not in r.err
 
 
 def test_remote_oracles_per_pair_and_gold(setup, tmp_path):
@@ -315,5 +313,105 @@ def test_bad_serve_options(setup, tmp_path):
         assert what in r.err and len(r.err.strip().splitlines()) == 1, r.err
     r = run_cli("label", "--remote", "http://127.0.0.1:1/", "--annotator", "x")
     assert r.code == 2 and "--oracle" in r.err
+    r = run_cli("label", "--oracle", setup["q"], "-o", tmp_path / "y.h5", "--per-pair", "2")
+    assert r.code == 2 and "--serve" in r.err and not (tmp_path / "y.h5").exists()
+    r = run_cli("label", "--oracle", setup["q"], "-o", tmp_path / "y.h5", "--annotator", "x")
+    assert r.code == 2 and "--remote" in r.err
     r = run_cli("label", "--oracle", "--remote", "http://127.0.0.1:1/", "--annotator", "x")
     assert r.code == 2 and "cannot reach" in r.err
+
+
+@pytest.fixture(scope="module")
+def model(setup):
+    m = setup["dir"] / "reward.h5"
+    r = run_cli("fit-reward", setup["lab0"], "-o", m, "--members", "3", "--hidden", "32,32",
+                "--epochs", "3", "--lr", "1e-3")
+    assert r.code == 0, r.err
+    return m
+
+
+def _check_sequential(setup, model, rows):
+    """Every row's pair is what a sequential refit-and-pick from the rows before it picks."""
+    from oprl_cli.formats.pool import read_pool
+    from oprl_cli.interactive.live import LiveLearner, labels_slice
+    from oprl_cli.reward.model import load_reward_model
+    from oprl_cli.reward.pool import load_dataset_checked
+
+    pool = read_pool(setup["pool"])
+    ds, _ = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=setup["pool"])
+    ref = LiveLearner(ds, pool, "ensem-dis", load_reward_model(model), seed=5, epochs=1)
+    base = labels_slice(rows, slice(0, 0))
+    for j in range(len(rows)):
+        st = ref.replay(base, labels_slice(rows, slice(0, j)))
+        assert st.pair == int(rows.pair_index[j]), f"answer {j}: another pair was shown"
+
+
+def test_one_annotator_live_on_the_page_is_the_terminal_sequence(setup, model, tmp_path):
+    """--serve --active with one named annotator runs the prompt's own live core: every pair
+    shown (with an undo on the way) is what a sequential refit-and-pick from the answers
+    before it chooses."""
+    out = tmp_path / "live.h5"
+    with Server("--active", setup["pool"], "--model", model, "--acq", "ensem-dis", "-n", "4",
+                "--seed", "5", "-o", out, "--annotators", "solo") as s:
+        assert s.url, s.err
+        tok = _token(s.links["solo"])
+        shown = []
+        for lab in ["A", "B", "undo", "equal", "skip", "A", "B"]:
+            code, st = api(s.url, "api/state", token=tok)
+            assert code == 200
+            if st["status"]["done"]:
+                break
+            shown.append(st["pair"]["id"])
+            if lab == "undo":
+                code, body = api(s.url, "api/undo", token=tok, method="POST", body={})
+                assert code == 200, body
+                continue
+            code, body = api(s.url, "api/answer", token=tok, method="POST",
+                             body={"pair": st["pair"]["id"], "label": lab})
+            assert code == 200, body
+        code, stdout = s.wait(120)
+        assert code == 0 and stdout.strip() == str(out), s.err
+    rows = read_labels(out)
+    assert rows.label.tolist() == [0, 2, -1, 0, 1]  # B undone; skip does not count toward -n
+    assert shown[3] == shown[1] == f"p{int(rows.pair_index[1])}"  # after undo: asked again
+    _check_sequential(setup, model, rows)
+
+
+def test_a_live_session_begun_at_the_terminal_continues_on_the_page(setup, model, tmp_path):
+    out = tmp_path / "live.h5"
+    common = ["--active", setup["pool"], "--model", model, "--acq", "ensem-dis", "--seed", "5",
+              "-o", out]
+    r = run_cli("label", "--interactive", "--oracle", *common, "-n", "2",
+                env={"OPRL_TTY": "none"})
+    assert r.code == 0, r.err
+    assert len(read_labels(out)) == 2
+    with Server(*common, "-n", "4", "--annotators", "solo") as s:
+        assert s.url, s.err
+        assert "resum" in s.err
+        tok = _token(s.links["solo"])
+        for k, lab in enumerate(("B", "A")):
+            code, st = api(s.url, "api/state", token=tok)
+            assert code == 200 and st["progress"]["done"] == 2 + k
+            assert st["progress"]["total"] == 4
+            assert api(s.url, "api/answer", token=tok, method="POST",
+                       body={"pair": st["pair"]["id"], "label": lab})[0] == 200
+        code, stdout = s.wait(120)
+        assert code == 0 and stdout.strip() == str(out), s.err
+    rows = read_labels(out)
+    assert len(rows) == 4 and rows.annotator[2:] == ["solo", "solo"]
+    _check_sequential(setup, model, rows)  # one sequence across the two faces
+
+
+def test_a_remote_annotator_who_stops_gives_back_its_pair(setup, tmp_path):
+    """--max-answers: the pair the server handed out after the last answer goes back, so the
+    others can finish (it used to stay held and the crowd waited for ever)."""
+    out = tmp_path / "l.h5"
+    with Server(setup["q"], "-o", out) as s:
+        r = run_cli("label", "--oracle", "--remote", s.url, "--annotator", "ann",
+                    "--max-answers", "1", timeout=120)
+        assert r.code == 0, r.err
+        r = run_cli("label", "--oracle", "--remote", s.url, "--annotator", "ben", timeout=120)
+        assert r.code == 0, r.err
+        code, stdout = s.wait(60)
+        assert code == 0 and stdout.strip() == str(out)
+    assert read_labels(out).annotator == ["ann", "ben", "ben", "ben"]
