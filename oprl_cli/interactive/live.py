@@ -23,17 +23,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import threading
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from oprl_cli.errors import FormatError, OprlError
 from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, Labels,
                                      concat_labels, take_labels)
-from oprl_cli.interactive.session import LabelStore, Pair, Progress
+from oprl_cli.interactive.session import LabelStore, Pair, Progress, sidecar_path
 
 BRANCH_ORDER_TAIL = (LABEL_SKIP, LABEL_EQUAL)
 
@@ -508,11 +506,6 @@ class ActiveSource:
 
 
 # ---- resumable sessions -------------------------------------------------------------------------
-
-def sidecar_path(labels_path: str | os.PathLike) -> Path:
-    p = Path(labels_path)
-    return p.with_name(p.name + ".live.json")
-
 
 def session_settings(pool, model_path: str | None, model_sha: str | None, acq: str, seed: int,
                      epochs: int) -> dict:

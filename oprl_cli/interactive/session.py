@@ -90,6 +90,12 @@ def _fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
+def sidecar_path(labels_path: str | os.PathLike) -> Path:
+    """The live session's settings file beside a labels file (``labels.h5.live.json``)."""
+    p = Path(labels_path)
+    return p.with_name(p.name + ".live.json")
+
+
 class LabelStore:
     """The output labels file, kept in memory and rewritten whole after every change."""
 
@@ -100,8 +106,6 @@ class LabelStore:
         self.path = Path(path)
         self.prov = prov
         if replace:
-            from oprl_cli.interactive.live import sidecar_path
-
             sidecar_path(self.path).unlink(missing_ok=True)  # its live session is over
         if self.path.exists() and not replace:
             lab = read_labels(self.path)
