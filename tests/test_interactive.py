@@ -352,7 +352,7 @@ def test_live_speculation_equals_sequential_reference(setup, tmp_path, cli):
     the one a plain sequential refit-and-pick from the same labels and seeds would ask."""
     from oprl_cli.formats.common import Provenance
     from oprl_cli.formats.pool import read_pool
-    from oprl_cli.interactive import RenderCache
+    from oprl_cli.interactive.terminal import RenderCache
     from oprl_cli.interactive.live import (ActiveSource, LiveLearner, Speculator,
                                            labels_slice)
     from oprl_cli.interactive.session import LabelStore, Session, run_session

@@ -27,16 +27,30 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import fcntl
 import io
 import os
 import select
+import shlex
+import shutil
 import signal
+import struct
+import subprocess
+import tempfile
+import termios
+import textwrap
 import time
+import tty
 import zlib
+from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 from oprl_cli.errors import OprlError
+from oprl_cli.interactive.session import HELP, KEYMAP, KEYS_LINE, LABEL_SKIP, LABEL_TEXT
+from oprl_cli.render import PairFutures, render_pair, renderer_for
+from oprl_cli.render.compose import png_bytes, write_bytes, write_png
 
 PROTOCOLS = ("kitty", "iterm", "sixel", "blocks", "none")
 
@@ -78,9 +92,6 @@ class Tty:
 
     # ---- modes -------------------------------------------------------------------------------
     def __enter__(self) -> "Tty":
-        import termios
-        import tty
-
         self._saved = termios.tcgetattr(self.fd)
         tty.setcbreak(self.fd, termios.TCSANOW)
         for sig in (signal.SIGTERM, signal.SIGHUP):
@@ -96,8 +107,6 @@ class Tty:
         raise Terminated(signal.Signals(signum).name)
 
     def restore(self) -> None:
-        import termios
-
         if self._saved is not None:
             try:
                 if not self.plain:
@@ -135,10 +144,6 @@ class Tty:
 
     def size(self) -> tuple[int, int, int, int]:
         """(columns, rows, width in pixels, height in pixels); pixels are 0 when unknown."""
-        import fcntl
-        import struct
-        import termios
-
         try:
             rows, cols, xp, yp = struct.unpack(
                 "HHHH", fcntl.ioctl(self.fd, termios.TIOCGWINSZ, b"\0" * 8))
@@ -190,8 +195,6 @@ class Tty:
         return KEY_NAMES.get(p[0], p[0])
 
     def flush_input(self) -> None:
-        import termios
-
         self._pending = ""
         with contextlib.suppress(OSError, termios.error):
             termios.tcflush(self.fd, termios.TCIFLUSH)
@@ -302,8 +305,6 @@ def iterm_image(data: bytes, name: str = "pair.gif", width: str = "auto") -> byt
 
 def sixel_encode(rgb: np.ndarray, colors: int = 64) -> bytes:
     """DEC sixel data for an (H, W, 3) uint8 image (palette of up to ``colors``)."""
-    from PIL import Image
-
     im = Image.fromarray(rgb).quantize(colors, method=Image.Quantize.MEDIANCUT,
                                        dither=Image.Dither.NONE)
     idx = np.asarray(im, np.int16)
@@ -343,8 +344,6 @@ def sixel_encode(rgb: np.ndarray, colors: int = 64) -> bytes:
 def blocks_encode(rgb: np.ndarray, max_cols: int, max_rows: int) -> str:
     """The image as 24-bit colour upper-half blocks (one cell = 1 x 2 pixels), fitted into
     ``max_cols`` x ``max_rows`` cells. Lines end with a colour reset and CR LF."""
-    from PIL import Image
-
     h, w = rgb.shape[:2]
     scale = min(max_cols / w, (2 * max_rows) / h, 1.0)
     cw, ch = max(1, int(w * scale)), max(2, int(h * scale) // 2 * 2)
@@ -367,9 +366,6 @@ def blocks_encode(rgb: np.ndarray, max_cols: int, max_rows: int) -> str:
 
 def open_viewer(cmd: str, path: str) -> None:
     """Run ``cmd path`` (or ``cmd`` with ``{}`` replaced by the path) in the background."""
-    import shlex
-    import subprocess
-
     args = shlex.split(cmd)
     if not args:
         return
@@ -406,13 +402,37 @@ def acquisition_phrase(acq: str | None, live: bool = True) -> str:
 def wrap(text: str, width: int) -> list[str]:
     """``text`` in lines of at most ``width`` characters, broken at spaces (a longer word is
     broken inside); never an empty list."""
-    import textwrap
-
     width = max(10, int(width))
     return textwrap.wrap(text, width, break_on_hyphens=False) or [""]
 
 
 # ---- the prompt ---------------------------------------------------------------------------------
+
+class RenderCache(PairFutures):
+    """Renders the terminal's pairs on one background thread, ahead of time; keeps the last few.
+    ``want_gif`` also encodes the GIF in the background (for protocols that need it)."""
+
+    def __init__(self, ds, size: int = 240, fps: float = 12.0, kind: str | None = None,
+                 want_gif: bool = True, keep: int = 12, prepare=None):
+        super().__init__(keep, "oprl-render")
+        self.ds, self.size, self.fps = ds, size, fps
+        self.renderer = renderer_for(ds, size, kind)
+        self.want_gif = want_gif
+        self.prepare = prepare  # called on each PairRender in the worker (pre-encoding)
+
+    def _render(self, key):
+        sa, sb, ln = key
+        pr = render_pair(self.ds, sa, sb, ln, self.size, self.fps, renderer=self.renderer)
+        if self.want_gif:
+            pr.gif  # noqa: B018 - encode now, off the critical path
+        if self.prepare is not None:
+            self.prepare(pr)
+        return pr
+
+    def lazy(self, pair):
+        f = self.future(pair)
+        return lambda: f.result()
+
 
 class TerminalUI:
     """Shows pairs on the terminal and turns keys into actions (see :mod:`..session`).
@@ -432,8 +452,6 @@ class TerminalUI:
     def __init__(self, tty: Tty, protocol: str = "none", fps: float = 12.0,
                  gif_dir: str | None = None, viewer: str | None = None, title: str = "",
                  keep_gifs: bool = False, about: str = "", live: bool = False):
-        from oprl_cli.interactive.session import KEYMAP
-
         self.tty = tty
         self.plain = tty.plain
         self.protocol = "none" if self.plain else protocol  # no escape sequences when dumb
@@ -448,8 +466,6 @@ class TerminalUI:
         self.dropped_keys = 0  # keys pressed before their pair was on screen (all told)
         self._tmpdir = None
         if gif_dir is None and (protocol in ("none", "blocks") or viewer):
-            import tempfile
-
             self._tmpdir = tempfile.mkdtemp(prefix="oprl-label-")
             gif_dir = self._tmpdir
         self.gif_dir = gif_dir
@@ -475,8 +491,6 @@ class TerminalUI:
             self.tty.write(f"{ESC}[0m{ESC}[?1049l")
         self._started = False
         if self._tmpdir and not self.keep_gifs:
-            import shutil
-
             shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     # ---- drawing ---------------------------------------------------------------------------
@@ -521,8 +535,6 @@ class TerminalUI:
 
     def _layout(self, view, msg: str, style: str = "", reopen: bool = True) -> None:
         """Draw the header, keys and ``msg`` (each wrapped) and the picture below them."""
-        from oprl_cli.interactive.session import KEYS_LINE
-
         head = self.header(view)
         if self.plain:
             w = self._width()
@@ -604,8 +616,6 @@ class TerminalUI:
         elif proto == "iterm":
             pr.extra["iterm"] = iterm_image(pr.gif)
         if self.gif_dir is not None:
-            from oprl_cli.render.compose import png_bytes
-
             pr.extra["png"] = png_bytes(pr.summary)
 
     def _fit_scale(self, w: int, h: int) -> tuple[float, tuple[float, float] | None]:
@@ -620,10 +630,6 @@ class TerminalUI:
         return min(1.0, avail_w / w, avail_h / h), (cw, ch)
 
     def _save(self, view, pr) -> None:
-        from pathlib import Path
-
-        from oprl_cli.render.compose import write_bytes, write_png
-
         p = view.pair
         stem = f"pair-{view.progress.position:04d}-rows{p.start_a}-{p.start_b}"
         d = Path(self.gif_dir)
@@ -638,8 +644,6 @@ class TerminalUI:
         if self.protocol == "sixel":
             s, _ = self._fit_scale(fr.shape[1], fr.shape[0])
             if s < 1.0:
-                from PIL import Image
-
                 fr = np.asarray(Image.fromarray(fr).resize((max(1, int(fr.shape[1] * s)),
                                                             max(1, int(fr.shape[0] * s)))))
             return sixel_encode(fr)
@@ -682,15 +686,11 @@ class TerminalUI:
 
     def help(self, view) -> None:
         """Every key, wrapped to the terminal's width (all of it visible)."""
-        from oprl_cli.interactive.session import HELP
-
         self.message(HELP, "")
 
     def saved(self, pair, label: int) -> None:
         """Called once the answer is on disk, before the next pair is chosen: say so at once
         (with --active the refit and choice of the next pair may take seconds)."""
-        from oprl_cli.interactive.session import LABEL_SKIP, LABEL_TEXT
-
         what = LABEL_TEXT.get(int(label), str(label))
         if not self.live:
             nxt = "next pair\u2026"

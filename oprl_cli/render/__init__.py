@@ -15,20 +15,25 @@ step) and ``summary(start_a, start_b, length) -> PIL.Image`` (both snippets over
 from __future__ import annotations
 
 import threading
+from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 from PIL import Image, ImageDraw
 
+from oprl_cli.envs.families import family_of
+from oprl_cli.errors import OprlError
+from oprl_cli.render.cartpole import CartPoleRenderer
 from oprl_cli.render.compose import (COLOR_A, COLOR_B, Series, gif_bytes, legend_ab, line_plot,
                                      png_bytes, side_by_side, vstack, with_title)
+from oprl_cli.render.maze import MazeRenderer
+from oprl_cli.render.mujoco import MujocoRenderer  # imports MuJoCo itself only when it renders
 RENDERERS = ("maze", "cartpole", "mujoco", "plot")
 
 
 def renderer_kind(ds) -> str:
     """The renderer of the dataset's environment family (``meta["family"]``, recorded by
     `oprl collect`; guessed from its names for datasets without one)."""
-    from oprl_cli.envs.families import family_of
-
     return family_of(ds.meta, ds.infos).renderer
 
 
@@ -67,6 +72,43 @@ class PlotRenderer:
         return out
 
 
+class PairFutures:
+    """Renders pairs on one background thread, ahead of time, and keeps the last ``keep``
+    results (futures, keyed by the pair's rows). One thread does all rendering: MuJoCo's GL
+    context belongs to the thread that made it. A subclass says what ``_render(key)`` makes;
+    with ``retry_failed`` a render that raised is tried again when next asked for."""
+
+    def __init__(self, keep: int, thread_name: str, retry_failed: bool = False):
+        self.keep = int(keep)
+        self.retry_failed = retry_failed
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=thread_name)
+        self._lock = threading.Lock()
+        self._cache: OrderedDict = OrderedDict()
+
+    def _render(self, key):
+        raise NotImplementedError
+
+    def future(self, pair) -> Future:
+        key = (int(pair.start_a), int(pair.start_b), int(pair.length))
+        with self._lock:
+            f = self._cache.get(key)
+            if f is None or (self.retry_failed and f.done() and f.exception() is not None):
+                f = self._pool.submit(self._render, key)
+                self._cache[key] = f
+                while len(self._cache) > self.keep:
+                    self._cache.popitem(last=False)
+            else:
+                self._cache.move_to_end(key)
+            return f
+
+    def prefetch(self, pairs) -> None:
+        for p in pairs:
+            self.future(p)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 _CACHE: dict[tuple[int, str, int], object] = {}
 _CACHE_LOCK = threading.Lock()
 
@@ -80,16 +122,14 @@ def renderer_for(ds, size: int = 200, kind: str | None = None):
         if r is not None and r.ds is ds:
             return r
     if kind == "maze":
-        from oprl_cli.render.maze import MazeRenderer as cls
+        cls = MazeRenderer
     elif kind == "cartpole":
-        from oprl_cli.render.cartpole import CartPoleRenderer as cls
+        cls = CartPoleRenderer
     elif kind == "mujoco":
-        from oprl_cli.render.mujoco import MujocoRenderer as cls
+        cls = MujocoRenderer
     elif kind == "plot":
         cls = PlotRenderer
     else:
-        from oprl_cli.errors import OprlError
-
         raise OprlError(f"unknown renderer '{kind}'; use one of {', '.join(RENDERERS)}")
     r = cls(ds, size)
     with _CACHE_LOCK:

@@ -15,13 +15,15 @@ them show exactly what the snippet renderer drew, so two equal snippets give two
 from __future__ import annotations
 
 import io
+import os
+import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from PIL import Image, ImageDraw, ImageFont
+from PIL import Image, ImageDraw, ImageFont, ImageSequence
 
 #: colours of A and B everywhere (label bars, summary overlays)
 COLOR_A = (31, 119, 180)
@@ -158,9 +160,6 @@ def png_bytes(img: Image.Image) -> bytes:
 
 
 def write_bytes(path: Path, data: bytes) -> Path:
-    import os
-    import tempfile
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -188,8 +187,6 @@ def write_png(img: Image.Image, path: str | Path) -> Path:
 
 def read_gif_frames(path_or_bytes) -> list[np.ndarray]:
     """Decode a GIF into RGB arrays (H, W, 3), one per frame (for tests and tools)."""
-    from PIL import ImageSequence
-
     src = path_or_bytes
     if isinstance(src, (bytes, bytearray)):
         src = io.BytesIO(src)
@@ -273,26 +270,25 @@ def legend_ab(draw: ImageDraw.ImageDraw, xy: tuple[int, int], size: int = 12) ->
         x += 44
 
 
-def vstack(images: Sequence[Image.Image], gap: int = 4) -> Image.Image:
-    w = max(i.width for i in images)
-    h = sum(i.height for i in images) + gap * (len(images) - 1)
-    out = Image.new("RGB", (w, h), BG)
-    y = 0
+def _stack(images: Sequence[Image.Image], gap: int, across: bool) -> Image.Image:
+    """The images one after another (left to right when ``across``, else top to bottom),
+    ``gap`` pixels of background between them."""
+    long_side = sum(i.width if across else i.height for i in images) + gap * (len(images) - 1)
+    short_side = max(i.height if across else i.width for i in images)
+    out = Image.new("RGB", (long_side, short_side) if across else (short_side, long_side), BG)
+    at = 0
     for i in images:
-        out.paste(i.convert("RGB"), (0, y))
-        y += i.height + gap
+        out.paste(i.convert("RGB"), (at, 0) if across else (0, at))
+        at += (i.width if across else i.height) + gap
     return out
+
+
+def vstack(images: Sequence[Image.Image], gap: int = 4) -> Image.Image:
+    return _stack(images, gap, across=False)
 
 
 def hstack(images: Sequence[Image.Image], gap: int = 4) -> Image.Image:
-    h = max(i.height for i in images)
-    w = sum(i.width for i in images) + gap * (len(images) - 1)
-    out = Image.new("RGB", (w, h), BG)
-    x = 0
-    for i in images:
-        out.paste(i.convert("RGB"), (x, 0))
-        x += i.width + gap
-    return out
+    return _stack(images, gap, across=True)
 
 
 # ---- paths with direction and speed -------------------------------------------------------------

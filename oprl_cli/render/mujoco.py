@@ -21,6 +21,7 @@ import warnings
 import numpy as np
 from PIL import Image, ImageDraw
 
+from oprl_cli import runtime
 from oprl_cli.errors import OprlError
 from oprl_cli.render.compose import (COLOR_A, COLOR_B, Series, font, hstack, legend_ab,
                                      line_plot, vstack, with_title)
@@ -38,8 +39,6 @@ CAMERA = {  # per robot: distance, elevation, body to track
 def default_gl() -> str | None:
     """The offscreen GL platform (``MUJOCO_GL``) chosen by :func:`oprl_cli.runtime.configure`:
     the user's, else EGL, else OSMesa, else None."""
-    from oprl_cli import runtime
-
     return runtime.ensure().mujoco_gl
 
 
@@ -59,14 +58,15 @@ def env_spec_for(meta: dict) -> dict:
 def make_model_env(spec: dict):
     """A gymnasium env built from an env_spec dict (only its model and dt are used)."""
     try:
-        from oprl_cli.envs.make import make_env  # registers oprl's own envs too
+        from oprl_cli.envs.make import make_env  # registers oprl's own envs too; lazy: the
+        # fallback below covers an install where it cannot be imported
     except ImportError:
         make_env = None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         if make_env is not None:
             return make_env(spec)
-        import gymnasium as gym
+        import gymnasium as gym  # lazy: only this fallback needs it (slow to import)
 
         kwargs = dict(spec.get("kwargs") or {})
         kwargs.pop("render_mode", None)
@@ -82,7 +82,7 @@ class MujocoRenderer:
 
     def __init__(self, ds, size: int = 200):
         default_gl()  # MUJOCO_GL must be chosen before MuJoCo makes its first GL context
-        import mujoco
+        import mujoco  # lazy: MuJoCo loads (and picks its GL) only when a MuJoCo pair renders
 
         self.mujoco = mujoco
         self.ds = ds
@@ -142,8 +142,6 @@ class MujocoRenderer:
             try:
                 r = mj.Renderer(self.model, self.size[1], self.size[0])
             except Exception as e:  # noqa: BLE001 - GL failures come in many types
-                from oprl_cli import runtime
-
                 gl = runtime.ensure()
                 raise OprlError(f"cannot render MuJoCo offscreen with MUJOCO_GL="
                                 f"{gl.mujoco_gl or '(unset)'} ({gl.mujoco_gl_reason}; "

@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import io
 import math
-import threading
-from collections import OrderedDict
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+
+from PIL import Image
+
+from oprl_cli.render import PairFutures, png_bytes, renderer_for
 
 
 @dataclass
@@ -39,8 +40,6 @@ def strip_cols(frames: int) -> int:
 
 
 def frame_strip(frames, cols: int, quality: int = 85) -> tuple[bytes, int, int]:
-    from PIL import Image
-
     w, h = frames[0].size
     rows = math.ceil(len(frames) / cols)
     sheet = Image.new("RGB", (w * cols, h * rows), (255, 255, 255))
@@ -51,17 +50,15 @@ def frame_strip(frames, cols: int, quality: int = 85) -> tuple[bytes, int, int]:
     return buf.getvalue(), w, h
 
 
-class MediaCache:
+class MediaCache(PairFutures):
+    """The page's media of each pair, rendered ahead on one thread; a failed render is retried."""
+
     def __init__(self, ds, size: int = 240, kind: str | None = None, keep: int = 48):
-        self.ds, self.size, self.kind, self.keep = ds, int(size), kind, int(keep)
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oprl-media")
-        self._lock = threading.Lock()
-        self._cache: OrderedDict = OrderedDict()
+        super().__init__(keep, "oprl-media", retry_failed=True)
+        self.ds, self.size, self.kind = ds, int(size), kind
         self._renderer = None
 
     def _render(self, key) -> PairMedia:
-        from oprl_cli.render import png_bytes, renderer_for
-
         if self._renderer is None:
             self._renderer = renderer_for(self.ds, self.size, self.kind)
         r = self._renderer
@@ -73,25 +70,5 @@ class MediaCache:
         b, _, _ = frame_strip(fb, cols)
         return PairMedia(a, b, png_bytes(summ), len(fa), cols, w, h)
 
-    def future(self, pair) -> Future:
-        key = (int(pair.start_a), int(pair.start_b), int(pair.length))
-        with self._lock:
-            f = self._cache.get(key)
-            if f is None or (f.done() and f.exception() is not None):
-                f = self._pool.submit(self._render, key)
-                self._cache[key] = f
-                while len(self._cache) > self.keep:
-                    self._cache.popitem(last=False)
-            else:
-                self._cache.move_to_end(key)
-            return f
-
     def get(self, pair, timeout: float = 120.0) -> PairMedia:
         return self.future(pair).result(timeout)
-
-    def prefetch(self, pairs) -> None:
-        for p in pairs:
-            self.future(p)
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
