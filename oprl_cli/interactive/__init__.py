@@ -2,78 +2,28 @@
 
 * :mod:`.session`: the session logic (labels file, pair sources, actions), no terminal I/O;
 * :mod:`.terminal`: the controlling terminal (keys from ``/dev/tty``, inline images);
-* :mod:`.live`: live active learning (refit after each answer, speculative next queries).
+* :mod:`.live`: live active learning (refit after each answer, speculative next queries);
+* :mod:`.inputs`: what is asked (queries file or pool, model), read and checked for both faces.
 
-:func:`run_interactive` wires them together for the CLI.
+:func:`run_interactive` wires them together for the CLI. `oprl --help` imports this package
+(cli/label.py reads :mod:`.options`), so the modules above load inside the functions that start a
+session, not at the top.
 """
 
 from __future__ import annotations
 
+import json
 import os
-import threading
-import time
-from collections import OrderedDict
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
+from oprl_cli.cli.common import emit, log, read_input_path
 from oprl_cli.errors import OprlError
-
-
-class RenderCache:
-    """Renders pairs on one background thread, ahead of time; keeps the last few.
-
-    One thread does all rendering (MuJoCo's GL context belongs to the thread that made it).
-    ``want_gif`` also encodes the GIF in the background (for protocols that need it).
-    """
-
-    def __init__(self, ds, size: int = 240, fps: float = 12.0, kind: str | None = None,
-                 want_gif: bool = True, keep: int = 12, prepare=None):
-        from oprl_cli.render import renderer_for
-
-        self.ds, self.size, self.fps = ds, size, fps
-        self.renderer = renderer_for(ds, size, kind)
-        self.want_gif = want_gif
-        self.prepare = prepare  # called on each PairRender in the worker (pre-encoding)
-        self.keep = keep
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oprl-render")
-        self._lock = threading.Lock()
-        self._cache: OrderedDict = OrderedDict()
-
-    def _render(self, key):
-        from oprl_cli.render import render_pair
-
-        sa, sb, ln = key
-        pr = render_pair(self.ds, sa, sb, ln, self.size, self.fps, renderer=self.renderer)
-        if self.want_gif:
-            pr.gif  # noqa: B018 - encode now, off the critical path
-        if self.prepare is not None:
-            self.prepare(pr)
-        return pr
-
-    def future(self, pair) -> Future:
-        key = (int(pair.start_a), int(pair.start_b), int(pair.length))
-        with self._lock:
-            f = self._cache.get(key)
-            if f is None:
-                f = self._pool.submit(self._render, key)
-                self._cache[key] = f
-                while len(self._cache) > self.keep:
-                    self._cache.popitem(last=False)
-            else:
-                self._cache.move_to_end(key)
-            return f
-
-    def prefetch(self, pairs) -> None:
-        for p in pairs:
-            self.future(p)
-
-    def lazy(self, pair):
-        f = self.future(pair)
-        return lambda: f.result()
-
-    def close(self):
-        self._pool.shutdown(wait=True, cancel_futures=True)
+from oprl_cli.formats.common import Provenance
+from oprl_cli.locking import labels_lock
+from oprl_cli.paths import derive_output
 
 
 @dataclass
@@ -111,77 +61,163 @@ class Outcome:
     latencies: list
 
 
+def dataset_name(ds) -> str:
+    """The name a session's title shows: the dataset's task, else its name."""
+    return (ds.meta or {}).get("task") or (ds.meta or {}).get("name") or "dataset"
+
+
+def default_out(src: str, tag: str) -> Path:
+    """The labels file next to ``src`` when no ``-o`` is given."""
+    # the default name is stable (not numbered), so re-running resumes the same file
+    return derive_output(None, src, tag, force=True)
+
+
+def queries_input(queries: str | None, active: str | None, model: str | None) -> str | None:
+    """The queries file a session asks (None with --active POOL, where pairs are chosen live);
+    QUERIES and --active together, or --model without --active, are errors."""
+    if active:
+        if queries not in (None, "-"):
+            raise OprlError("pass either QUERIES or --active POOL, not both (with --active the "
+                            "queries are chosen live from the pool)")
+        return None
+    if model:
+        raise OprlError("--model is for live active learning; add --active POOL")
+    return read_input_path(queries, "queries file")
+
+
 def _title(ds, mode: str) -> str:
-    name = (ds.meta or {}).get("task") or (ds.meta or {}).get("name") or "dataset"
-    return f"oprl label \u00b7 {name} \u00b7 {mode}"
+    return f"oprl label \u00b7 {dataset_name(ds)} \u00b7 {mode}"
 
 
 def run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
     """Run a labelling session; returns where the labels are and how it ended. The labels file
     is locked for the session (:func:`oprl_cli.locking.labels_lock`): a second session on it
     fails at once."""
-    from oprl_cli.locking import labels_lock
-
     src = opt.active or opt.queries
     if not opt.output and not src:
         return _run_interactive(opt, log)
     out = Path(opt.output) if opt.output else \
-        _default_out(src, "live-labels" if opt.active else "labels")
+        default_out(src, "live-labels" if opt.active else "labels")
     with labels_lock(out):  # --force replaces the file only under the lock (LabelStore)
         return _run_interactive(opt, log)
 
 
-def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.interactive.session import (HeadlessUI, LabelStore, OracleAnswerer, Pair,
-                                              Session, StaticSource, human_teacher, run_session)
+@dataclass
+class _Asked:
+    """What a session asks: the labels file, the pair source and how the title describes it."""
+
+    store: object  # LabelStore
+    source: object  # StaticSource | ActiveSource
+    live: object | None  # the ActiveSource in live mode
+    ds: object
+    mode: str
+    about: str
+
+
+def _open_asked(opt: InteractiveOptions, log) -> _Asked:
+    # the session modules load here, not at the top: `oprl --help` imports this package
+    # (cli/label.py reads .options), and they are not needed until a session starts
+    from oprl_cli.interactive.inputs import live_source, open_pool, open_queries
+    from oprl_cli.interactive.session import LabelStore, StaticSource
     from oprl_cli.interactive.terminal import acquisition_phrase
-    from oprl_cli.reward.pool import load_dataset_checked
+
+    if opt.active:
+        pool, ds, _ = open_pool(opt.active)
+        out = Path(opt.output) if opt.output else default_out(opt.active, "live-labels")
+        prov = Provenance.make([opt.active] + ([opt.model] if opt.model else []), seed=opt.seed)
+        store = LabelStore(out, pool.dataset, pool.dataset_sha256, pool.sha256 or None, prov,
+                           replace=opt.force)
+        live = live_source(opt, ds, pool, store, log)
+        return _Asked(store, live, live, ds, f"live {opt.acq}", acquisition_phrase(opt.acq))
+    q, ds, _, pairs = open_queries(opt.queries)
+    out = Path(opt.output) if opt.output else default_out(opt.queries, "labels")
+    prov = Provenance.make([opt.queries], seed=opt.seed)
+    store = LabelStore(out, q.dataset, q.dataset_sha256, q.pool_sha256 or None, prov,
+                       replace=opt.force)
+    return _Asked(store, StaticSource(pairs), None, ds, f"{len(q)} queries",
+                  acquisition_phrase(q.acquisition, live=False))
+
+
+def _open_tty(opt: InteractiveOptions):
+    """The controlling terminal a person answers at, or None when a simulated teacher answers
+    without one."""
+    from oprl_cli.interactive.terminal import Tty  # lazy: see _open_asked
+
+    tty_path = opt.tty or os.environ.get("OPRL_TTY") or None
+    if tty_path == "none":  # explicitly no terminal (tests, batch oracle runs)
+        if opt.oracle is None:
+            raise OprlError("OPRL_TTY=none: no terminal to read a person's keys from; unset it, "
+                            "or use --oracle for a simulated teacher")
+        return None
+    if not (opt.oracle is None or tty_path or _has_tty()):
+        return None
+    try:
+        return Tty(tty_path)
+    except OprlError:
+        if opt.oracle is None:
+            raise
+        return None
+
+
+def _run_at_terminal(opt: InteractiveOptions, asked: _Asked, session, tty, on_shown,
+                     caches: list) -> str:
+    """Show the pairs at the terminal (images inline or in a viewer) until done or quit."""
+    from oprl_cli.interactive.session import OracleAnswerer, run_session  # lazy: see _open_asked
+    from oprl_cli.interactive.terminal import RenderCache, TerminalUI, detect_protocol
+
+    ds, live = asked.ds, asked.live
+    with tty:
+        proto = opt.images or detect_protocol(tty)
+        ui = TerminalUI(tty, proto, opt.fps, opt.gif_dir, opt.viewer,
+                        _title(ds, asked.mode).rsplit(" \u00b7 ", 1)[0],
+                        keep_gifs=bool(opt.gif_dir), about=asked.about, live=live is not None)
+        cache = RenderCache(ds, opt.size, opt.fps,
+                            want_gif=proto in ("iterm", "none", "blocks") or
+                            bool(opt.viewer or opt.gif_dir), prepare=ui.prepare)
+        caches.append(cache)
+        if live is not None:
+            live.spec.on_ready = lambda st: cache.prefetch([live.learner.pair(st.pair)])
+        answerer = None if opt.oracle is None else \
+            OracleAnswerer(ds, opt.oracle, opt.seed, opt.think_s, ui=ui)
+        ui.start()
+        try:
+            return run_session(session, ui, answerer, render_for=cache.lazy,
+                               prefetch=cache.prefetch, on_shown=on_shown)
+        finally:
+            ui.close()
+
+
+def _run_headless(opt: InteractiveOptions, asked: _Asked, session, on_shown) -> str:
+    """A simulated teacher answers with no terminal."""
+    from oprl_cli.interactive.session import HeadlessUI, OracleAnswerer, run_session  # lazy
+
+    answerer = OracleAnswerer(asked.ds, opt.oracle, opt.seed, opt.think_s, ui=None)
+    return run_session(session, HeadlessUI(), answerer, _title(asked.ds, asked.mode),
+                       on_shown=on_shown)
+
+
+def _write_latency_log(path: str, latencies: list, live) -> None:
+    with open(path, "w") as f:
+        json.dump({"latencies_s": latencies,
+                   "speculation_waits_s": live.spec.waits if live else [],
+                   "speculation_hits": live.spec.hits if live else 0,
+                   "refits": live.learner.refits if live else 0,
+                   "transitions_s": live.learner.timings if live else [],
+                   "shown": live.shown if live else []}, f)
+
+
+def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
+    from oprl_cli.interactive.session import Session, human_teacher  # lazy: see _open_asked
 
     log = log or (lambda s: None)
     if opt.n < 1:
         raise OprlError(f"-n must be at least 1, got {opt.n}")
     if opt.size < 32 or opt.size > 2048:
         raise OprlError(f"--size must be between 32 and 2048 pixels, got {opt.size}")
-
-    # ---- what is asked ----
-    live = None
-    if opt.active:
-        from oprl_cli.formats.pool import read_pool
-
-        pool = read_pool(opt.active)
-        ds, ds_path = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=opt.active)
-        from oprl_cli.reward.pool import check_pool_dataset
-
-        check_pool_dataset(pool, ds)
-        out = Path(opt.output) if opt.output else _default_out(opt.active, "live-labels")
-        prov = Provenance.make([opt.active] + ([opt.model] if opt.model else []), seed=opt.seed)
-        store = LabelStore(out, pool.dataset, pool.dataset_sha256, pool.sha256 or None, prov,
-                           replace=opt.force)
-        live = _live_source(opt, ds, pool, store, log)
-        source = live
-        mode = f"live {opt.acq}"
-        about = acquisition_phrase(opt.acq)
-    else:
-        from oprl_cli.formats.queries import read_queries
-
-        q = read_queries(opt.queries)
-        ds, ds_path = load_dataset_checked(q.dataset, q.dataset_sha256, near=opt.queries)
-        for i in range(len(q)):
-            if q.start_a[i] + q.length[i] > len(ds) or q.start_b[i] + q.length[i] > len(ds):
-                raise OprlError(f"{opt.queries}: query {i} reaches past the end of the dataset "
-                                f"({len(ds)} rows)")
-        out = Path(opt.output) if opt.output else _default_out(opt.queries, "labels")
-        prov = Provenance.make([opt.queries], seed=opt.seed)
-        store = LabelStore(out, q.dataset, q.dataset_sha256, q.pool_sha256 or None, prov,
-                           replace=opt.force)
-        pairs = [Pair(int(q.start_a[i]), int(q.start_b[i]), int(q.length[i]),
-                      int(q.pair_index[i]), float(q.score[i])) for i in range(len(q))]
-        source = StaticSource(pairs)
-        mode = f"{len(q)} queries"
-        about = acquisition_phrase(q.acquisition, live=False)
+    asked = _open_asked(opt, log)
+    store, live, out = asked.store, asked.live, asked.store.path
     teacher = opt.oracle.describe() if opt.oracle is not None else human_teacher()
-    session = Session(store, source, teacher)
+    session = Session(store, asked.source, teacher)
     p = session.progress()
     if session.done:
         log(f"{out}: all {p.total} pairs are answered already; nothing to ask")
@@ -191,72 +227,24 @@ def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
     if p.done:
         log(f"resuming {out}: {p.done} of {p.total} pairs already answered")
 
-    # ---- who answers, where it is shown ----
-    tty = None
-    tty_path = opt.tty or os.environ.get("OPRL_TTY") or None
-    if tty_path == "none":  # explicitly no terminal (tests, batch oracle runs)
-        if opt.oracle is None:
-            raise OprlError("OPRL_TTY=none: no terminal to read a person's keys from; unset it, "
-                            "or use --oracle for a simulated teacher")
-    elif opt.oracle is None or tty_path or _has_tty():
-        from oprl_cli.interactive.terminal import Tty
-
-        try:
-            tty = Tty(tty_path)
-        except OprlError:
-            if opt.oracle is None:
-                raise
-            tty = None
+    tty = _open_tty(opt)
     latencies: list = []
-    status = "done"
-    cache = None
-    ui = None
+    caches: list = []
     try:
         if tty is not None:
-            from oprl_cli.interactive.terminal import TerminalUI, detect_protocol
-
-            with tty:
-                proto = opt.images or detect_protocol(tty)
-                ui = TerminalUI(tty, proto, opt.fps, opt.gif_dir, opt.viewer,
-                                _title(ds, mode).rsplit(" \u00b7 ", 1)[0],
-                                keep_gifs=bool(opt.gif_dir), about=about, live=live is not None)
-                cache = RenderCache(ds, opt.size, opt.fps,
-                                    want_gif=proto in ("iterm", "none", "blocks") or
-                                    bool(opt.viewer or opt.gif_dir), prepare=ui.prepare)
-                if live is not None:
-                    live.spec.on_ready = lambda st: cache.prefetch([live.learner.pair(st.pair)])
-                answerer = None if opt.oracle is None else \
-                    OracleAnswerer(ds, opt.oracle, opt.seed, opt.think_s, ui=ui)
-                ui.start()
-                try:
-                    status = run_session(session, ui, answerer, render_for=cache.lazy,
-                                         prefetch=cache.prefetch,
-                                         on_shown=lambda p, s: latencies.append(s))
-                finally:
-                    ui.close()
+            status = _run_at_terminal(opt, asked, session, tty,
+                                      lambda p, s: latencies.append(s), caches)
         else:
-            ui = HeadlessUI()
-            answerer = OracleAnswerer(ds, opt.oracle, opt.seed, opt.think_s, ui=None)
-            status = run_session(session, ui, answerer, _title(ds, mode),
-                                 on_shown=lambda p, s: latencies.append(s))
+            status = _run_headless(opt, asked, session, lambda p, s: latencies.append(s))
     finally:
-        if cache is not None:
+        for cache in caches:
             cache.close()
         if live is not None:
             live.close()
         if tty is not None:
             tty.close()
         if opt.latency_log:
-            import json
-
-            with open(opt.latency_log, "w") as f:
-                json.dump({"latencies_s": latencies,
-                           "speculation_waits_s": live.spec.waits if live else [],
-                           "speculation_hits": live.spec.hits if live else 0,
-                           "refits": live.learner.refits if live else 0,
-                           "transitions_s": live.learner.timings if live else [],
-                           "shown": live.shown if live else []}, f)
-    p = session.progress()
+            _write_latency_log(opt.latency_log, latencies, live)
     return Outcome(out, status, session.answered_now, len(store.labels), latencies)
 
 
@@ -269,53 +257,6 @@ def _has_tty() -> bool:
     return True
 
 
-def _default_out(src: str, tag: str) -> Path:
-    from oprl_cli.paths import derive_output
-
-    # the default name is stable (not numbered), so re-running resumes the same file
-    return derive_output(None, src, tag, force=True)
-
-
-def _live_source(opt: InteractiveOptions, ds, pool, store, log):
-    from oprl_cli.formats.common import sha256_file
-    from oprl_cli.interactive.live import (ActiveSource, LiveLearner, Speculator,
-                                           labels_slice, open_live_session, session_settings)
-    from oprl_cli.reward.pool import check_labels_for_pool
-
-    model = None
-    model_sha = None
-    if opt.model:
-        from oprl_cli.reward.model import load_reward_model
-
-        model = load_reward_model(opt.model)
-        model_sha = sha256_file(opt.model)
-        from oprl_cli.checks import check_model_fits
-
-        check_model_fits(model, ds, str(opt.model))
-    if opt.epochs < 0:
-        raise OprlError(f"--epochs must be >= 0, got {opt.epochs}")
-    if len(store.labels):
-        check_labels_for_pool(pool, store.labels, str(store.path))
-    learner = LiveLearner(ds, pool, opt.acq, model, opt.seed, opt.epochs,
-                          dataset_ref=pool.dataset, dataset_sha256=pool.dataset_sha256)
-    settings = session_settings(pool, opt.model, model_sha, opt.acq, opt.seed, opt.epochs)
-    first, resumed = open_live_session(store, settings)
-    base = labels_slice(store.labels, slice(0, first))
-    if resumed:
-        rest = labels_slice(store.labels, slice(first, None))
-        t0 = time.perf_counter()
-        state = learner.replay(base, rest)
-        log(f"live session resumed: replayed {len(rest)} answers in "
-            f"{time.perf_counter() - t0:.1f} s to rebuild the model")
-    else:
-        state = learner.initial(base)
-    if state.pair is None:
-        raise OprlError(f"{opt.active}: every candidate pair has been asked already; make a "
-                        "bigger pool (`oprl pool --pairs`)")
-    spec = Speculator(learner, enabled=opt.speculate)
-    return ActiveSource(learner, spec, opt.n, first, state)
-
-
 # ---- glue for `oprl label --interactive` (options are declared in cli/label.py) -----------------
 
 def label_interactive(*, queries: str | None, output, active: str | None, model: str | None,
@@ -324,8 +265,7 @@ def label_interactive(*, queries: str | None, output, active: str | None, model:
                       epochs: int, speculate: bool, teacher, seed: int, force: bool,
                       as_json: bool, latency_log: str | None = None) -> None:
     """Run ``oprl label --interactive``; prints the labels path on stdout when done."""
-    from oprl_cli.cli.common import emit, log, read_input_path
-    from oprl_cli.interactive.terminal import PROTOCOLS, Terminated
+    from oprl_cli.interactive.terminal import PROTOCOLS, Terminated  # lazy: see _open_asked
 
     if images is not None and images not in PROTOCOLS:
         raise OprlError(f"unknown --images '{images}'; use one of {', '.join(PROTOCOLS)}")
@@ -335,15 +275,7 @@ def label_interactive(*, queries: str | None, output, active: str | None, model:
         raise OprlError(f"--think-s must be >= 0, got {think_s}")
     if fps <= 0:
         raise OprlError(f"--fps must be positive, got {fps}")
-    if active:
-        if queries not in (None, "-"):
-            raise OprlError("pass either QUERIES or --active POOL, not both (with --active the "
-                            "queries are chosen live from the pool)")
-        src = None
-    else:
-        if model:
-            raise OprlError("--model is for live active learning; add --active POOL")
-        src = read_input_path(queries, "queries file")
+    src = queries_input(queries, active, model)
     out = Path(output) if output else None
     opt = InteractiveOptions(queries=src, output=str(out) if out else None, active=active,
                              model=model, acq=acq, n=n, epochs=epochs, seed=seed, viewer=viewer,
@@ -361,8 +293,6 @@ def label_interactive(*, queries: str | None, output, active: str | None, model:
     lat = res.latencies
     extra = ""
     if active and lat:
-        import numpy as np
-
         extra = (f"; answer -> next pair on screen: p50 {np.percentile(lat, 50):.3f} s, "
                  f"p95 {np.percentile(lat, 95):.3f} s")
     n = res.answered_now

@@ -2,25 +2,21 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+from oprl_cli.cli.common import emit, log
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.labels import read_labels
+from oprl_cli.interactive import queries_input
+from oprl_cli.web.app import NAME_RE
+from oprl_cli.web.remote import run_remote
+from oprl_cli.web.server import ServeOptions, serve
 
 
 def label_serve(*, queries, output, active, model, acq, n, epochs, seed, size, fps, host, port,
                 annotators, per_pair, gold, gold_rate, instructions, force, as_json) -> None:
-    from oprl_cli.cli.common import emit, log, read_input_path
-    from oprl_cli.web.server import ServeOptions, serve
-
-    if active:
-        if queries not in (None, "-"):
-            raise OprlError("pass either QUERIES or --active POOL, not both (with --active the "
-                            "queries are chosen live from the pool)")
-        src = None
-    else:
-        if model:
-            raise OprlError("--model is for live active learning; add --active POOL")
-        src = read_input_path(queries, "queries file")
+    src = queries_input(queries, active, model)
     names = [a.strip() for a in (annotators or "").split(",") if a.strip()]
     if annotators is not None and not names:
         raise OprlError("--annotators: give comma-separated names, e.g. alice,bob")
@@ -29,30 +25,21 @@ def label_serve(*, queries, output, active, model, acq, n, epochs, seed, size, f
                        host=host, port=port, annotators=names, per_pair=per_pair, gold=gold,
                        gold_rate=gold_rate, instructions=instructions, force=force)
     out = serve(opt, log)
-    from oprl_cli.formats.labels import read_labels
-
     total = len(read_labels(out)) if Path(out).exists() else 0
     emit(out, as_json, labels=total)
 
 
 def label_remote(url, annotator, teacher, *, seed, think_s, max_answers, latency_log,
                  as_json) -> None:
-    from oprl_cli.cli.common import emit, log
-    from oprl_cli.web.remote import run_remote
-
     if think_s < 0:
         raise OprlError(f"--think-s must be >= 0, got {think_s}")
     if annotator is not None:
-        from oprl_cli.web.app import NAME_RE
-
         if not NAME_RE.match(annotator):
             raise OprlError(f"--annotator: '{annotator}' is not a plain name (1-40 letters, "
                             "digits or _.@+- characters)")
     res = run_remote(url, annotator, teacher, seed=seed, think_s=think_s,
                      max_answers=max_answers, log=log)
     if latency_log:
-        import json
-
         with open(latency_log, "w") as f:
             json.dump({"latencies_s": res.latencies, "answers": res.answers,
                        "acknowledged": res.acknowledged, "conflicts": res.conflicts,

@@ -14,10 +14,25 @@ import socket
 import sys
 import threading
 import time
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from oprl_cli.errors import OprlError
+from oprl_cli.formats.common import Provenance
+from oprl_cli.formats.labels import read_labels
+from oprl_cli.interactive import dataset_name, default_out
+from oprl_cli.interactive.hub import Hub, RankedPicker, SequentialPicker, StaticPicker
+from oprl_cli.interactive.inputs import (check_epochs, live_source, open_model, open_pool,
+                                         open_queries)
+from oprl_cli.interactive.live import LiveLearner, open_live_session, session_settings
+from oprl_cli.interactive.session import LabelStore
+from oprl_cli.locking import labels_lock
+from oprl_cli.reward.pool import check_labels_for_pool
+from oprl_cli.web.app import NAME_RE, WebConfig, build_app, render_markdown
+from oprl_cli.web.media import MediaCache
 
 
 @dataclass
@@ -69,8 +84,6 @@ def check_options(opt: ServeOptions) -> None:
         raise OprlError(f"--gold-rate must be in [0, 1), got {opt.gold_rate}")
     if opt.gold_rate > 0 and not opt.gold:
         raise OprlError("--gold-rate needs --gold LABELS (a labels file with the answers)")
-    from oprl_cli.web.app import NAME_RE
-
     seen = set()
     for a in opt.annotators:
         if not NAME_RE.match(a):
@@ -93,112 +106,82 @@ def sequential(opt: ServeOptions) -> bool:
 
 
 def output_path(opt: ServeOptions) -> Path:
-    from oprl_cli.interactive import _default_out
-
     src = opt.active or opt.queries
     if opt.output:
         return Path(opt.output)
     if not src:
         raise OprlError("give QUERIES or --active POOL")
-    return _default_out(src, "live-labels" if opt.active else "labels")
+    return default_out(src, "live-labels" if opt.active else "labels")
 
 
 def build_hub(opt: ServeOptions, out: Path, log):
-    """(hub, dataset, title) for the options; the labels file at ``out`` is resumed."""
-    from oprl_cli.formats.common import Provenance
-    from oprl_cli.formats.labels import read_labels
-    from oprl_cli.interactive.hub import Hub, RankedPicker, StaticPicker
-    from oprl_cli.interactive.session import LabelStore, Pair
-    from oprl_cli.reward.pool import load_dataset_checked
-
+    """(hub, dataset, title, dataset path, dataset sha256) for the options; the labels file at
+    ``out`` is resumed."""
     gold = read_labels(opt.gold) if opt.gold else None
-    inputs = [opt.gold] if opt.gold else []
     if opt.active:
-        from oprl_cli.formats.common import sha256_file
-        from oprl_cli.formats.pool import read_pool
-        from oprl_cli.interactive.live import LiveLearner, open_live_session, session_settings
-        from oprl_cli.reward.pool import check_labels_for_pool, check_pool_dataset
+        return _live_hub(opt, out, gold, log)
+    return _static_hub(opt, out, gold, log)
 
-        pool = read_pool(opt.active)
-        ds, ds_path = load_dataset_checked(pool.dataset, pool.dataset_sha256, near=opt.active)
-        check_pool_dataset(pool, ds)
-        model = model_sha = None
-        if opt.model:
-            from oprl_cli.checks import check_model_fits
-            from oprl_cli.reward.model import load_reward_model
 
-            model = load_reward_model(opt.model)
-            model_sha = sha256_file(opt.model)
-            check_model_fits(model, ds, str(opt.model))
-        if opt.epochs < 0:
-            raise OprlError(f"--epochs must be >= 0, got {opt.epochs}")
-        prov = Provenance.make([opt.active] + ([opt.model] if opt.model else []) + inputs,
-                               seed=opt.seed)
-        store = LabelStore(out, pool.dataset, pool.dataset_sha256, pool.sha256 or None, prov,
-                           replace=opt.force)
-        if len(store.labels):
-            check_labels_for_pool(pool, store.labels, str(store.path))
-        if gold is not None and gold.dataset_sha256 != pool.dataset_sha256:
-            raise OprlError(f"{opt.gold}: gold labels of another dataset ({gold.dataset})")
-        if sequential(opt):
-            # one person: the terminal's own live core (LiveLearner + Speculator), so every
-            # pair shown is the one a sequential refit-and-pick chooses
-            import types
-
-            from oprl_cli.interactive import _live_source
-            from oprl_cli.interactive.hub import SequentialPicker
-
-            iopt = types.SimpleNamespace(model=opt.model, epochs=opt.epochs, active=opt.active,
-                                         acq=opt.acq, seed=opt.seed, n=opt.n, speculate=True)
-            src = _live_source(iopt, ds, pool, store, log)
-            picker = SequentialPicker(src, store)
-            first = src.first_row
-            resumed = first < len(store.labels)
-        else:
-            learner = LiveLearner(ds, pool, opt.acq, model, opt.seed, opt.epochs,
-                                  dataset_ref=pool.dataset, dataset_sha256=pool.dataset_sha256)
-            settings = session_settings(pool, opt.model, model_sha, opt.acq, opt.seed,
-                                        opt.epochs)
-            first, resumed = open_live_session(store, settings)
-            picker = RankedPicker(learner, store.labels, opt.n, depth=opt.depth,
-                                  fresh_wait_s=opt.fresh_wait_s, log=log)
-            picker.resume(store.labels, first)
-        hub = Hub(store, picker, opt.per_pair, first, gold, opt.gold_rate, opt.seed)
-        name = (ds.meta or {}).get("task") or (ds.meta or {}).get("name") or "dataset"
-        title = f"{name}: {opt.n} pairs chosen live"
-        if resumed:
-            log(f"resuming {out}: {len(store.labels) - first} answers of this session")
-        return hub, ds, title, str(Path(ds_path).resolve()), pool.dataset_sha256
-    from oprl_cli.formats.queries import read_queries
-
-    q = read_queries(opt.queries)
-    ds, ds_path = load_dataset_checked(q.dataset, q.dataset_sha256, near=opt.queries)
-    for i in range(len(q)):
-        if q.start_a[i] + q.length[i] > len(ds) or q.start_b[i] + q.length[i] > len(ds):
-            raise OprlError(f"{opt.queries}: query {i} reaches past the end of the dataset "
-                            f"({len(ds)} rows)")
-    if gold is not None and gold.dataset_sha256 != q.dataset_sha256:
+def _check_gold(opt: ServeOptions, gold, dataset_sha256: str) -> None:
+    if gold is not None and gold.dataset_sha256 != dataset_sha256:
         raise OprlError(f"{opt.gold}: gold labels of another dataset ({gold.dataset})")
-    prov = Provenance.make([opt.queries] + inputs, seed=opt.seed)
+
+
+def _live_hub(opt: ServeOptions, out: Path, gold, log):
+    pool, ds, ds_path = open_pool(opt.active)
+    model, model_sha = open_model(opt.model, ds)
+    check_epochs(opt.epochs)
+    prov = Provenance.make([opt.active] + ([opt.model] if opt.model else []) +
+                           ([opt.gold] if opt.gold else []), seed=opt.seed)
+    store = LabelStore(out, pool.dataset, pool.dataset_sha256, pool.sha256 or None, prov,
+                       replace=opt.force)
+    if len(store.labels):
+        check_labels_for_pool(pool, store.labels, str(store.path))
+    _check_gold(opt, gold, pool.dataset_sha256)
+    if sequential(opt):
+        # one person: the terminal's own live core (LiveLearner + Speculator), so every
+        # pair shown is the one a sequential refit-and-pick chooses
+        iopt = types.SimpleNamespace(model=opt.model, epochs=opt.epochs, active=opt.active,
+                                     acq=opt.acq, seed=opt.seed, n=opt.n, speculate=True)
+        src = live_source(iopt, ds, pool, store, log)
+        picker = SequentialPicker(src, store)
+        first = src.first_row
+        resumed = first < len(store.labels)
+    else:
+        learner = LiveLearner(ds, pool, opt.acq, model, opt.seed, opt.epochs,
+                              dataset_ref=pool.dataset, dataset_sha256=pool.dataset_sha256)
+        settings = session_settings(pool, opt.model, model_sha, opt.acq, opt.seed, opt.epochs)
+        first, resumed = open_live_session(store, settings)
+        picker = RankedPicker(learner, store.labels, opt.n, depth=opt.depth,
+                              fresh_wait_s=opt.fresh_wait_s, log=log)
+        picker.resume(store.labels, first)
+    hub = Hub(store, picker, opt.per_pair, first, gold, opt.gold_rate, opt.seed)
+    title = f"{dataset_name(ds)}: {opt.n} pairs chosen live"
+    if resumed:
+        log(f"resuming {out}: {len(store.labels) - first} answers of this session")
+    return hub, ds, title, str(Path(ds_path).resolve()), pool.dataset_sha256
+
+
+def _static_hub(opt: ServeOptions, out: Path, gold, log):
+    q, ds, ds_path, pairs = open_queries(opt.queries)
+    _check_gold(opt, gold, q.dataset_sha256)
+    prov = Provenance.make([opt.queries] + ([opt.gold] if opt.gold else []), seed=opt.seed)
     store = LabelStore(out, q.dataset, q.dataset_sha256, q.pool_sha256 or None, prov,
                        replace=opt.force)
-    pairs = [Pair(int(q.start_a[i]), int(q.start_b[i]), int(q.length[i]), int(q.pair_index[i]),
-                  float(q.score[i])) for i in range(len(q))]
     hub = Hub(store, StaticPicker(pairs), opt.per_pair, 0, gold, opt.gold_rate, opt.seed)
-    name = (ds.meta or {}).get("task") or (ds.meta or {}).get("name") or "dataset"
     if len(store.labels):
         p = hub.progress()
         log(f"resuming {out}: {p['done']} of {p['total']} answers given already")
-    return hub, ds, f"{name}: {len(q)} pairs", str(Path(ds_path).resolve()), q.dataset_sha256
+    return hub, ds, f"{dataset_name(ds)}: {len(q)} pairs", str(Path(ds_path).resolve()), \
+        q.dataset_sha256
 
 
 def serve(opt: ServeOptions, log=None) -> Path:
     """Serve the page until done or Ctrl-C; returns the labels path."""
-    from oprl_cli.locking import labels_lock
-
     log = log or (lambda s: sys.stderr.write(s + "\n"))
     check_options(opt)
-    try:
+    try:  # the web extra is optional: say how to get it
         import starlette  # noqa: F401
         import uvicorn  # noqa: F401
     except ImportError:
@@ -207,8 +190,6 @@ def serve(opt: ServeOptions, log=None) -> Path:
     out = output_path(opt)
     instructions = ""
     if opt.instructions:
-        from oprl_cli.web.app import render_markdown
-
         try:
             text = Path(opt.instructions).read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as e:
@@ -228,10 +209,7 @@ def serve(opt: ServeOptions, log=None) -> Path:
 
 
 def _run(opt, hub, ds, title, ds_ref, ds_sha, out, loop, instructions, log) -> Path:
-    import uvicorn
-
-    from oprl_cli.web.app import WebConfig, build_app
-    from oprl_cli.web.media import MediaCache
+    import uvicorn  # optional (the web extra); serve checked it is there
 
     tokens = {secrets.token_urlsafe(18): a for a in opt.annotators}
     shared = None if (loop or tokens) else secrets.token_urlsafe(18)
@@ -292,8 +270,6 @@ def _run(opt, hub, ds, title, ds_ref, ds_sha, out, loop, instructions, log) -> P
         media.close()
         sock.close()
         stats = {"answers": hub.answers_now, "requests": cfg.requests, "errors": cfg.errors}
-        import numpy as np
-
         timing = ""
         if cfg.latencies and cfg.state_s:
             timing = (f"; server p95: saving an answer {np.percentile(cfg.latencies, 95):.3f} s,"
