@@ -24,14 +24,19 @@ JSON ``{"error": ...}``. Every handler catches everything, so no request stops t
 from __future__ import annotations
 
 import hmac
+import html as _html
 import json
 import math
 import re
 import threading
 import time
 from importlib import resources
+from urllib.parse import urlencode
+
+from markdown_it import MarkdownIt
 
 from oprl_cli.formats.labels import LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP
+from oprl_cli.interactive.hub import HubError
 from oprl_cli.web.media import strip_cols
 
 MAX_BODY = 16 * 1024
@@ -53,8 +58,6 @@ def asset(name: str) -> bytes:
 
 def render_markdown(text: str) -> str:
     """Markdown to HTML with raw HTML escaped and unsafe links (javascript:, data:) refused."""
-    from markdown_it import MarkdownIt
-
     return MarkdownIt("commonmark", {"html": False}).render(text)
 
 
@@ -173,14 +176,48 @@ def state(cfg: WebConfig, name: str, q: str, wait: bool = True) -> dict:
     return out
 
 
-def build_app(cfg: WebConfig):
-    from starlette.applications import Starlette
-    from starlette.concurrency import run_in_threadpool
-    from starlette.exceptions import HTTPException
-    from starlette.responses import JSONResponse, Response
-    from starlette.routing import Route
+def qs(request) -> str:
+    """What every link of this caller carries (their token or name)."""
+    keep = {k: request.query_params[k] for k in ("token", "annotator")
+            if k in request.query_params}
+    return ("?" + urlencode(keep)) if keep else ""
 
-    def err(status: int, msg: str) -> JSONResponse:
+
+def index_html(query: str) -> str:
+    """The page, its stylesheet and script links carrying the caller's ``query``."""
+    q = _html.escape(query)
+    html = asset("index.html").decode()
+    return html.replace('"static/app.css"', f'"static/app.css{q}"').replace(
+        '"static/app.js"', f'"static/app.js{q}"')
+
+
+def answer_fields(body: dict) -> tuple[str, int, float | None, str | None]:
+    """``(pair id, label, watch_s, teacher)`` of a POSTed answer; bad fields raise ApiError 400."""
+    pair = body.get("pair")
+    label = body.get("label")
+    if not isinstance(pair, str) or not pair or len(pair) > 40:
+        raise ApiError(400, "'pair' must be the id of the pair shown, e.g. \"p12\"")
+    if label not in LABELS_IN:
+        raise ApiError(400, "'label' must be one of A, B, equal, skip")
+    watch = body.get("watch_s")
+    if watch is not None:
+        if isinstance(watch, bool) or not isinstance(watch, (int, float)) or \
+                not math.isfinite(watch) or not 0 <= watch <= 86400:
+            raise ApiError(400, "'watch_s' must be seconds between 0 and 86400")
+        watch = float(watch)
+    teacher = body.get("teacher")
+    if teacher is not None:
+        if not isinstance(teacher, str) or not teacher.startswith("oracle:") or \
+                len(teacher) > 300:
+            raise ApiError(400, "'teacher' is only for simulated annotators: "
+                           "\"oracle:...\", at most 300 characters")
+    return pair, LABELS_IN[label], watch, teacher
+
+
+def _error_replies(cfg: WebConfig, JSONResponse):
+    """``(err, guarded)``: a counted JSON error reply, and the wrapper that counts each request
+    and turns what an endpoint raises into one (nothing a client sends stops the server)."""
+    def err(status: int, msg: str):
         with cfg._lock:
             cfg.errors += 1
         return JSONResponse({"error": msg}, status_code=status,
@@ -195,31 +232,27 @@ def build_app(cfg: WebConfig):
             except ApiError as e:
                 return err(e.status, e.msg)
             except Exception as e:  # noqa: BLE001 - nothing a client sends stops the server
-                from oprl_cli.interactive.hub import HubError
-
                 if isinstance(e, HubError):
                     return err(e.status, str(e))
                 cfg.log(f"internal error on {request.url.path}: {e!r}")
                 return err(500, "internal error; the server goes on (see its log)")
         return handler
+    return err, guarded
 
-    def qs(request) -> str:
-        """What every link of this caller carries (their token or name)."""
-        from urllib.parse import urlencode
 
-        keep = {k: request.query_params[k] for k in ("token", "annotator")
-                if k in request.query_params}
-        return ("?" + urlencode(keep)) if keep else ""
+def build_app(cfg: WebConfig):
+    # starlette is optional (the web extra): serve() checks for it before this runs
+    from starlette.applications import Starlette
+    from starlette.concurrency import run_in_threadpool
+    from starlette.exceptions import HTTPException
+    from starlette.responses import JSONResponse, Response
+    from starlette.routing import Route
+
+    err, guarded = _error_replies(cfg, JSONResponse)
 
     async def index(request):
-        import html as _html
-
         who(cfg, request, need_name=False)
-        q = _html.escape(qs(request))
-        html = asset("index.html").decode()
-        html = html.replace('"static/app.css"', f'"static/app.css{q}"').replace(
-            '"static/app.js"', f'"static/app.js{q}"')
-        return Response(html, media_type="text/html; charset=utf-8",
+        return Response(index_html(qs(request)), media_type="text/html; charset=utf-8",
                         headers={"Cache-Control": "no-store",
                                  "Content-Security-Policy": "default-src 'self'; img-src 'self' "
                                  "data: blob:; style-src 'self'; script-src 'self'"})
@@ -246,27 +279,9 @@ def build_app(cfg: WebConfig):
             raise ApiError(405, "POST an answer")
         body = await read_json(request)
         name = who(cfg, request, body)
-        pair = body.get("pair")
-        label = body.get("label")
-        if not isinstance(pair, str) or not pair or len(pair) > 40:
-            raise ApiError(400, "'pair' must be the id of the pair shown, e.g. \"p12\"")
-        if label not in LABELS_IN:
-            raise ApiError(400, "'label' must be one of A, B, equal, skip")
-        watch = body.get("watch_s")
-        if watch is not None:
-            if isinstance(watch, bool) or not isinstance(watch, (int, float)) or \
-                    not math.isfinite(watch) or not 0 <= watch <= 86400:
-                raise ApiError(400, "'watch_s' must be seconds between 0 and 86400")
-            watch = float(watch)
-        teacher = body.get("teacher")
-        if teacher is not None:
-            if not isinstance(teacher, str) or not teacher.startswith("oracle:") or \
-                    len(teacher) > 300:
-                raise ApiError(400, "'teacher' is only for simulated annotators: "
-                               "\"oracle:...\", at most 300 characters")
+        pair, label, watch, teacher = answer_fields(body)
         t0 = time.perf_counter()
-        saved = await run_in_threadpool(cfg.hub.answer, name, pair, LABELS_IN[label], watch,
-                                        teacher)
+        saved = await run_in_threadpool(cfg.hub.answer, name, pair, label, watch, teacher)
         with cfg._lock:
             cfg.latencies.append(time.perf_counter() - t0)
         if await run_in_threadpool(lambda: cfg.hub.done):
@@ -274,21 +289,21 @@ def build_app(cfg: WebConfig):
         # the answer is on disk (atomic rewrite + fsync) before this response is sent
         return JSONResponse({"saved": saved}, headers={"Cache-Control": "no-store"})
 
-    async def api_undo(request):
-        if request.method != "POST":
-            raise ApiError(405, "POST to undo")
-        body = await read_json(request)
-        name = who(cfg, request, body)
-        undone = await run_in_threadpool(cfg.hub.undo, name)
-        return JSONResponse({"undone": undone}, headers={"Cache-Control": "no-store"})
+    def caller_action(verb: str, act, reply):
+        """A POST that names its caller and does one thing for them in the hub."""
+        async def endpoint(request):
+            if request.method != "POST":
+                raise ApiError(405, f"POST to {verb}")
+            body = await read_json(request)
+            name = who(cfg, request, body)
+            done = await run_in_threadpool(act, name)
+            return JSONResponse(reply(name, done), headers={"Cache-Control": "no-store"})
+        return endpoint
 
-    async def api_leave(request):
-        if request.method != "POST":
-            raise ApiError(405, "POST to leave")
-        body = await read_json(request)
-        name = who(cfg, request, body)
-        await run_in_threadpool(cfg.hub.release, name)
-        return JSONResponse({"left": name}, headers={"Cache-Control": "no-store"})
+    api_undo = caller_action("undo", lambda name: cfg.hub.undo(name),
+                             lambda name, undone: {"undone": undone})
+    api_leave = caller_action("leave", lambda name: cfg.hub.release(name),
+                              lambda name, _: {"left": name})
 
     async def media(request):
         who(cfg, request, need_name=False)
