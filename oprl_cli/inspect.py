@@ -2,16 +2,31 @@
 
 from __future__ import annotations
 
+import datetime as dt
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from rich.table import Table
 
-from oprl_cli.errors import FormatError
+from oprl_cli.envs.task_rewards import get_task_reward
+from oprl_cli.errors import FormatError, OprlError
 from oprl_cli.formats import KIND_MODULES, kind_module
 from oprl_cli.formats.common import open_h5, read_provenance
 from oprl_cli.formats.dataset import read_dataset
+from oprl_cli.formats.eval_report import read_eval_report
+from oprl_cli.formats.labels import read_labels
+from oprl_cli.formats.policy import read_policy
+from oprl_cli.formats.pool import read_pool
+from oprl_cli.formats.queries import read_queries
+from oprl_cli.formats.reward_model import read_reward_model
 from oprl_cli.formats.sources import resolve_source
 from oprl_cli.formats.schema import validate
+from oprl_cli.lineage import labels_pool
+from oprl_cli.reward.agreement import agreement_report
+from oprl_cli.reward.fit import label_counts
+from oprl_cli.reward.pool import load_dataset_checked
+from oprl_cli.rl.evaluate import iqm, standard_error
 
 
 def describe(path: str, task: str | None = None) -> dict:
@@ -59,8 +74,6 @@ def task_summary(ds, task: str) -> dict:
     (mean, standard error, min, max over episodes): what the data itself shows, the "data"
     column beside an evaluated policy (``oprl eval --task`` counts the same way: the reward of
     each step's next state; the metric over the first state and every next state)."""
-    from oprl_cli.envs.task_rewards import get_task_reward
-
     tr = get_task_reward(task)
     rets, mets = [], {}
     for a, b in ds.episodes():
@@ -114,11 +127,7 @@ def _stats(x) -> dict | None:
 
 
 def _labels(p) -> dict:
-    from collections import Counter
 
-    from oprl_cli.formats.labels import read_labels
-    from oprl_cli.lineage import labels_pool
-    from oprl_cli.reward.fit import label_counts
 
     lab = read_labels(p)
     found, how = labels_pool(lab, p)
@@ -138,10 +147,6 @@ def _labels(p) -> dict:
 def _agreement(lab, p) -> dict:
     """Per annotator: answers, agreement with the others, with gold pairs and with the
     rational teacher on the dataset's rewards (when the dataset is found)."""
-    from oprl_cli.errors import OprlError
-    from oprl_cli.reward.agreement import agreement_report
-    from oprl_cli.reward.pool import load_dataset_checked
-
     ds, note = None, None
     if len(lab):
         try:
@@ -155,14 +160,10 @@ def _agreement(lab, p) -> dict:
 
 
 def _iso(t: float) -> str:
-    import datetime as dt
-
     return dt.datetime.fromtimestamp(float(t), dt.timezone.utc).isoformat(timespec="seconds")
 
 
 def _queries(p) -> dict:
-    from oprl_cli.formats.queries import read_queries
-
     q = read_queries(p)
     out = {"queries": len(q), "acquisition": q.acquisition,
            "requested_acquisition": (q.requested_acquisition
@@ -174,8 +175,6 @@ def _queries(p) -> dict:
 
 
 def _pool(p) -> dict:
-    from oprl_cli.formats.pool import read_pool
-
     pl = read_pool(p)
     held = np.asarray(pl.heldout_snippet, bool)
     return {"snippets": {"total": int(held.size), "candidate": int((~held).sum()),
@@ -188,8 +187,6 @@ def _pool(p) -> dict:
 
 
 def _reward_model(p) -> dict:
-    from oprl_cli.formats.reward_model import read_reward_model
-
     f = read_reward_model(p)
     c, m = f["config"], f["metrics"] or {}
     kind = c.get("kind")
@@ -233,8 +230,6 @@ def _reward_text(rew) -> str | None:
 
 
 def _policy(p) -> dict:
-    from oprl_cli.formats.policy import read_policy
-
     pf = read_policy(p)
     tr = pf.training or {}
     rew = (pf.dataset_meta or {}).get("reward")
@@ -245,9 +240,6 @@ def _policy(p) -> dict:
 
 
 def _eval_report(p) -> dict:
-    from oprl_cli.formats.eval_report import read_eval_report
-    from oprl_cli.rl.evaluate import iqm, standard_error
-
     rep = read_eval_report(p)
     rows = []
     metrics = [k for k in ("return", "d4rl_score", "score", "success_rate") if k in rep.summary]
@@ -273,8 +265,6 @@ CONTENT = {"labels": _labels, "queries": _queries, "pool": _pool,
 
 def render_table(d: dict):
     """A rich renderable of :func:`describe`'s output, for stderr."""
-    from rich.table import Table
-
     t = Table(title=f"{d.get('path')}", show_header=False, box=None, pad_edge=False)
     t.add_column(style="bold cyan")
     t.add_column()

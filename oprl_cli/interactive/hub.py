@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from oprl_cli.errors import OprlError
-from oprl_cli.formats.labels import LABEL_NOT_GOLD, LABEL_SKIP, Labels
+from oprl_cli.formats.labels import LABEL_NOT_GOLD, LABEL_SKIP, Labels, take_labels
 from oprl_cli.interactive.session import LABEL_TEXT, LabelStore, Pair, row_key
 
 
@@ -141,7 +141,6 @@ class RankedPicker:
                 if idx < 0 or (lab.pool_sha256 and self.learner.pool.sha256
                                and lab.pool_sha256 != self.learner.pool.sha256):
                     if asked is None:
-                        from oprl_cli.formats.labels import take_labels
                         asked = take_labels
                     hit = np.flatnonzero(self.learner.asked_of(asked(lab, [i])))
                     if hit.size == 0:

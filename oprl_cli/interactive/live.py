@@ -24,14 +24,21 @@ from __future__ import annotations
 import dataclasses
 import json
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from oprl_cli import api
 from oprl_cli.errors import FormatError, OprlError
 from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP, Labels,
                                      concat_labels, take_labels)
 from oprl_cli.interactive.session import LabelStore, Pair, Progress, sidecar_path
+from oprl_cli.render.compose import write_bytes
+from oprl_cli.reward.fit import snippet_returns
+from oprl_cli.reward.loop import scorer_for
+from oprl_cli.reward.pool import labelled_pairs
+from oprl_cli.reward.select import check_model_for, parse_acquisition
 
 BRANCH_ORDER_TAIL = (LABEL_SKIP, LABEL_EQUAL)
 
@@ -67,8 +74,6 @@ class LiveLearner:
     def __init__(self, ds, pool, acq: str, model0, seed: int = 0, epochs: int = 1,
                  beta: float | None = None, dataset_ref: str | None = None,
                  dataset_sha256: str | None = None):
-        from oprl_cli.reward.select import check_model_for, parse_acquisition
-
         kind, _ = parse_acquisition(acq)
         # without a model, oprl_cli.reward.loop.scorer_for's rule applies: fit one from the
         # labels once they hold a usable answer, until then ask random pairs
@@ -90,8 +95,6 @@ class LiveLearner:
         return Pair(int(sa[0]), int(sb[0]), int(ln[0]), int(idx))
 
     def pick(self, model, asked: np.ndarray, step: int) -> tuple[int | None, float, str]:
-        from oprl_cli import api
-
         if asked.all():
             return None, float("nan"), "every candidate pair of the pool has been asked"
         # no model yet: api.choose_queries applies scorer_for's rule (a random pick)
@@ -104,8 +107,6 @@ class LiveLearner:
 
     def pick_many(self, model, asked: np.ndarray, step: int, n: int) -> list[int]:
         """The best ``n`` free pairs, best first (the crowd's look-ahead ranking)."""
-        from oprl_cli import api
-
         free = int((~asked).sum())
         if free == 0:
             return []
@@ -118,7 +119,6 @@ class LiveLearner:
     def refit(self, model, labels: Labels, step: int):
         if model is None:
             return self.start_model(labels, step)
-        from oprl_cli import api
 
         cfg = self.fit_cfg or dataclasses.replace(model.config, epochs=self.epochs)
         m = api.fit_reward(labels, dataset=self.ds, config=cfg, init=model,
@@ -134,7 +134,6 @@ class LiveLearner:
             return self.model0
         if not self.needs_model:
             return None
-        from oprl_cli.reward.loop import scorer_for
 
         sc = scorer_for(self.acq, self.ds, labels=labels, seed=step_seed(self.seed, step, 1))
         if sc.model is not None:
@@ -148,8 +147,6 @@ class LiveLearner:
                       [when])
 
     def asked_of(self, labels: Labels) -> np.ndarray:
-        from oprl_cli.reward.pool import labelled_pairs
-
         return labelled_pairs(self.pool, labels)
 
     def initial(self, labels: Labels) -> LiveState:
@@ -163,7 +160,6 @@ class LiveLearner:
         """The state after answering ``label`` on ``state.pair`` (pure: ``state`` unchanged)."""
         if state.pair is None:
             raise OprlError("no pair to answer: the pool is exhausted")
-        import time
 
         t0 = time.perf_counter()
         labels = concat_labels(state.labels, self.row(state.pair, label))
@@ -226,7 +222,6 @@ class LiveLearner:
         """The model's probability that A is better on the state's pair (orders the branches)."""
         if state.model is None or state.pair is None:
             return 0.5
-        from oprl_cli.reward.fit import snippet_returns
 
         p = self.pair(state.pair)
         try:
@@ -344,8 +339,6 @@ class Speculator:
         self._ensure_thread()
 
     def get(self, state: LiveState, label: int) -> LiveState:
-        import time
-
         t0 = time.perf_counter()
         first = True
         while True:
@@ -517,8 +510,6 @@ def session_settings(pool, model_path: str | None, model_sha: str | None, acq: s
 def open_live_session(store: LabelStore, settings: dict) -> tuple[int, bool]:
     """``(first_row, resumed)`` of the live session in ``store``'s file; writes the sidecar for a
     new session. A sidecar with other settings and answers after its first row is an error."""
-    from oprl_cli.render.compose import write_bytes
-
     side = sidecar_path(store.path)
     old = None
     if side.exists() and store.path.exists():

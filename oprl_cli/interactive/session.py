@@ -20,9 +20,11 @@ equal, ``s`` skip (recorded as label -1, so a resumed session does not ask again
 from __future__ import annotations
 
 import contextlib
+import datetime as _dt
 import getpass
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +36,7 @@ from oprl_cli.errors import FormatError, OprlError
 from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_NOT_GOLD, LABEL_SKIP,
                                      Labels, concat_labels, read_labels, take_labels,
                                      write_labels)
+from oprl_cli.reward.teachers import teach
 from oprl_cli.runtime import deferred_interrupt
 
 KEYMAP = {"1": "A", "a": "A", "A": "A", "left": "A",
@@ -133,8 +136,6 @@ class LabelStore:
         return {row_key(self.labels, i) for i in range(len(self.labels))}
 
     def _write(self, labels: Labels) -> None:
-        import datetime as _dt
-
         added = len(labels) - self.resumed
         if self._entry is None:
             self._entry = {"command": self.prov.command, "added": 0,
@@ -332,8 +333,6 @@ class OracleAnswerer:
     """
 
     def __init__(self, ds, cfg, seed: int = 0, think_s: float = 0.0, ui=None):
-        from oprl_cli.reward.teachers import teach
-
         self._teach = teach
         self.ds = ds
         self.cfg = cfg.validate()
@@ -416,8 +415,6 @@ class HeadlessUI:
     """No terminal: one line per pair on stderr (an oracle run without a tty)."""
 
     def __init__(self, write: Callable[[str], None] | None = None):
-        import sys
-
         self._write = write or (lambda s: (sys.stderr.write(s + "\n"), sys.stderr.flush()))
         self.shown = 0
 

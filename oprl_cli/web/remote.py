@@ -19,6 +19,8 @@ from urllib.parse import urlencode, urlsplit, parse_qsl
 import numpy as np
 
 from oprl_cli.errors import OprlError
+from oprl_cli.reward.pool import load_dataset_checked
+from oprl_cli.reward.teachers import teach
 
 LABEL_OUT = {0: "A", 1: "B", 2: "equal", -1: "skip"}
 
@@ -94,9 +96,6 @@ def run_remote(url: str, annotator: str | None, teacher, seed: int = 0, think_s:
                dataset=None) -> RemoteResult:
     """Answer until the server is done (or ``max_answers``); ``dataset``: the server's Dataset
     when the caller has it loaded (many simulated annotators in one process share it)."""
-    from oprl_cli.reward.pool import load_dataset_checked
-    from oprl_cli.reward.teachers import teach
-
     log = log or (lambda s: None)
     cfg = teacher.validate()
     desc = cfg.describe()
