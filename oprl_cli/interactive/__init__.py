@@ -72,6 +72,14 @@ def default_out(src: str, tag: str) -> Path:
     return derive_output(None, src, tag, force=True)
 
 
+def check_n_and_size(n: int, size: int) -> None:
+    """-n (pairs to ask) and --size (panel pixels), for the terminal and the page alike."""
+    if n < 1:
+        raise OprlError(f"-n must be at least 1, got {n}")
+    if size < 32 or size > 2048:
+        raise OprlError(f"--size must be between 32 and 2048 pixels, got {size}")
+
+
 def queries_input(queries: str | None, active: str | None, model: str | None) -> str | None:
     """The queries file a session asks (None with --active POOL, where pairs are chosen live);
     QUERIES and --active together, or --model without --active, are errors."""
@@ -210,10 +218,7 @@ def _run_interactive(opt: InteractiveOptions, log=None) -> Outcome:
     from oprl_cli.interactive.session import Session, human_teacher  # lazy: see _open_asked
 
     log = log or (lambda s: None)
-    if opt.n < 1:
-        raise OprlError(f"-n must be at least 1, got {opt.n}")
-    if opt.size < 32 or opt.size > 2048:
-        raise OprlError(f"--size must be between 32 and 2048 pixels, got {opt.size}")
+    check_n_and_size(opt.n, opt.size)
     asked = _open_asked(opt, log)
     store, live, out = asked.store, asked.live, asked.store.path
     teacher = opt.oracle.describe() if opt.oracle is not None else human_teacher()

@@ -23,7 +23,7 @@ import numpy as np
 from oprl_cli.errors import OprlError
 from oprl_cli.formats.common import Provenance
 from oprl_cli.formats.labels import read_labels
-from oprl_cli.interactive import dataset_name, default_out
+from oprl_cli.interactive import check_n_and_size, dataset_name, default_out
 from oprl_cli.interactive.hub import Hub, RankedPicker, SequentialPicker, StaticPicker
 from oprl_cli.interactive.inputs import (check_epochs, live_source, open_model, open_pool,
                                          open_queries)
@@ -74,10 +74,7 @@ def check_options(opt: ServeOptions) -> None:
         raise OprlError(f"--port must be 0-65535 (0 = any free port), got {opt.port}")
     if opt.per_pair < 1:
         raise OprlError(f"--per-pair must be at least 1, got {opt.per_pair}")
-    if opt.n < 1:
-        raise OprlError(f"-n must be at least 1, got {opt.n}")
-    if opt.size < 32 or opt.size > 2048:
-        raise OprlError(f"--size must be between 32 and 2048 pixels, got {opt.size}")
+    check_n_and_size(opt.n, opt.size)
     if opt.fps <= 0:
         raise OprlError(f"--fps must be positive, got {opt.fps}")
     if not 0.0 <= opt.gold_rate < 1.0:
