@@ -1,4 +1,10 @@
-"""Held-out pairwise accuracy of the five acquisition functions x seeds (the paper's Table 9).
+"""Held-out pairwise accuracy of the acquisition functions x seeds (the paper's Table 9).
+
+An acquisition may name its tie-break, ``ACQ@TIE`` (``ensem-dis@soft``; oprl_cli.reward.select):
+its run folder is ``ACQ@TIE-seedS`` and its summary records the tie-break, so ``oprl table``
+shows it as its own column. A run whose ``summary.json`` exists already is read, not re-run
+(``--resume``), so a sweep can be stopped and continued. ``examples/acquisition_bench.sh``
+runs it on the three datasets of results/acquisition.md.
 
 Runs ``oprl learn-reward``'s loop in this one process (the dataset is read once) for every
 acquisition and seed: 5 random initial pairs, then 10 active rounds of 1 query (50-step
@@ -53,17 +59,23 @@ def run_one(job: dict) -> dict:
     from oprl_cli.formats.pool import read_pool
 
     t = time.perf_counter()
+    done = Path(job["run_dir"]) / "summary.json"
+    if job.get("resume") and done.exists():
+        s = json.loads(done.read_text())
+        return {"acq": job["label"], "seed": job["seed"],
+                "accuracy": [h["heldout_accuracy"] for h in s["history"]], "wall_s": 0.0}
     ds = _DATASETS.get(job["dataset"])
     if ds is None:
         ds = _DATASETS[job["dataset"]] = read_dataset(job["dataset"])
     rcfg = RewardConfig(kind=model_kind_for(job["acq"]), batch_size=job["batch_size"])
     cfg = LoopConfig(acq=job["acq"], initial=job["initial"], rounds=job["rounds"],
+                     per_round=job.get("per_round", 1),
                      epochs_initial=job["epochs_initial"], reward=rcfg,
                      teacher=TeacherConfig(reward=job["task"]), acq_beta=job["acq_beta"],
-                     seed=job["seed"])
+                     seed=job["seed"], tie_break=job.get("tie_break"))
     s = run_loop(ds, job["dataset"], read_pool(job["pool"]), Path(job["pool"]), cfg,
                  Path(job["run_dir"]))
-    return {"acq": job["acq"], "seed": job["seed"],
+    return {"acq": job["label"], "seed": job["seed"],
             "accuracy": [h["heldout_accuracy"] for h in s["history"]],
             "wall_s": time.perf_counter() - t}
 
@@ -76,6 +88,12 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--initial", type=int, default=5)
     ap.add_argument("--rounds", type=int, default=10)
+    ap.add_argument("--per-round", type=int, default=1)
+    ap.add_argument("--snippets", type=int, default=None, help="pool size (oprl's default)")
+    ap.add_argument("--pairs", type=int, default=None)
+    ap.add_argument("--heldout", type=int, default=None)
+    ap.add_argument("--resume", action="store_true",
+                    help="read runs whose summary.json exists instead of re-running them")
     ap.add_argument("--batch-size", type=int, default=1)
     ap.add_argument("--epochs-initial", type=int, default=5)
     ap.add_argument("--acq-beta", type=float, default=None,
@@ -103,16 +121,24 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     res: dict[str, dict[int, list[float]]] = {a: {} for a in acqs}
     jobs = []
+    sizes = {k: getattr(args, k) for k in ("snippets", "pairs", "heldout")
+             if getattr(args, k) is not None}
+    # every seed's pools first (cheap), then the runs in order seed by seed: a stopped sweep
+    # has whole seeds of every acquisition
     for seed in seeds:
-        pool = pool_for_dataset(ds, PoolSpec(seed=seed), args.dataset, sha)
         pool_path = out / f"pool-seed{seed}.h5"
-        write_pool(pool, pool_path, Provenance.make([args.dataset], seed=seed, command=cmd))
-        for acq in acqs:
-            jobs.append({"acq": acq, "seed": seed, "dataset": str(Path(args.dataset).resolve()
+        if not (args.resume and pool_path.exists()):
+            pool = pool_for_dataset(ds, PoolSpec(seed=seed, **sizes), args.dataset, sha)
+            write_pool(pool, pool_path, Provenance.make([args.dataset], seed=seed, command=cmd))
+        for label in acqs:
+            acq, _, tb = label.partition("@")
+            jobs.append({"acq": acq, "label": label, "tie_break": tb or None,
+                         "per_round": args.per_round, "resume": args.resume,
+                         "seed": seed, "dataset": str(Path(args.dataset).resolve()
                                                                  if Path(args.dataset).exists()
                                                                  else args.dataset),
                          "pool": str(pool_path.resolve()), "run_dir": str(
-                             (out / f"{acq}-seed{seed}").resolve()),
+                             (out / f"{label}-seed{seed}").resolve()),
                          "initial": args.initial, "rounds": args.rounds,
                          "epochs_initial": args.epochs_initial, "batch_size": args.batch_size,
                          "task": args.task, "acq_beta": args.acq_beta})

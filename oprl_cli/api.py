@@ -166,7 +166,7 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
                    exclude=None, dataset=None, write: bool = True, force: bool = False,
                    model_ref: str | None = None, labels_ref: str | None = None,
                    pool_ref: PathLike | None = None, reward_config=None, provenance_inputs: list | None = None,
-                   command: list | None = None) -> QueriesResult:
+                   command: list | None = None, tie_break: str | None = None) -> QueriesResult:
     """Choose the ``n`` most informative unlabelled pairs of ``pool`` with acquisition ``acq``.
 
     ``pool``: a pool file, a dataset file (its default pool is made or reused beside it) or a
@@ -176,7 +176,8 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
     or :class:`~oprl_cli.formats.labels.Labels` (their pairs are never asked again). Which model
     scores is :func:`oprl_cli.reward.loop.scorer_for`'s rule. ``exclude``: more pair indices (or
     a boolean mask) not to ask. ``mc_masks``: MC dropout's samples when scoring, ``fixed`` or
-    ``per-pair`` (the paper's; see :func:`oprl_cli.reward.select.search`). Writes the
+    ``per-pair`` (the paper's; see :func:`oprl_cli.reward.select.search`). ``tie_break``:
+    ``soft``, ``random`` or ``first`` (None: ``select.DEFAULT_TIE_BREAK``). Writes the
     queries to ``output`` (derived beside the pool when None) unless ``write=False``.
     """
     from oprl_cli.checks import check_labels_for_pool
@@ -237,7 +238,8 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
     sc = scorer_for(acq, ds, model=scorer_model, model_ref=model_ref, labels=lab,
                     labels_ref=labels_ref, seed=seed, config=reward_config)
     res = search(sc.model, ds, the_pool, sc.used, n, ex, seed,
-                 budget_s if sc.model is not None else None, beta, mc_masks=mc_masks)
+                 budget_s if sc.model is not None else None, beta, mc_masks=mc_masks,
+                 **({} if tie_break is None else {"tie_break": tie_break}))
     q = queries_from_search(res, the_pool, pool_path, sc.description, acq, labels_ref)
     if out is not None:
         from oprl_cli.formats.common import Provenance
@@ -883,7 +885,8 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
 
 def tables(inputs: Sequence[PathLike] | PathLike, output: PathLike = "tables", *,
            plots: bool = True, force: bool = False,
-           warn: Callable[[str], None] | None = None):
+           warn: Callable[[str], None] | None = None, stats: bool | None = None,
+           reps: int | None = None):
     """The paper's tables from result files or folders of them (``oprl degradation`` JSON,
     learn-reward ``summary.json``, eval reports): markdown, JSON and CSV files and PNG learning
     curves in the folder ``output`` (see :mod:`oprl_cli.tables`). Returns a
@@ -892,4 +895,4 @@ def tables(inputs: Sequence[PathLike] | PathLike, output: PathLike = "tables", *
 
     paths = [inputs] if _is_path(inputs) else list(inputs)
     return write_tables(paths, output, make_plots=plots, force=force,
-                        warn=warn or (lambda s: None))
+                        warn=warn or (lambda s: None), stats=stats, reps=reps)

@@ -148,8 +148,29 @@ def _queries(p) -> dict:
                                      if q.requested_acquisition != q.acquisition else None),
            "model": q.model or None, "score": _stats(q.score),
            "snippet_length": sorted({int(x) for x in np.unique(q.length)}) if len(q) else [],
-           "pool": str(q.pool), "dataset": str(q.dataset), "search": q.search or None}
+           "pool": str(q.pool), "dataset": str(q.dataset), "search": q.search or None,
+           "ties": queries_ties(q.search)}
     return out
+
+
+def queries_ties(search: dict | None) -> str | None:
+    """The search's ties in words (None when no model scored, or a file from before ties were
+    recorded): how many scored pairs shared the top score, and how many the tie-break could
+    not tell apart."""
+    s = search or {}
+    if s.get("top_ties") is None:
+        return None
+    top = s.get("top_score")
+    txt = f"{s['top_ties']} of {s.get('scored')} scored pairs share the top score" + \
+        (f" {top:.4g}" if isinstance(top, (int, float)) else "")
+    tb = s.get("tie_break")
+    if tb == "soft":
+        txt += f"; {s.get('top_ties_after')} left after --tie-break soft"
+    elif tb:
+        txt += f"; --tie-break {tb} picks among them arbitrarily"
+    if s.get("cut_ties") is not None and s.get("cut_ties") != s.get("top_ties"):
+        txt += f"; {s['cut_ties']} share the last query's score"
+    return txt
 
 
 def _pool(p) -> dict:

@@ -61,10 +61,13 @@ PAPER = Preset(
     "oprl's defaults differ: information-gain temperature 10, raw (unstandardised) reward-model "
     "inputs, per-pair MC-dropout masks when scoring, AWR steps per iteration scaled by the "
     "task's rollout length and trained on the last 50,000 transitions, 1,000 AWR iterations "
-    "on halfcheetah, and the BCQ / BEAR / CQL tables' degradation % with |GT| as denominator",
+    "on halfcheetah, ties between equal acquisition scores going to the first candidate (its "
+    "argmax), and the BCQ / BEAR / CQL tables' degradation % with |GT| as denominator",
     options={
-        "query": {"acq_beta": 10.0, "normalize_inputs": False, "mc_masks": "per-pair"},
-        "learn-reward": {"acq_beta": 10.0, "normalize_inputs": False, "mc_masks": "per-pair"},
+        "query": {"acq_beta": 10.0, "normalize_inputs": False, "mc_masks": "per-pair",
+                  "tie_break": "first"},
+        "learn-reward": {"acq_beta": 10.0, "normalize_inputs": False, "mc_masks": "per-pair",
+                         "tie_break": "first"},
         "fit-reward": {"normalize_inputs": False},
         "degradation": {"pct_denominator": "paper"},
     },

@@ -259,3 +259,127 @@ def test_per_pair_mc_masks_score_each_pair_with_its_own_masks(small):
     np.testing.assert_array_equal(e1.idx, e2.idx)
     with pytest.raises(OprlError, match="--mc-masks"):
         search(m, ds, pool, "drop-dis", 1, mc_masks="fresh")
+
+
+# ---- acquisitions beyond the paper, tie-breaks (issue 28) ----------------------------------------
+
+def test_soft_disagreement_and_entropy_hand_example():
+    from oprl_cli.reward.acquisition import predictive_entropy, soft_disagreement
+
+    # 2 samples, 2 pairs: sample returns differ by +1 / -1 (pair 0) and +1 / +1 (pair 1)
+    ra = np.array([[1.0, 1.0], [0.0, 1.0]])
+    rb = np.array([[0.0, 0.0], [1.0, 0.0]])
+    s = 1 / (1 + math.exp(-1))  # sigmoid(1)
+    np.testing.assert_allclose(soft_disagreement(ra, rb, 1.0), [s - 0.5, 0.0], atol=1e-6)
+    np.testing.assert_allclose(predictive_entropy(ra, rb, 1.0),
+                               [math.log(2), -(s * math.log(s) + (1 - s) * math.log(1 - s))],
+                               atol=1e-6)
+    # beta scales the logits
+    np.testing.assert_allclose(soft_disagreement(ra, rb, 2.0)[0],
+                               1 / (1 + math.exp(-2)) - 0.5, atol=1e-6)
+
+
+def test_fused_soft_and_entropy_match_direct():
+    from oprl_cli.reward.acquisition import predictive_entropy, score_pairs, soft_disagreement
+
+    rng = np.random.default_rng(5)
+    ret = rng.normal(size=(7, 40)).astype(np.float32) * 3
+    pairs = rng.integers(0, 40, (300, 2))
+    a, b = ret[:, pairs[:, 0]], ret[:, pairs[:, 1]]
+    np.testing.assert_allclose(score_pairs(ret, pairs, "soft", 0.7, chunk=64),
+                               soft_disagreement(a, b, 0.7), atol=1e-6)
+    np.testing.assert_allclose(score_pairs(ret, pairs, "ent", 0.7, chunk=64),
+                               predictive_entropy(a, b, 0.7), atol=1e-6)
+
+
+def test_new_acquisitions_are_registered_with_their_sources():
+    from oprl_cli.reward.acquisition import get_acquisition, predictive_entropy, \
+        soft_disagreement, kcenter_greedy
+
+    for name, kind in [("ensem-soft", "ensemble"), ("ensem-ent", "ensemble"),
+                       ("ensem-kcenter", "ensemble"), ("drop-soft", "dropout"),
+                       ("drop-ent", "dropout"), ("drop-kcenter", "dropout")]:
+        a = get_acquisition(name)
+        assert a.posterior == kind
+        assert (a.select == "kcenter") == name.endswith("kcenter")
+    assert "Lee" in soft_disagreement.__doc__ and "B-Pref" in soft_disagreement.__doc__
+    assert "Gal" in predictive_entropy.__doc__
+    assert "Sener" in kcenter_greedy.__doc__
+
+
+def test_kcenter_greedy_hand_example():
+    from oprl_cli.reward.acquisition import kcenter_greedy
+
+    f = np.array([[0.0], [0.1], [5.0], [10.0], [10.1]])
+    # no centres: row 0 first, then the farthest (10.1), then the farthest from both (5)
+    assert kcenter_greedy(f, 3).tolist() == [0, 4, 2]
+    # a labelled centre at 10: the first pick is the farthest from it (row 0)
+    assert kcenter_greedy(f, 2, np.array([[10.0]])).tolist() == [0, 2]
+    assert kcenter_greedy(f, 9).shape == (5,)
+
+
+def m_soft_all(m, ds, pool):
+    from oprl_cli.reward.acquisition import soft_disagreement
+
+    ret = brute_returns(m, ds, pool)
+    return soft_disagreement(ret[:, pool.pairs[:, 0]], ret[:, pool.pairs[:, 1]], 1.0)
+
+
+def test_kcenter_batch_is_more_spread_than_top_k(small):
+    from oprl_cli.reward.select import pair_embedding, snippet_features
+
+    ds, pool = small
+    m = LinearPosterior(ds.obs_dim, seed=2)
+    top = search(m, ds, pool, "ensem-soft", 6, seed=0)
+    kc = search(m, ds, pool, "ensem-kcenter", 6, seed=0)
+    again = search(m, ds, pool, "ensem-kcenter", 6, seed=0)
+    assert kc.idx.tolist() == again.idx.tolist() and len(set(kc.idx.tolist())) == 6
+    # scored by soft disagreement, chosen among the 10 x 6 best, reported best first
+    assert (np.diff(kc.scores) <= 1e-7).all()
+    order = np.argsort(-m_soft_all(m, ds, pool), kind="stable")
+    cand, _ = top_distinct(order, pool, 60)
+    assert set(kc.idx.tolist()) <= set(cand.tolist())
+    assert kc.idx.tolist() != top.idx.tolist()
+    snips = pool.pairs[kc.idx].reshape(-1)
+    assert len(set(snips.tolist())) == snips.shape[0]
+
+    def spread(idx):
+        pr = pool.pairs[idx]
+        f = snippet_features(ds, pool, pr.reshape(-1)).reshape(len(idx), 2, -1)
+        e = pair_embedding(f[:, 0], f[:, 1])
+        d = ((e[:, None] - e[None]) ** 2).sum(-1)
+        return d[np.triu_indices(len(idx), 1)].min()
+
+    assert spread(kc.idx) > spread(top.idx)
+
+
+def test_tie_break_soft_orders_ties_by_soft_disagreement(small):
+    from oprl_cli.reward.acquisition import soft_disagreement
+
+    ds, pool = small
+    m = LinearPosterior(ds.obs_dim, seed=7)
+    res = {tb: search(m, ds, pool, "ensem-dis", 1, seed=3, tie_break=tb)
+           for tb in ("soft", "random", "first")}
+    ret = brute_returns(m, ds, pool)
+    dis = disagreement(ret[:, pool.pairs[:, 0]], ret[:, pool.pairs[:, 1]])
+    soft = soft_disagreement(ret[:, pool.pairs[:, 0]], ret[:, pool.pairs[:, 1]], 1.0)
+    top = dis.max()
+    tied = np.flatnonzero(np.isclose(dis, top))
+    assert len(tied) > 1  # the hard vote ties here
+    for r in res.values():
+        assert r.top_ties == len(tied) and math.isclose(r.top_score, float(top), rel_tol=1e-6)
+        assert r.idx[0] in tied
+    assert res["soft"].idx[0] == tied[np.argmax(soft[tied])]
+    assert res["soft"].top_ties_after == 1
+    assert res["first"].idx[0] == tied.min()
+    assert res["random"].top_ties_after == len(tied)
+    s = res["soft"].summary()
+    assert s["tie_break"] == "soft" and s["top_ties"] == len(tied) and s["top_ties_after"] == 1
+    with pytest.raises(OprlError, match="--tie-break must be one of soft, random, first"):
+        search(m, ds, pool, "ensem-dis", 1, tie_break="best")
+
+
+def test_random_acquisition_records_no_ties(small):
+    ds, pool = small
+    r = search(None, ds, pool, "random", 3, seed=0)
+    assert r.summary()["top_ties"] is None and r.summary()["tie_break"] is None

@@ -17,7 +17,7 @@ from oprl_cli.device import use_device
 from oprl_cli.reward.model import use_precision
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
                                 teacher_config)
-from oprl_cli.cli.query import AcqOpt
+from oprl_cli.cli.query import AcqOpt, TieBreakOpt
 from oprl_cli.reward.model import RewardConfig
 from oprl_cli.reward.pool import (DEFAULT_HELDOUT, DEFAULT_LENGTH, DEFAULT_PAIRS,
                                   DEFAULT_SNIPPETS)
@@ -68,6 +68,7 @@ def learn_reward_cmd(
         "--budget-s", help="Anytime search budget per round, seconds.", show_default=False)]
     = None,
     mc_masks: McMasksOpt = "fixed",
+    tie_break: TieBreakOpt = None,
     length: Annotated[int, typer.Option("--length", help="Snippet steps (when a pool is "
                                         "made).")] = DEFAULT_LENGTH,
     snippets: Annotated[int, typer.Option("--snippets", help="Candidate snippets (when a pool "
@@ -125,7 +126,7 @@ def learn_reward_cmd(
                      epochs_initial=epochs_initial, epochs_round=epochs_round,
                      warm_start=warm_start, reward=r_cfg, teacher=t_cfg, acq_beta=acq_beta,
                      budget_s=budget_s, seed=seed, keep_models=keep_models,
-                     mc_masks=mc_masks).validate()
+                     mc_masks=mc_masks, tie_break=tie_break).validate()
     src = read_input_path(dataset, "dataset or pool")
     out = derive_output(output, src, f"learn-{acq}", ext="", force=force)
     if out.exists():

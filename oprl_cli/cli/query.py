@@ -20,6 +20,12 @@ AcqOpt = Annotated[str, typer.Option(
     "with an ensemble, drop-* with MC dropout; *-dis = disagreement p(1-p) of the posterior "
     "samples' votes, *-info = information gain H(mean p) - mean H(p)), or an installed "
     "plugin's (entry points oprl.acquisitions).")]
+TieBreakOpt = Annotated[Optional[str], typer.Option(
+    "--tie-break", help="How pairs with equal scores are ordered (the paper's hard-vote "
+    "disagreement takes only 4 values with 7 members, so many pairs tie): soft (by the soft "
+    "disagreement, the std of the samples' Bradley-Terry probabilities, then at random), "
+    "random (seeded), first (the lowest pair index, the paper's argmax; --preset paper) "
+    "[default: oprl_cli.reward.select.DEFAULT_TIE_BREAK].", show_default=False)]
 
 
 def _show(queries, n_show: int = 10) -> None:
@@ -62,6 +68,7 @@ def query_cmd(
         "--budget-s", help="Anytime search: stop scoring after about this many seconds and "
         "return the best pairs found so far.", show_default=False)] = None,
     mc_masks: McMasksOpt = "fixed",
+    tie_break: TieBreakOpt = None,
     output: OutputOpt = None,
     seed: SeedOpt = 0,
     force: ForceOpt = False,
@@ -86,7 +93,7 @@ def query_cmd(
     cfg = None if normalize_inputs is None else api.reward_config(normalize=normalize_inputs)
     res = api.choose_queries(src, acq, n, model=model, labels=labels, output=output, seed=seed,
                              budget_s=budget_s, beta=acq_beta, mc_masks=mc_masks, force=force,
-                             reward_config=cfg)
+                             reward_config=cfg, tie_break=tie_break)
     for note in res.notes:
         log(note)
     if res.scorer.note:
@@ -97,5 +104,8 @@ def query_cmd(
     _show(q)
     log(f"scored {res.search.scored} of {res.search.candidates} unlabelled pairs in "
         f"{res.search.seconds:.2f} s -> {out}")
+    if res.search.top_ties is not None:
+        log(f"{res.search.top_ties} pairs share the top score {res.search.top_score:.4g}; "
+            f"after --tie-break {res.search.tie_break}: {res.search.top_ties_after}")
     emit(out, json_, queries=len(q), acquisition=q.acquisition, pool=str(res.pool_path),
          scored=res.search.scored, candidates=res.search.candidates)

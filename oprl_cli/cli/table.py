@@ -51,6 +51,13 @@ def table_cmd(
                                         "(held-out accuracy vs labels; normalised return vs "
                                         "labels where earlier rounds' models were "
                                         "evaluated).")] = True,
+    stats: Annotated[Optional[bool], typer.Option(
+        "--stats/--no-stats", help="IQM with stratified-bootstrap 95 % intervals and each "
+        "acquisition's probability of improvement over Random with paired per-seed "
+        "differences (rliable: pip install 'oprl[stats]') [default: when rliable is "
+        "installed].", show_default=False)] = None,
+    reps: Annotated[int, typer.Option("--reps", help="Bootstrap resamples per interval.")]
+    = 2000,
     force: ForceOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
@@ -59,14 +66,21 @@ def table_cmd(
     SE over seeds of the score 100 (R - R_random) / (R_GT - R_random) that `oprl eval
     --random-return --gt-return` computed, per dataset and acquisition); the held-out accuracy
     after each round. An eval report is matched to its learn-reward run by the SHA-256 of the
-    reward model its policy's data was relabelled with. Prints the path of tables.md."""
+    reward model its policy's data was relabelled with. With rliable, every table also gets
+    each acquisition's IQM with its stratified-bootstrap 95 % interval, its probability of
+    improvement over Random (and its interval) and the paired per-seed differences, and the
+    curves show IQM with bootstrap bands. Prints the path of tables.md."""
     from oprl_cli import api
 
     paths = [p for p in (inputs or []) if p != "-"]
     if not inputs or "-" in inputs:
         paths += stdin_paths()
+    if reps < 100:
+        from oprl_cli.errors import OprlError
+
+        raise OprlError(f"--reps must be at least 100, got {reps}")
     res = api.tables(paths, output, plots=plots, force=force,
-                     warn=lambda s: log(f"[yellow]note:[/] {s}"))
+                     warn=lambda s: log(f"[yellow]note:[/] {s}"), stats=stats, reps=reps)
     console.print(res.markdown, markup=False, highlight=False)
     log(f"wrote {len(res.files)} files into {output}")
     emit(res.path, as_json, files=[str(f) for f in res.files],

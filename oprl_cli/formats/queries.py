@@ -18,7 +18,10 @@ from oprl_cli.formats.common import (Provenance, create_h5, json_attr, open_kind
                                      str_attr)
 from oprl_cli.formats.schema import Attr, Field, Schema
 
-ACQUISITIONS = ("random", "ensem-dis", "ensem-info", "drop-dis", "drop-info")
+ACQUISITIONS = ("random", "ensem-dis", "ensem-info", "drop-dis", "drop-info", "ensem-soft",
+                "ensem-ent", "ensem-kcenter", "drop-soft", "drop-ent", "drop-kcenter")
+#: how ``search.tie_break`` may read (``oprl query --tie-break``)
+TIE_BREAKS = ("soft", "random", "first")
 
 SCHEMA = Schema(
     kind="queries",
@@ -28,8 +31,9 @@ SCHEMA = Schema(
         Field("start_a", "int64", "(K,)", "absolute dataset row of snippet A's first step"),
         Field("start_b", "int64", "(K,)", "absolute dataset row of snippet B's first step"),
         Field("length", "int64", "(K,)", "steps per snippet"),
-        Field("score", "float32", "(K,)", "acquisition score (disagreement or information gain "
-              "in nats; for `random`, the uniform random key that ranked the pair)"),
+        Field("score", "float32", "(K,)", "acquisition score (disagreement, information gain or "
+              "entropy in nats, soft disagreement; for `random`, the uniform random key that "
+              "ranked the pair)"),
     ),
     attrs=(
         Attr("pool", "str", "path of the pool the queries were chosen from"),
@@ -45,7 +49,12 @@ SCHEMA = Schema(
              "empty when none)"),
         Attr("search", "json", "how the search went: `candidates` (pairs not yet labelled), "
              "`scored` (pairs scored before the budget ran out), `budget_s`, `seconds`, `beta`, "
-             "`samples` (posterior samples), `labels` (labels file used or null)"),
+             "`samples` (posterior samples), `labels` (labels file used or null), and the ties: "
+             "`tie_break` (soft, random or first), `top_score`, `top_ties` (scored pairs sharing "
+             "the top score), `top_ties_after` (of those, pairs the tie-break could not tell "
+             "apart: 1 when its secondary score separates them; random and first pick "
+             "arbitrarily, so the same as `top_ties`), `cut_ties` (pairs sharing the score of "
+             "the last query chosen)"),
     ),
 )
 

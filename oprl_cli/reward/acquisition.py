@@ -14,6 +14,20 @@ ensemble member or an MC-dropout mask). No network runs here.
   and the binary entropy ``H`` in nats (at most ``log 2``). High when the samples are each
   confident but disagree with each other.
 
+Beyond the paper (each with its source in its function's docstring):
+
+* Soft disagreement (``*-soft``, B-Pref, Lee, Smith & Abbeel 2021): the standard deviation over
+  posterior samples of the Bradley-Terry probability ``p_s``. Continuous, so it rarely ties,
+  unlike the hard vote's ``p (1 - p)``, which with 7 members takes only the values 0, 6/49,
+  10/49 and 12/49. It is also the secondary score of ``--tie-break soft``.
+* Predictive entropy (``*-ent``): ``H(mean_s p_s)``, the entropy of the posterior-mean
+  preference probability (the "max entropy" acquisition of Gal, Islam & Ghahramani 2017;
+  PEBBLE's and B-Pref's entropy sampling, Lee et al. 2021).
+* Batch-diverse selection (``*-kcenter``): soft disagreement for the score, then greedy
+  k-centre over snippet-feature embeddings of the top-scored candidates, the labelled pairs
+  being the initial centres (the core-set selection of Sener & Savarese 2018, as B-Pref's
+  ``kcenter_disagree`` sampling uses it); :func:`kcenter_greedy`.
+
 ``beta`` is the Bradley-Terry temperature. oprl's default (``oprl query --acq-beta``) is the
 model's own ``config.beta`` = 1: the likelihood the model is trained with
 (``sigmoid(R_A - R_B)``). The paper's public code uses 10; on maze2d-umaze (rational oracle,
@@ -101,16 +115,89 @@ def info_gain(ret_a, ret_b, beta: float = 1.0) -> np.ndarray:
     return _info(x, 0).astype(np.float32)
 
 
+def soft_disagreement(ret_a, ret_b, beta: float = 1.0) -> np.ndarray:
+    """``(P,)`` standard deviation over posterior samples of the Bradley-Terry probability
+    ``p_s = sigmoid(beta (R_A - R_B))`` (population std, at most 1/2).
+
+    B-Pref's "disagreement" sampling (Lee, Smith & Abbeel, "B-Pref: Benchmarking
+    Preference-Based Reinforcement Learning", NeurIPS Datasets and Benchmarks 2021; also
+    PEBBLE, Lee et al. ICML 2021): the ensemble members' soft preference probabilities, where
+    the paper's ``*-dis`` counts their hard votes.
+    """
+    p = bt_probs(ret_a, ret_b, beta)
+    return p.std(axis=0).astype(np.float32)
+
+
+def predictive_entropy(ret_a, ret_b, beta: float = 1.0) -> np.ndarray:
+    """``(P,)`` entropy in nats of the posterior-mean preference probability,
+    ``H(mean_s p_s)`` (at most ``log 2``).
+
+    The "max entropy" acquisition (Shannon 1948; Gal, Islam & Ghahramani, "Deep Bayesian Active
+    Learning with Image Data", ICML 2017), PEBBLE's / B-Pref's entropy sampling of preference
+    queries (Lee et al. 2021). It is the first term of the information gain: high when the
+    model as a whole cannot call the pair, whether or not its samples disagree.
+    """
+    return binary_entropy(bt_probs(ret_a, ret_b, beta).mean(axis=0)).astype(np.float32)
+
+
+def _soft_rows(x: np.ndarray, axis: int) -> np.ndarray:
+    """Soft disagreement from logits ``x = beta (R_A - R_B)``, samples along ``axis``."""
+    p = 0.5 * (1.0 + np.tanh(0.5 * x))
+    return p.std(axis=axis)
+
+
+def _ent_rows(x: np.ndarray, axis: int) -> np.ndarray:
+    p = 0.5 * (1.0 + np.tanh(0.5 * x))
+    return binary_entropy(p.mean(axis=axis))
+
+
+#: measures :func:`score_pairs` computes on its fused path
+MEASURES = ("dis", "info", "soft", "ent")
+
+
+def kcenter_greedy(features: np.ndarray, k: int, centres: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """Indices of ``k`` rows of ``features`` ``(M, D)`` chosen by greedy k-centre.
+
+    Each step takes the row farthest (Euclidean) from its nearest centre, then makes it a
+    centre; ``centres`` ``(C, D)`` are the initial centres (the labelled pairs), and without
+    any the first choice is row 0 (the best-scored candidate). Sener & Savarese, "Active
+    Learning for Convolutional Neural Networks: A Core-Set Approach", ICLR 2018 (its greedy
+    2-approximation); B-Pref's ``kcenter_disagree`` sampling applies it to the top-scored
+    preference queries. Ties go to the lower index (the better-scored candidate).
+    """
+    f = np.asarray(features, np.float64)
+    M = f.shape[0]
+    k = min(int(k), M)
+    if k <= 0:
+        return np.zeros(0, np.int64)
+    if centres is not None and len(centres):
+        c = np.asarray(centres, np.float64)
+        d = np.min(((f[:, None, :] - c[None, :, :]) ** 2).sum(-1), axis=1)
+        first = int(np.argmax(d))
+    else:
+        d = np.full(M, np.inf)
+        first = 0
+    chosen = [first]
+    d = np.minimum(d, ((f - f[first]) ** 2).sum(-1))
+    while len(chosen) < k:
+        d[chosen] = -1.0
+        i = int(np.argmax(d))
+        chosen.append(i)
+        d = np.minimum(d, ((f - f[i]) ** 2).sum(-1))
+    return np.asarray(chosen, np.int64)
+
+
 def score_pairs(returns: np.ndarray, pairs: np.ndarray, measure: str, beta: float = 1.0,
                 chunk: int = 8192) -> np.ndarray:
     """Score candidate pairs from per-sample snippet returns.
 
     ``returns``: ``(S, n_snippets)``; ``pairs``: ``(P, 2)`` snippet indices (A, B);
-    ``measure``: ``"dis"`` or ``"info"``. Works on the transposed returns (one contiguous row
+    ``measure``: one of :data:`MEASURES`. Works on the transposed returns (one contiguous row
     of ``S`` samples per snippet) in chunks of ``chunk`` pairs, so every temporary stays in
     cache: several million pairs per second for 7 samples.
     """
-    if measure not in ("dis", "info"):
+    if measure not in MEASURES:
         raise ValueError(f"unknown measure {measure!r}")
     rt = np.ascontiguousarray(np.asarray(returns, dtype=np.float32).T)  # (n_snippets, S)
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
@@ -126,7 +213,8 @@ def score_pairs(returns: np.ndarray, pairs: np.ndarray, measure: str, beta: floa
             a -= rt[pr[:, 1]]
             if b != 1:
                 a *= b
-            out[s:s + chunk] = _info(a, 1)
+            fn = {"info": _info, "soft": _soft_rows, "ent": _ent_rows}[measure]
+            out[s:s + chunk] = fn(a, 1)
     return out
 
 
@@ -152,6 +240,10 @@ ScoreFn = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
 
 #: posterior kinds a reward model offers (:data:`oprl_cli.reward.model.KINDS`)
 POSTERIORS = ("ensemble", "dropout")
+#: how a batch is taken from the ranked candidates
+SELECTIONS = ("top", "kcenter")
+#: B-Pref's ``large_batch``: k-centre picks ``k`` of the ``KCENTER_POOL * k`` best candidates
+KCENTER_POOL = 10
 
 
 @dataclass(frozen=True)
@@ -163,6 +255,9 @@ class Acquisition:
     uniform key). ``score(ret_a, ret_b, beta) -> (P,)``: the score of ``P`` pairs from the
     ``(S, P)`` posterior-sample returns of their snippets A and B (higher = ask sooner).
     ``measure``: the built-ins' name for the fused fast path of :func:`score_pairs`.
+    ``select``: how a batch is taken from the ranking: ``"top"`` (the best-scored pairs without
+    shared snippets) or ``"kcenter"`` (greedy k-centre over the top-scored candidates'
+    snippet features, :func:`kcenter_greedy`).
     """
 
     name: str
@@ -170,8 +265,12 @@ class Acquisition:
     score: ScoreFn | None = None
     description: str = ""
     measure: str | None = None
+    select: str = "top"
 
     def __post_init__(self):
+        if self.select not in SELECTIONS:
+            raise ValueError(f"acquisition '{self.name}': select must be one of "
+                             f"{', '.join(SELECTIONS)}, not {self.select!r}")
         if self.posterior is not None and self.posterior not in POSTERIORS:
             raise ValueError(f"acquisition '{self.name}': posterior must be one of "
                              f"{', '.join(POSTERIORS)} or None, not {self.posterior!r}")
@@ -216,6 +315,15 @@ def _builtins() -> dict[str, Acquisition]:
     def info(a, b, beta):
         return info_gain(a, b, beta)
 
+    def soft(a, b, beta):
+        return soft_disagreement(a, b, beta)
+
+    def ent(a, b, beta):
+        return predictive_entropy(a, b, beta)
+
+    kc = (f"greedy k-centre (Sener & Savarese 2018) on snippet features among the "
+          f"{KCENTER_POOL}k best by soft disagreement, labelled pairs as centres (B-Pref)")
+
     return {a.name: a for a in [
         Acquisition("random", None, None, "uniformly random pairs (no model)"),
         Acquisition("ensem-dis", "ensemble", dis, "disagreement p(1-p) of an ensemble's votes",
@@ -226,6 +334,16 @@ def _builtins() -> dict[str, Acquisition]:
                     "dis"),
         Acquisition("drop-info", "dropout", info, "information gain of MC-dropout samples",
                     "info"),
+        Acquisition("ensem-soft", "ensemble", soft, "soft disagreement: std of the members' "
+                    "Bradley-Terry probabilities (B-Pref, Lee et al. 2021)", "soft"),
+        Acquisition("ensem-ent", "ensemble", ent, "predictive entropy H(mean p) of an ensemble "
+                    "(Gal et al. 2017; PEBBLE's entropy sampling)", "ent"),
+        Acquisition("ensem-kcenter", "ensemble", soft, "ensemble: " + kc, "soft", "kcenter"),
+        Acquisition("drop-soft", "dropout", soft, "soft disagreement of MC-dropout samples",
+                    "soft"),
+        Acquisition("drop-ent", "dropout", ent, "predictive entropy of MC-dropout samples",
+                    "ent"),
+        Acquisition("drop-kcenter", "dropout", soft, "MC dropout: " + kc, "soft", "kcenter"),
     ]}
 
 

@@ -159,7 +159,8 @@ class LoopConfig:
     teacher. acq_beta: Bradley-Terry temperature of information gain (None: ``reward.beta``).
     budget_s: anytime search budget per query round. keep_models: write every round's model.
     mc_masks: MC dropout's posterior samples when scoring pairs, ``fixed`` or ``per-pair`` (the
-    paper's; :func:`oprl_cli.reward.select.search`).
+    paper's; :func:`oprl_cli.reward.select.search`). tie_break: how equal scores are ordered,
+    ``soft``, ``random`` or ``first`` (None: ``select.DEFAULT_TIE_BREAK``).
     """
 
     acq: str = "ensem-dis"
@@ -176,12 +177,17 @@ class LoopConfig:
     seed: int = 0
     keep_models: bool = False
     mc_masks: str = "fixed"
+    tie_break: str | None = None
 
     def validate(self) -> "LoopConfig":
         from oprl_cli.reward.select import check_mc_masks
 
         parse_acquisition(self.acq)
         check_mc_masks(self.mc_masks)
+        if self.tie_break is not None:
+            from oprl_cli.reward.select import check_tie_break
+
+            check_tie_break(self.tie_break)
         if self.initial < 1:
             raise OprlError(f"--initial must be at least 1, got {self.initial}")
         if self.per_round < 1:
@@ -245,7 +251,7 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
             model_ref=str(reward_path), labels=labels,
             labels_ref=str(labels_path) if labels is not None else None, dataset=ds,
             seed=seed_r, budget_s=cfg.budget_s, beta=cfg.acq_beta, mc_masks=cfg.mc_masks,
-            output=q_path,
+            output=q_path, tie_break=cfg.tie_break,
             provenance_inputs=q_inputs, command=cmd)
         res, q = chosen.search, chosen.queries
         t_sel = time.perf_counter() - t0
@@ -288,7 +294,8 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
                "queries": {"pair_index": q.pair_index.tolist(), "score": q.score.tolist(),
                            "label": new.label.tolist()},
                "train_loss": metrics.get("final_loss"), "select_s": t_sel, "label_s": t_lab,
-               "fit_s": t_fit, "scored": res.scored, "file": q_path.name}
+               "fit_s": t_fit, "scored": res.scored, "file": q_path.name,
+               "search": res.summary()}
         rounds.append(row)
         log(f"round {r:2d}: {len(labels):3d} labels ({q.acquisition}, "
             f"{'+'.join(str(x) for x in new.label.tolist())})  held-out accuracy "
@@ -302,6 +309,7 @@ def run_loop(ds, dataset_path: str, pool, pool_path: str | Path, cfg: LoopConfig
         "epochs_initial": cfg.epochs_initial, "epochs_round": cfg.epochs_round,
         "warm_start": cfg.warm_start, "teacher": cfg.teacher.describe(),
         "reward_config": rcfg.to_dict(), "acq_beta": cfg.acq_beta, "mc_masks": cfg.mc_masks,
+        "tie_break": cfg.tie_break,
         "heldout_pairs": int(len(pool.heldout)),
         "final_heldout_accuracy": final["heldout_accuracy"], "labels": final["labels"],
         "reward": str(reward_path), "labels_file": str(labels_path),

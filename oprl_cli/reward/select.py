@@ -10,10 +10,21 @@ The expensive part is the reward network, so it runs once per needed state, neve
 
 With ``budget_s`` the search is anytime: after each block it stops when the budget is spent
 and returns the best pairs among those scored so far (always at least one block). Pairs already
-labelled are never candidates. Ties are broken at random (seeded): with 7 members the
-disagreement takes only 4 values, so many pairs tie.
+labelled are never candidates.
 
-The batch is chosen greedily from the top without near-duplicates: a pair is passed over when
+Ties. With 7 members the hard-vote disagreement takes only 4 values (0, 6/49, 10/49, 12/49), so
+hundreds of candidates can share the top score and the tie-break, not the acquisition, picks
+the query. ``tie_break`` (``--tie-break``) says how: ``soft`` ranks tied pairs by the soft
+disagreement (the std of the posterior samples' Bradley-Terry probabilities,
+:func:`~oprl_cli.reward.acquisition.soft_disagreement`), then at random; ``random`` at random
+(seeded; oprl before 2026-12-24); ``first`` by pool order, the lowest pair index (``argmax``
+over the candidates, as the paper's code; ``--preset paper``). Every search records how many
+scored pairs shared the top score (``top_ties``) and how many the tie-break could not tell
+apart (``top_ties_after``): :meth:`SearchResult.summary`.
+
+An acquisition with ``select="kcenter"`` takes its batch by greedy k-centre over snippet
+features (:func:`kcenter_select`). Otherwise the batch is chosen greedily from the top without
+near-duplicates: a pair is passed over when
 one of its snippets shares a row with a snippet already chosen in the batch (for pools made by
 ``oprl pool``, whose snippets never overlap: when it reuses a chosen snippet). Only when the
 candidates run out does a batch repeat snippets.
@@ -27,9 +38,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from oprl_cli.errors import OprlError
-from oprl_cli.formats.queries import ACQUISITIONS
-from oprl_cli.reward.acquisition import (ACQUISITION_REGISTRY, get_acquisition,
-                                         snippet_returns)
+from oprl_cli.formats.queries import ACQUISITIONS, TIE_BREAKS
+from oprl_cli.reward.acquisition import (ACQUISITION_REGISTRY, KCENTER_POOL, get_acquisition,
+                                         kcenter_greedy, snippet_returns, soft_disagreement)
 
 #: built-in acquisition -> (posterior kind needed, measure) (compatibility view of the registry)
 ACQ_SPEC: dict[str, tuple[str | None, str | None]] = {
@@ -41,6 +52,18 @@ BLOCK_ROWS = 1 << 15
 MC_MASKS = ("fixed", "per-pair")
 #: masks a "per-pair" search draws each pair's from (the paper's code draws fresh ones)
 MC_MASK_BANK = 1000
+
+
+#: ``search(tie_break=...)``'s default: chosen by results/acquisition.md's measurements
+DEFAULT_TIE_BREAK = "random"
+
+
+def check_tie_break(tie_break: str) -> str:
+    """``tie_break`` if it is one of :data:`TIE_BREAKS`, else a one-line OprlError."""
+    if tie_break not in TIE_BREAKS:
+        raise OprlError(f"--tie-break must be one of {', '.join(TIE_BREAKS)}, got "
+                        f"'{tie_break}'")
+    return tie_break
 
 
 def check_mc_masks(mc_masks: str) -> str:
@@ -84,11 +107,19 @@ class SearchResult:
     samples: int  # posterior samples
     states: int = 0  # dataset rows that went through the network
     notes: list[str] = field(default_factory=list)
+    tie_break: str | None = None  # None: no model scored (random)
+    top_score: float | None = None
+    top_ties: int | None = None  # scored pairs sharing the top score
+    top_ties_after: int | None = None  # of those, pairs the tie-break could not tell apart
+    cut_ties: int | None = None  # scored pairs sharing the last chosen query's score
 
     def summary(self) -> dict:
         return {"candidates": self.candidates, "scored": self.scored,
                 "seconds": round(self.seconds, 4), "budget_s": self.budget_s,
-                "beta": self.beta, "samples": self.samples, "states": self.states}
+                "beta": self.beta, "samples": self.samples, "states": self.states,
+                "tie_break": self.tie_break, "top_score": self.top_score,
+                "top_ties": self.top_ties, "top_ties_after": self.top_ties_after,
+                "cut_ties": self.cut_ties}
 
 
 def _exclude_mask(exclude, P: int) -> np.ndarray:
@@ -164,9 +195,61 @@ def top_distinct(order: np.ndarray, pool, n: int) -> tuple[np.ndarray, bool]:
     return np.asarray(chosen, np.int64), relaxed
 
 
+def snippet_features(dataset, pool, snippets: np.ndarray) -> np.ndarray:
+    """``(n, obs_dim)`` mean observation over each snippet's rows (k-centre's features)."""
+    snippets = np.asarray(snippets, np.int64)
+    out = np.empty((snippets.shape[0], int(np.prod(dataset.observations.shape[1:]))),
+                   np.float64)
+    for j, i in enumerate(snippets):
+        s0, ln = int(pool.starts[i]), int(pool.lengths[i])
+        out[j] = np.asarray(dataset.observations[s0:s0 + ln], np.float64).reshape(ln, -1).mean(0)
+    return out
+
+
+def pair_embedding(fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
+    """A pair's features, the same whichever snippet is A: ``[(fa + fb) / 2, |fa - fb|]``."""
+    return np.concatenate([(fa + fb) / 2.0, np.abs(fa - fb)], axis=1)
+
+
+def kcenter_select(candidates: np.ndarray, dataset, pool, n: int,
+                   labelled: np.ndarray | None = None) -> np.ndarray:
+    """``n`` of ``candidates`` (pair indices, best first) by greedy k-centre
+    (:func:`~oprl_cli.reward.acquisition.kcenter_greedy`) on :func:`pair_embedding` of their
+    snippets' mean observations, standardised per feature over candidates and centres; the
+    ``labelled`` pairs are the initial centres (Sener & Savarese 2018's core set; B-Pref)."""
+    candidates = np.asarray(candidates, np.int64)
+    labelled = np.zeros(0, np.int64) if labelled is None else np.asarray(labelled, np.int64)
+    both = np.concatenate([candidates, labelled])
+    pr = pool.pairs[both]
+    snips, inv = np.unique(pr.reshape(-1), return_inverse=True)
+    f = snippet_features(dataset, pool, snips)[inv.reshape(-1, 2)]
+    emb = pair_embedding(f[:, 0], f[:, 1])
+    emb = (emb - emb.mean(0)) / (emb.std(0) + 1e-8)
+    k = len(candidates)
+    pick = kcenter_greedy(emb[:k], n, emb[k:] if len(labelled) else None)
+    return candidates[pick]
+
+
+def _tie_stats(scores, secondary, valid, idx, tie_break):
+    """``(top_score, top_ties, top_ties_after, cut_ties)`` of a search's valid scores."""
+    v = scores[valid]
+    if v.size == 0:
+        return None, 0, 0, 0
+    top = float(v.max())
+    at_top = valid & (scores == v.max())
+    ties = int(at_top.sum())
+    after = ties
+    if tie_break == "soft" and secondary is not None and ties > 1:
+        sec = secondary[at_top]
+        after = int((sec == sec.max()).sum())
+    cut = int((v == scores[idx[-1]]).sum()) if len(idx) else 0
+    return top, ties, after, cut
+
+
 def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
            budget_s: float | None = None, beta: float | None = None,
-           block_rows: int = BLOCK_ROWS, mc_masks: str = "fixed") -> SearchResult:
+           block_rows: int = BLOCK_ROWS, mc_masks: str = "fixed",
+           tie_break: str = DEFAULT_TIE_BREAK) -> SearchResult:
     """Score the pool's unlabelled candidate pairs with ``acq`` and pick the best ``n``.
 
     ``model``: a :class:`~oprl_cli.reward.model.RewardModel` (None only for ``random``);
@@ -176,9 +259,12 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
     for every pair, so each sample is one reward function -- or ``"per-pair"``, the paper's
     code: every pair draws its own ``mc_samples`` masks (from a seeded bank of
     :data:`MC_MASK_BANK`), one mask per sample shared by the pair's two snippets.
+    ``tie_break``: how pairs with equal scores are ordered, ``soft``, ``random`` or ``first``
+    (see the module's docstring).
     """
     t0 = time.perf_counter()
     check_mc_masks(mc_masks)
+    check_tie_break(tie_break)
     acquisition = get_acquisition(acq)
     kind = acquisition.posterior
     if n < 1:
@@ -226,6 +312,9 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
     returns = np.zeros((bank or S, pool.num_snippets), np.float32)
     known = np.zeros(pool.num_snippets, bool)
     scores = np.full(P, -np.inf, np.float32)
+    # soft disagreement, the secondary key of --tie-break soft (the score itself when it is)
+    secondary = np.full(P, -np.inf, np.float32) if tie_break == "soft" else None
+    same = acquisition.measure == "soft"
     pending = free.copy()
     states = 0
     pa, pb = pool.pairs[:, 0], pool.pairs[:, 1]
@@ -238,11 +327,18 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
         ready = np.flatnonzero(pending & known[pa] & known[pb])
         if ready.size and per_pair:
             m = pair_masks[:, ready]
-            scores[ready] = _score_fn(acquisition)(returns[m, pa[ready]], returns[m, pb[ready]],
-                                                   beta)
+            ra, rb = returns[m, pa[ready]], returns[m, pb[ready]]
+            scores[ready] = _score_fn(acquisition)(ra, rb, beta)
+            if secondary is not None:
+                secondary[ready] = scores[ready] if same else soft_disagreement(ra, rb, beta)
             pending[ready] = False
         elif ready.size:
             scores[ready] = acquisition.score_pairs(returns, pool.pairs[ready], beta)
+            if secondary is not None:
+                from oprl_cli.reward.acquisition import score_pairs
+
+                secondary[ready] = scores[ready] if same else \
+                    score_pairs(returns, pool.pairs[ready], "soft", beta)
             pending[ready] = False
         if budget_s is not None and time.perf_counter() - t0 >= budget_s and \
                 s + per < snip_order.shape[0] and (free & ~pending).any():
@@ -251,15 +347,35 @@ def search(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
             break
     scored = int((free & ~pending).sum())
     valid = free & ~pending
-    order = np.lexsort((-tie, -scores))
+    order = rank(scores, tie_break, tie, secondary)
     order = order[valid[order]]
     take = min(n, scored)
-    idx, relaxed = top_distinct(order, pool, take)
+    if acquisition.select == "kcenter" and take > 0:
+        cand, _ = top_distinct(order, pool, min(scored, KCENTER_POOL * take))
+        idx = kcenter_select(cand, dataset, pool, take, np.flatnonzero(~free))
+        idx = idx[np.argsort(-scores[idx], kind="stable")]  # best first, as always
+        relaxed = len(cand) < take
+    else:
+        idx, relaxed = top_distinct(order, pool, take)
     if relaxed:
         notes.append("not enough high-scoring pairs without shared snippets; some snippets "
                      "repeat")
+    top, ties, after, cut = _tie_stats(scores, secondary, valid, idx, tie_break)
     return SearchResult(idx, scores[idx], acq, n_free, scored, time.perf_counter() - t0,
-                        budget_s, beta, S, states, notes)
+                        budget_s, beta, S, states, notes, tie_break, top, ties, after, cut)
+
+
+def rank(scores: np.ndarray, tie_break: str, tie: np.ndarray,
+         secondary: np.ndarray | None = None) -> np.ndarray:
+    """All pair indices, best first: by ``scores``, ties broken by ``tie_break``: ``soft``
+    (``secondary`` descending, then the random ``tie`` key), ``random`` (``tie``), ``first``
+    (the lower pair index)."""
+    check_tie_break(tie_break)
+    if tie_break == "first":
+        return np.argsort(-scores, kind="stable")
+    if tie_break == "soft" and secondary is not None:
+        return np.lexsort((-tie, -secondary, -scores))
+    return np.lexsort((-tie, -scores))
 
 
 def _score_fn(acquisition):
@@ -277,11 +393,12 @@ def _score_fn(acquisition):
 
 def select_queries(model, dataset, pool, acq: str, n: int, exclude=None, seed: int = 0,
                    budget_s: float | None = None, beta: float | None = None,
-                   mc_masks: str = "fixed") -> tuple[np.ndarray, np.ndarray]:
+                   mc_masks: str = "fixed", tie_break: str = DEFAULT_TIE_BREAK
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Indices into ``pool.pairs`` of the ``n`` best queries (best first) and their scores.
 
     See :func:`search` (which also reports how the search went).
     """
     r = search(model, dataset, pool, acq, n, exclude, seed, budget_s, beta,
-               mc_masks=mc_masks)
+               mc_masks=mc_masks, tie_break=tie_break)
     return r.idx, r.scores

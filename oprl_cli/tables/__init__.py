@@ -6,7 +6,8 @@ Inputs are recognised by content, not by name:
   degradation table: GT / Avg / Zero / Random mean ± SE and the degradation %, one row per
   (dataset, algorithm);
 * ``oprl learn-reward`` summaries (``summary.json``: acquisition, seed, schedule, held-out
-  accuracy after every round) -> the held-out accuracy table and its learning curves;
+  accuracy after every round) -> the held-out accuracy table and its learning curves (a run
+  made with an explicit ``--tie-break T`` is its own column, ``ACQ/T``);
 * ``oprl eval`` reports of policies trained on a learned reward, evaluated with
   ``--random-return`` and ``--gt-return`` (the paper's score: uniform random policy 0, the
   GT-reward policy 100) -> the OPRL table: mean ± SE over seeds of that score per dataset and
@@ -17,6 +18,11 @@ its training data was relabelled with (``meta.reward.model_sha256`` of the relab
 which the policy file and so the eval report record): the run's final ``reward.h5`` gives the
 OPRL table's cell, a ``reward-RR.h5`` (``learn-reward --keep-models``) the point of round RR on
 the normalised-return learning curve.
+
+With rliable installed (``pip install 'oprl[stats]'``), :func:`add_statistics` adds to both the
+accuracy and the OPRL tables each acquisition's IQM with a stratified-bootstrap 95 % interval
+and its probability of improvement over Random with the paired per-seed differences
+(:mod:`oprl_cli.tables.stats`); the curves then show IQM with bootstrap bands.
 
 :func:`load_inputs` reads and classifies; :func:`degradation_table`, :func:`oprl_table` and
 :func:`accuracy_table` are pure functions of what was read; :func:`markdown` and :func:`csv_rows`
@@ -37,7 +43,9 @@ from oprl_cli.errors import FormatError, OprlError
 
 #: the paper's acquisitions in its column order, with its column names
 ACQ_NAMES = {"random": "Random", "ensem-dis": "EnsemDis", "ensem-info": "EnsemInfo",
-             "drop-dis": "DropDis", "drop-info": "DropInfo"}
+             "drop-dis": "DropDis", "drop-info": "DropInfo", "ensem-soft": "EnsemSoft",
+             "ensem-ent": "EnsemEnt", "ensem-kcenter": "EnsemKCenter", "drop-soft": "DropSoft",
+             "drop-ent": "DropEnt", "drop-kcenter": "DropKCenter"}
 #: the paper's dataset order (others follow alphabetically)
 DATASET_ORDER = ["maze2d-umaze", "maze2d-medium", "maze2d-large", "maze2d-open",
                  "halfcheetah-random", "hopper-random", "cartpole-free"]
@@ -134,7 +142,10 @@ def _learn_run(path: Path, obj: dict, names: dict) -> LearnRun:
         hist = [{"round": int(h["round"]), "labels": int(h["labels"]),
                  "heldout_accuracy": _num(h.get("heldout_accuracy"))} for h in obj["history"]]
         rounds = int(obj["rounds"])
-        run = LearnRun(str(path), _dataset_name(obj.get("dataset"), names), str(obj["acquisition"]),
+        acq = str(obj["acquisition"])
+        if obj.get("tie_break") and acq != "random":
+            acq = f"{acq}/{obj['tie_break']}"
+        run = LearnRun(str(path), _dataset_name(obj.get("dataset"), names), acq,
                        int(obj["seed"]), int(obj["initial"]), int(obj["per_round"]), rounds,
                        hist, {})
     except (KeyError, TypeError, ValueError) as e:
@@ -366,7 +377,7 @@ def oprl_table(inp: Inputs, warn: Callable[[str], None] = lambda s: None) -> dic
     for run in inp.runs:
         groups.setdefault(_group_key(run), []).append(run)
     rows, curves = [], []
-    acqs_all = _order({r.acquisition for r in inp.runs}, list(ACQ_NAMES))
+    acqs_all = _order({r.acquisition for r in inp.runs}, _acq_order())
     for key in sorted(groups, key=lambda k: (DATASET_ORDER.index(k[0]) if k[0] in DATASET_ORDER
                                              else len(DATASET_ORDER), k)):
         runs = groups[key]
@@ -395,7 +406,8 @@ def oprl_table(inp: Inputs, warn: Callable[[str], None] = lambda s: None) -> dic
                 if ev.gt_return is not None:
                     gr.setdefault(run.seed, []).append(ev.gt_return)
             cell = mean_se(per_seed)
-            cell.update(seeds=seeds, runs=len(mine), returns=rets, reports=reports)
+            cell.update(seeds=seeds, runs=len(mine), returns=rets, reports=reports,
+                        by_seed=dict(zip(seeds, per_seed)))
             row["cells"][acq] = cell
             # normalised return vs labels, where models of earlier rounds were evaluated too
             pts = []
@@ -423,7 +435,7 @@ def accuracy_table(inp: Inputs) -> list[dict]:
     groups: dict[tuple, list[LearnRun]] = {}
     for run in inp.runs:
         groups.setdefault(_group_key(run) + (run.acquisition,), []).append(run)
-    acq_order = list(ACQ_NAMES)
+    acq_order = _acq_order()
     keys = sorted(groups, key=lambda k: (
         DATASET_ORDER.index(k[0]) if k[0] in DATASET_ORDER else len(DATASET_ORDER), k[0], k[1],
         acq_order.index(k[2]) if k[2] in acq_order else len(acq_order), k[2]))
@@ -432,15 +444,73 @@ def accuracy_table(inp: Inputs) -> list[dict]:
         runs = sorted(groups[key], key=lambda r: r.seed)
         pts = []
         for r in range(key[1][2] + 1):
-            vals = [h["heldout_accuracy"] for run in runs for h in run.history
-                    if h["round"] == r]
-            st = mean_se(vals)
-            st.update(round=r, labels=runs[0].labels_after(r))
+            by_seed = {run.seed: h["heldout_accuracy"] for run in runs for h in run.history
+                       if h["round"] == r}
+            st = mean_se(by_seed.values())
+            st.update(round=r, labels=runs[0].labels_after(r), by_seed=by_seed)
             pts.append(st)
         out.append({"dataset": key[0], "initial": key[1][0], "per_round": key[1][1],
                     "rounds": key[1][2], "acquisition": key[2],
                     "seeds": [r.seed for r in runs], "points": pts})
     return out
+
+
+# ---- statistics (rliable; optional) ------------------------------------------------------------
+
+def add_statistics(opr: dict, acc: list[dict], reps: int | None = None, seed: int = 0,
+                   curves: bool = True) -> None:
+    """Add rliable's statistics to the tables in place (:mod:`oprl_cli.tables.stats`).
+
+    Accuracy rows: each point's ``boot`` (IQM and its stratified-bootstrap 95 % interval, with
+    ``curves``; always for the last point) and the row's ``vs_random`` at the last point
+    (probability of improvement over the Random row of the same dataset and schedule, and the
+    paired per-seed differences). OPRL cells: ``boot`` and ``vs_random`` likewise.
+    Raises OprlError naming ``pip install 'oprl[stats]'`` when rliable is missing."""
+    from oprl_cli.tables import stats
+
+    stats.require_rliable()
+    reps = reps or stats.DEFAULT_REPS
+    rand: dict[tuple, dict] = {}
+    for r in acc:
+        if r["acquisition"] == "random":
+            rand[(r["dataset"], r["initial"], r["per_round"], r["rounds"])] = r
+    for r in acc:
+        pts = r["points"]
+        for i, pt in enumerate(pts):
+            if curves or i == len(pts) - 1:
+                pt["boot"] = stats.iqm_interval(pt["by_seed"].values(), reps, seed)
+        base = rand.get((r["dataset"], r["initial"], r["per_round"], r["rounds"]))
+        r["vs_random"] = None
+        if base is not None and base is not r:
+            r["vs_random"] = stats.improvement(pts[-1]["by_seed"], base["points"][-1]["by_seed"],
+                                               reps, seed)
+    for row in opr["rows"]:
+        base = row["cells"].get("random")
+        for a, c in row["cells"].items():
+            c["boot"] = stats.iqm_interval(c["by_seed"].values(), reps, seed)
+            c["vs_random"] = None if base is None or a == "random" else \
+                stats.improvement(c["by_seed"], base["by_seed"], reps, seed)
+
+
+def markdown_statistics(rows: list[tuple[str, dict | None, dict | None, dict]], what: str,
+                        digits: int) -> str:
+    """Rows ``(acquisition, boot, vs_random, mean_se)`` as a markdown table."""
+    from oprl_cli.tables.stats import fmt_interval, fmt_paired, fmt_poi
+
+    body = [[acq_name(a) + f" (n={st.get('n', 0)})", fmt_interval(b, digits=digits),
+             pm(st, digits), fmt_poi(v), fmt_paired(v, digits)] for a, b, v, st in rows]
+    return _md_table(["Acquisition", f"IQM {what} [95 % CI]", "mean ± SE",
+                      "P(improvement over Random) [95 % CI]",
+                      "paired diff. vs Random [95 % CI], W/T/L"], body)
+
+
+STATS_NOTE = ("IQM: interquartile mean over seeds (rliable's, trimming floor(n/4) seeds from "
+              "each end) with its stratified-bootstrap 95 % interval; P(improvement): rliable's "
+              "probability that a seed of the acquisition beats a seed of Random (Mann-Whitney, "
+              "ties half) with its bootstrap interval, * when the interval lies above 0.5; paired "
+              "diff.: mean over the seeds both have of (acquisition - Random) on the same seed "
+              "(same pool, held-out pairs and initial pairs), its percentile bootstrap interval "
+              "over seeds, and wins / ties / losses.")
 
 
 # ---- formatting ------------------------------------------------------------------------------
@@ -454,7 +524,12 @@ def pm(st: dict | None, digits: int = 1) -> str:
 
 
 def acq_name(a: str) -> str:
-    return ACQ_NAMES.get(a, a)
+    base, _, tb = a.partition("/")
+    return ACQ_NAMES.get(base, base) + (f" ({tb} ties)" if tb else "")
+
+
+def _acq_order() -> list[str]:
+    return [a + t for a in ACQ_NAMES for t in ("", "/first", "/random", "/soft")]
 
 
 def _md_table(header: list[str], rows: list[list[str]], align: list[str] | None = None) -> str:
@@ -501,13 +576,24 @@ def markdown_oprl(t: dict) -> str:
                                            for c in cells] +
                     [_f(r["random_return"], 2), _f(r["gt_return"], 2)])
         iqm_body.append([r["dataset"], lab] + [_f(c.get("iqm") if c else None) for c in cells])
+    stat = []
+    for r in t["rows"]:
+        if not any("boot" in c for c in r["cells"].values()):
+            continue
+        lab = f"{r['initial']} + {r['rounds']}x{r['per_round']} = {r['labels']}"
+        stat.append(f"### {r['dataset']}, {lab} labels: statistics\n\n" + markdown_statistics(
+            [(a, r["cells"][a].get("boot"), r["cells"][a].get("vs_random"), r["cells"][a])
+             for a in acqs if a in r["cells"]], "score", 1) + "\n")
+    if stat:
+        stat.append(STATS_NOTE + "\n")
     return ("## OPRL: normalised return of the policy trained on the learned reward\n\n" +
             _md_table(header, body) + "\n\nMean ± SE over training seeds (n) of the paper's "
             "score 100 (R - R_random) / (R_GT - R_random): the uniform random policy is 0, the "
             "policy trained on the ground-truth reward with the same algorithm and budget is "
             "100. The last two columns are those references' raw returns (mean over seeds).\n\n"
             "### Interquartile mean over seeds\n\n" +
-            _md_table(["Dataset", "Labels"] + [acq_name(a) for a in acqs], iqm_body) + "\n")
+            _md_table(["Dataset", "Labels"] + [acq_name(a) for a in acqs], iqm_body) + "\n" +
+            ("\n" + "\n".join(stat) if stat else ""))
 
 
 def markdown_accuracy(rows: list[dict]) -> str:
@@ -522,6 +608,12 @@ def markdown_accuracy(rows: list[dict]) -> str:
                 [pm(pt, 3) for pt in r["points"]] for r in rs]
         parts.append(f"### {ds}: {i} initial + {n} rounds of {p} (columns: labels)\n\n" +
                      _md_table(header, body) + "\n")
+        if any("boot" in r["points"][-1] for r in rs):
+            parts.append(f"#### {ds}: held-out accuracy after {labels[-1]} labels, statistics"
+                         "\n\n" + markdown_statistics(
+                             [(r["acquisition"], r["points"][-1].get("boot"), r.get("vs_random"),
+                               r["points"][-1]) for r in rs], "accuracy", 3) + "\n\n" +
+                         STATS_NOTE + "\n")
     parts.append("Mean ± SE over seeds of the reward model's accuracy on the pool's held-out "
                  "pairs (against the teacher's reward).\n")
     return "\n".join(parts)
@@ -576,6 +668,20 @@ def _slug(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in s)
 
 
+def accuracy_series(r: dict, boot: bool):
+    """One accuracy row as a plot series: IQM with its bootstrap band when ``boot``, else mean
+    ± SE."""
+    from oprl_cli.tables.plot import Series
+
+    pts = r["points"]
+    lab = f"{acq_name(r['acquisition'])} (n={len(r['seeds'])})"
+    x = [pt["labels"] for pt in pts]
+    if boot:
+        return Series(lab, x, [pt["boot"]["iqm"] for pt in pts],
+                      lo=[pt["boot"]["lo"] for pt in pts], hi=[pt["boot"]["hi"] for pt in pts])
+    return Series(lab, x, [pt["mean"] for pt in pts], [pt["se"] for pt in pts])
+
+
 def plots(t_oprl: dict, acc: list[dict], out: Path) -> list[Path]:
     """Learning curves as PNGs: held-out accuracy vs labels per dataset (and schedule), and
     normalised return vs labels where earlier rounds' models were evaluated."""
@@ -587,14 +693,14 @@ def plots(t_oprl: dict, acc: list[dict], out: Path) -> list[Path]:
         by.setdefault((r["dataset"], r["initial"], r["per_round"], r["rounds"]), []).append(r)
     multi = {k[0] for k in by if sum(1 for j in by if j[0] == k[0]) > 1}
     for (ds, i, p, n), rs in by.items():
-        ser = [Series(f"{acq_name(r['acquisition'])} (n={len(r['seeds'])})",
-                      [pt["labels"] for pt in r["points"]], [pt["mean"] for pt in r["points"]],
-                      [pt["se"] for pt in r["points"]]) for r in rs]
+        boot = all("boot" in pt for r in rs for pt in r["points"])
+        ser = [accuracy_series(r, boot) for r in rs]
         if not any(pt["mean"] is not None for r in rs for pt in r["points"]):
             continue
         name = f"accuracy-{_slug(ds)}" + (f"-{i}-{p}x{n}" if ds in multi else "") + ".png"
         files.append(line_plot(ser, out / name, title=f"{ds}: held-out accuracy",
-                               xlabel="labels", ylabel="held-out accuracy (mean ± SE)"))
+                               xlabel="labels", ylabel="held-out accuracy (IQM, bootstrap 95 % "
+                               "band)" if boot else "held-out accuracy (mean ± SE)"))
     cby: dict[tuple, list[dict]] = {}
     for c in t_oprl["return_curves"]:
         cby.setdefault((c["dataset"], tuple(c["schedule"])), []).append(c)
@@ -611,11 +717,22 @@ def plots(t_oprl: dict, acc: list[dict], out: Path) -> list[Path]:
     return files
 
 
-def build_tables(inp: Inputs, warn: Callable[[str], None] = lambda s: None
+def build_tables(inp: Inputs, warn: Callable[[str], None] = lambda s: None,
+                 stats: bool | None = None, reps: int | None = None
                  ) -> tuple[list[dict], dict, list[dict], str]:
+    """The tables and their markdown. ``stats``: True adds rliable's statistics
+    (:func:`add_statistics`; OprlError when rliable is missing), False leaves them out, None
+    adds them when rliable imports (else a ``warn`` naming the extra)."""
     deg = degradation_table(inp)
     opr = oprl_table(inp, warn)
     acc = accuracy_table(inp)
+    if stats is not False and (acc or opr["rows"]):
+        try:
+            add_statistics(opr, acc, reps)
+        except OprlError as e:
+            if stats:
+                raise
+            warn(f"no IQM, bootstrap intervals or probability of improvement: {e}")
     md = []
     if deg:
         md.append(markdown_degradation(deg))
@@ -628,7 +745,8 @@ def build_tables(inp: Inputs, warn: Callable[[str], None] = lambda s: None
 
 def write_tables(inputs: Iterable[str | os.PathLike], out_dir: str | os.PathLike, *,
                  make_plots: bool = True, force: bool = False,
-                 warn: Callable[[str], None] = lambda s: None) -> TablesResult:
+                 warn: Callable[[str], None] = lambda s: None, stats: bool | None = None,
+                 reps: int | None = None) -> TablesResult:
     """Read ``inputs`` and write into ``out_dir``: ``tables.md`` (every table), and per table
     ``degradation``, ``oprl``, ``accuracy`` ``.md`` / ``.json`` / ``.csv``; PNG learning curves
     unless ``make_plots`` is False."""
@@ -646,7 +764,7 @@ def write_tables(inputs: Iterable[str | os.PathLike], out_dir: str | os.PathLike
         raise OprlError(f"{main}: already exists; pass --force to overwrite it or choose "
                         "another -o")
     inp = load_inputs(inputs)
-    deg, opr, acc, md = build_tables(inp, warn)
+    deg, opr, acc, md = build_tables(inp, warn, stats, reps)
     if not (deg or opr["rows"] or acc):
         raise OprlError("no results found in the inputs (degradation JSON, learn-reward "
                         "summary.json, eval reports); pass those files or their folders")

@@ -24,6 +24,22 @@ class Series:
     x: Sequence[float]
     y: Sequence[float]
     se: Sequence[float | None] | None = None  # half-width of the band around y (None: no band)
+    #: the band's lower and upper edges (e.g. a bootstrap 95 % interval); they win over ``se``
+    lo: Sequence[float | None] | None = None
+    hi: Sequence[float | None] | None = None
+
+    def bands(self) -> list[tuple[float, float] | None]:
+        """Per point, the band ``(low, high)`` or None."""
+        out = []
+        for i, y in enumerate(self.y):
+            if self.lo is not None and self.hi is not None and self.lo[i] is not None and \
+                    self.hi[i] is not None:
+                out.append((float(self.lo[i]), float(self.hi[i])))
+            elif self.se is not None and self.se[i] is not None and y is not None:
+                out.append((float(y) - float(self.se[i]), float(y) + float(self.se[i])))
+            else:
+                out.append(None)
+        return out
 
 
 def nice_ticks(lo: float, hi: float, target: int = 6, min_step: float = 0.0) -> list[float]:
@@ -75,8 +91,8 @@ def line_plot(series: Sequence[Series], path: str | os.PathLike, *, title: str =
 
     from oprl_cli.formats.common import atomic_path
 
-    pts = [(float(x), float(y), None if s.se is None or s.se[i] is None else float(s.se[i]))
-           for s in series for i, (x, y) in enumerate(zip(s.x, s.y))
+    pts = [(float(x), float(y), b) for s in series
+           for (x, y), b in zip(zip(s.x, s.y), s.bands())
            if y is not None and math.isfinite(float(y))]
     if not pts:
         raise ValueError("nothing to plot: no finite point")
@@ -91,8 +107,8 @@ def line_plot(series: Sequence[Series], path: str | os.PathLike, *, title: str =
         legend_w = max(d.textlength(s.label, font=f_small) for s in series) + 44 * scale
         right += int(legend_w)
     xs = [p[0] for p in pts]
-    ys = [p[1] for p in pts] + [p[1] + p[2] for p in pts if p[2] is not None] + \
-        [p[1] - p[2] for p in pts if p[2] is not None] + [h[0] for h in hlines]
+    ys = [p[1] for p in pts] + [v for p in pts if p[2] is not None for v in p[2]
+                                if math.isfinite(v)] + [h[0] for h in hlines]
     whole = all(float(x).is_integer() for x in xs)  # e.g. numbers of labels: whole ticks
     xt, yt = nice_ticks(min(xs), max(xs), min_step=1.0 if whole else 0.0), \
         nice_ticks(min(ys), max(ys))
@@ -125,14 +141,13 @@ def line_plot(series: Sequence[Series], path: str | os.PathLike, *, title: str =
                    font=f_small, anchor="lb")
     for k, s in enumerate(series):
         c = COLOURS[k % len(COLOURS)]
-        p = [(float(x), float(y), None if s.se is None or s.se[i] is None else float(s.se[i]))
-             for i, (x, y) in enumerate(zip(s.x, s.y))
+        p = [(float(x), float(y), b) for (x, y), b in zip(zip(s.x, s.y), s.bands())
              if y is not None and math.isfinite(float(y))]
-        p.sort()
-        band = [q for q in p if q[2] is not None and math.isfinite(q[2])]
+        p.sort(key=lambda q: (q[0], q[1]))
+        band = [q for q in p if q[2] is not None and all(math.isfinite(v) for v in q[2])]
         if len(band) >= 2:
-            poly = [(X(x), Y(y + e)) for x, y, e in band] + \
-                [(X(x), Y(y - e)) for x, y, e in reversed(band)]
+            poly = [(X(x), Y(e[1])) for x, y, e in band] + \
+                [(X(x), Y(e[0])) for x, y, e in reversed(band)]
             d.polygon(poly, fill=c + (50,))
         if len(p) >= 2:
             d.line([(X(x), Y(y)) for x, y, _ in p], fill=c, width=3 * scale, joint="curve")
