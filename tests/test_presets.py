@@ -161,3 +161,27 @@ def test_paper_differences_document_covers_every_preset_entry():
                 assert k in doc and f"{v:,}" in doc, (t.prefix, k, v)
             if t.length:
                 assert f"{t.length:,} iterations" in doc, t.prefix
+
+
+def test_tie_break_is_recorded_and_the_paper_preset_takes_the_first(cli, data, tmp_path):
+    """learn-reward records each round's ties (summary.json and the queries files) and its
+    --tie-break; --preset paper breaks ties by the first candidate, as the paper's argmax."""
+    plain = _summary(cli, data, tmp_path / "plain", "--acq", "ensem-dis", "--tie-break", "soft")
+    paper = _summary(cli, data, tmp_path / "paper", "--acq", "ensem-dis", "--preset", "paper")
+    assert plain["tie_break"] == "soft" and paper["tie_break"] == "first"
+    for s, tb in ((plain, "soft"), (paper, "first")):
+        r0, r1 = s["history"]
+        assert r0["search"]["top_ties"] is None  # round 0 is random: nothing scored
+        srch = r1["search"]
+        assert srch["tie_break"] == tb and srch["top_ties"] >= 1
+        assert 1 <= srch["top_ties_after"] <= srch["top_ties"]
+        q = read_queries(tmp_path / ("plain" if tb == "soft" else "paper") / "queries-01.h5")
+        assert q.search["top_ties"] == srch["top_ties"] and q.search["tie_break"] == tb
+    given = _summary(cli, data, tmp_path / "given", "--acq", "ensem-dis", "--preset", "paper",
+                     "--tie-break", "random")
+    assert given["tie_break"] == "random"
+    r = cli("info", tmp_path / "plain" / "queries-01.h5", "--json")
+    assert r.code == 0, r.err
+    assert "share the top score" in json.loads(r.out)["ties"]
+    bad = cli("learn-reward", data, *SMALL, "--tie-break", "best", "-o", tmp_path / "bad")
+    assert bad.code == 2 and len(bad.err.strip().splitlines()) == 1 and "--tie-break" in bad.err
