@@ -59,6 +59,21 @@ def test_probability_of_improvement_counts_ties_half():
     assert p["mean_diff"] == 2.0 and p["diff_lo"] == 2.0 and p["diff_hi"] == 2.0
 
 
+def test_improvement_interval_is_seeded():
+    """rliable's independent bootstrap draws from numpy's global generator: the same seed still
+    gives the same interval, and the global generator is left as it was."""
+    x = {i: 0.8 + 0.01 * ((i * 7) % 9) for i in range(9)}
+    y = {i: 0.79 + 0.01 * ((i * 4) % 9) for i in range(9)}
+    np.random.seed(123)
+    before = np.random.random()
+    np.random.seed(123)
+    a = stats.improvement(x, y, reps=500, seed=3)
+    assert np.random.random() == before
+    np.random.seed(999)
+    b = stats.improvement(x, y, reps=500, seed=3)
+    assert (a["poi_lo"], a["poi_hi"]) == (b["poi_lo"], b["poi_hi"])
+
+
 def test_paired_differences_use_the_common_seeds_only():
     x = {0: 1.0, 1: 2.0, 2: 3.0, 5: 9.0}
     y = {0: 0.0, 1: 2.0, 2: 4.0, 7: 0.0}

@@ -55,11 +55,18 @@ def _clean(values) -> np.ndarray:
 def _interval(rly, score_dict: dict, func, reps: int, seed: int) -> tuple[dict, dict]:
     import warnings
 
-    with warnings.catch_warnings():  # arch deprecates the RandomState that rliable passes it
-        warnings.simplefilter("ignore", FutureWarning)
-        return rly.get_interval_estimates(score_dict, func, reps=int(reps),
-                                          confidence_interval_size=CONFIDENCE,
-                                          random_state=np.random.RandomState(int(seed)))
+    # rliable's StratifiedIndependentBootstrap (the probability of improvement's) draws from
+    # numpy's global generator whatever random_state says: seed that too, and restore it
+    state = np.random.get_state()
+    np.random.seed(int(seed) & 0xFFFFFFFF)
+    try:
+        with warnings.catch_warnings():  # arch deprecates the RandomState rliable passes it
+            warnings.simplefilter("ignore", FutureWarning)
+            return rly.get_interval_estimates(score_dict, func, reps=int(reps),
+                                              confidence_interval_size=CONFIDENCE,
+                                              random_state=np.random.RandomState(int(seed)))
+    finally:
+        np.random.set_state(state)
 
 
 def iqm_interval(values: Sequence[float], reps: int = DEFAULT_REPS, seed: int = 0) -> dict:
