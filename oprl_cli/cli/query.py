@@ -25,7 +25,8 @@ TieBreakOpt = Annotated[Optional[str], typer.Option(
     "disagreement takes only 4 values with 7 members, so many pairs tie): soft (by the soft "
     "disagreement, the std of the samples' Bradley-Terry probabilities, then at random), "
     "random (seeded), first (the lowest pair index, the paper's argmax; --preset paper) "
-    "[default: oprl_cli.reward.select.DEFAULT_TIE_BREAK].", show_default=False)]
+    "[default: random, which beat soft on 9-seed maze runs: results/acquisition.md].",
+    show_default=False)]
 
 
 def _show(queries, n_show: int = 10) -> None:

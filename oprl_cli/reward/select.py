@@ -54,7 +54,9 @@ MC_MASKS = ("fixed", "per-pair")
 MC_MASK_BANK = 1000
 
 
-#: ``search(tie_break=...)``'s default: chosen by results/acquisition.md's measurements
+#: ``search(tie_break=...)``'s default, chosen by results/acquisition.md's pre-registered rule:
+#: over 18 (maze, seed) runs ensem-dis with soft ties ended 0.019 below random ties in held-out
+#: accuracy (6 wins, 12 losses), so random stays
 DEFAULT_TIE_BREAK = "random"
 
 
