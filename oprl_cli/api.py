@@ -197,7 +197,7 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
                    exclude=None, dataset=None, write: bool = True, force: bool = False,
                    model_ref: str | None = None, labels_ref: str | None = None,
                    pool_ref: PathLike | None = None, reward_config=None, provenance_inputs: list | None = None,
-                   command: list | None = None) -> QueriesResult:
+                   command: list | None = None, tie_break: str | None = None) -> QueriesResult:
     """Choose the ``n`` most informative unlabelled pairs of ``pool`` with acquisition ``acq``.
 
     ``pool``: a pool file, a dataset file (its default pool is made or reused beside it) or a
@@ -207,7 +207,8 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
     or :class:`~oprl_cli.formats.labels.Labels` (their pairs are never asked again). Which model
     scores is :func:`oprl_cli.reward.loop.scorer_for`'s rule. ``exclude``: more pair indices (or
     a boolean mask) not to ask. ``mc_masks``: MC dropout's samples when scoring, ``fixed`` or
-    ``per-pair`` (the paper's; see :func:`oprl_cli.reward.select.search`). Writes the
+    ``per-pair`` (the paper's; see :func:`oprl_cli.reward.select.search`). ``tie_break``:
+    ``soft``, ``random`` or ``first`` (None: ``select.DEFAULT_TIE_BREAK``). Writes the
     queries to ``output`` (derived beside the pool when None) unless ``write=False``.
     """
     a = acquisition_of(acq)  # looked up once; the object goes down
@@ -256,7 +257,8 @@ def choose_queries(pool, acq: str = "ensem-dis", n: int = 1, *, model=None, labe
     sc = scorer_for(a, ds, model=scorer_model, model_ref=model_ref, labels=lab,
                     labels_ref=labels_ref, seed=seed, config=reward_config)
     res = search(sc.model, ds, the_pool, sc.used, n, ex, seed,
-                 budget_s if sc.model is not None else None, beta, mc_masks=mc_masks)
+                 budget_s if sc.model is not None else None, beta, mc_masks=mc_masks,
+                 **({} if tie_break is None else {"tie_break": tie_break}))
     q = queries_from_search(res, the_pool, pool_path, sc.description, a.name, labels_ref)
     if out is not None:
         inputs = provenance_inputs
@@ -647,7 +649,7 @@ def _one_round(r, ds, ds_eval, pool, pool_path, cfg, rcfg, model, heldout, label
         pool_ref=pool_path, model_ref=str(reward_path), labels=labels,
         labels_ref=str(labels_path) if labels is not None else None, dataset=ds,
         seed=seed_r, budget_s=cfg.budget_s, beta=cfg.acq_beta, mc_masks=cfg.mc_masks,
-        output=q_path, provenance_inputs=q_inputs, command=cmd)
+        output=q_path, tie_break=cfg.tie_break, provenance_inputs=q_inputs, command=cmd)
     res, q = chosen.search, chosen.queries
     t_sel = time.perf_counter() - t0
     for note in res.notes:
@@ -684,7 +686,8 @@ def _one_round(r, ds, ds_eval, pool, pool_path, cfg, rcfg, model, heldout, label
            "queries": {"pair_index": q.pair_index.tolist(), "score": q.score.tolist(),
                        "label": new.label.tolist()},
            "train_loss": metrics.get("final_loss"), "select_s": t_sel, "label_s": t_lab,
-           "fit_s": t_fit, "scored": res.scored, "file": q_path.name}
+           "fit_s": t_fit, "scored": res.scored, "file": q_path.name,
+           "search": res.summary()}
     log(f"round {r:2d}: {len(labels):3d} labels ({q.acquisition}, "
         f"{'+'.join(str(x) for x in new.label.tolist())})  held-out accuracy "
         f"{acc:.3f}  (select {t_sel:.2f} s, fit {t_fit:.2f} s)")
@@ -701,7 +704,7 @@ def _write_summary(ds, dataset_path, pool, pool_path, cfg, rcfg, rounds, labels_
         "epochs_initial": cfg.epochs_initial, "epochs_round": cfg.epochs_round,
         "warm_start": cfg.warm_start, "teacher": cfg.teacher.describe(),
         "reward_config": rcfg.to_dict(), "acq_beta": cfg.acq_beta, "mc_masks": cfg.mc_masks,
-        "heldout_pairs": int(len(pool.heldout)),
+        "tie_break": cfg.tie_break, "heldout_pairs": int(len(pool.heldout)),
         "final_heldout_accuracy": final["heldout_accuracy"], "labels": final["labels"],
         "reward": str(reward_path), "labels_file": str(labels_path),
         "seconds": seconds, "command": cmd, "history": rounds,
@@ -998,11 +1001,12 @@ def degradation(dataset: PathLike, algo: str = "awr", output: PathLike | None = 
 
 def tables(inputs: Sequence[PathLike] | PathLike, output: PathLike = "tables", *,
            plots: bool = True, force: bool = False,
-           warn: Callable[[str], None] | None = None):
+           warn: Callable[[str], None] | None = None, stats: bool | None = None,
+           reps: int | None = None):
     """The paper's tables from result files or folders of them (``oprl degradation`` JSON,
     learn-reward ``summary.json``, eval reports): markdown, JSON and CSV files and PNG learning
     curves in the folder ``output`` (see :mod:`oprl_cli.tables`). Returns a
     :class:`~oprl_cli.tables.TablesResult` (its ``path``: ``tables.md``)."""
     paths = [inputs] if _is_path(inputs) else list(inputs)
     return write_tables(paths, output, make_plots=plots, force=force,
-                        warn=warn or (lambda s: None))
+                        warn=warn or (lambda s: None), stats=stats, reps=reps)

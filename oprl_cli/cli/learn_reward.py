@@ -14,7 +14,7 @@ from oprl_cli.cli.common import (DeviceOpt, ForceOpt, InputArg, JsonOpt, McMasks
                                  TensorboardOpt)
 from oprl_cli.cli.label import (BetaOpt, EqualOpt, GammaOpt, MistakeOpt, SkipOpt, TaskOpt,
                                 teacher_config)
-from oprl_cli.cli.query import AcqOpt
+from oprl_cli.cli.query import AcqOpt, TieBreakOpt
 from oprl_cli.device import use_device
 from oprl_cli.errors import OprlError
 from oprl_cli.paths import derive_output
@@ -68,6 +68,7 @@ def learn_reward_cmd(
         "--budget-s", help="Anytime search budget per round, seconds.", show_default=False)]
     = None,
     mc_masks: McMasksOpt = "fixed",
+    tie_break: TieBreakOpt = None,
     length: Annotated[int, typer.Option("--length", help="Snippet steps (when a pool is "
                                         "made).")] = DEFAULT_LENGTH,
     snippets: Annotated[int, typer.Option("--snippets", help="Candidate snippets (when a pool "
@@ -118,7 +119,7 @@ def learn_reward_cmd(
                      warm_start=warm_start, reward=r_cfg,
                      teacher=teacher_config(task, beta, gamma, mistake, skip_below, equal_within),
                      acq_beta=acq_beta, budget_s=budget_s, seed=seed, keep_models=keep_models,
-                     mc_masks=mc_masks)
+                     mc_masks=mc_masks, tie_break=tie_break)
     src = read_input_path(dataset, "dataset or pool")
     # the folder api.learn_reward would choose, found here: it names the TensorBoard run
     output = derive_output(output, src, f"learn-{cfg.validate().acq}", ext="", force=force)
