@@ -123,12 +123,11 @@ def test_wrap_breaks_at_spaces_within_the_width():
 
 
 def test_header_speaks_plain_words():
-    from oprl_cli.interactive.terminal import ACQUISITION_PHRASES
     from oprl_cli.reward.acquisition import ACQUISITION_REGISTRY
 
-    for name in ACQUISITION_REGISTRY.builtin_names():
+    for name in ACQUISITION_REGISTRY.builtin_names():  # every built-in speaks plain words
         phrase = acquisition_phrase(name)
-        assert name in ACQUISITION_PHRASES and "-" not in phrase and "chosen by" not in phrase
+        assert phrase and "-" not in phrase and "chosen by" not in phrase, (name, phrase)
     assert acquisition_phrase("ensem-dis") == "chosen where the reward models disagree most"
     assert acquisition_phrase("my-plugin") == "chosen by my-plugin"
     assert "in advance" in acquisition_phrase("ensem-dis", live=False)

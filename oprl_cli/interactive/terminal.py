@@ -37,6 +37,7 @@ import zlib
 import numpy as np
 
 from oprl_cli.errors import OprlError
+from oprl_cli.reward.acquisition import get_acquisition
 
 PROTOCOLS = ("kitty", "iterm", "sixel", "blocks", "none")
 
@@ -384,22 +385,17 @@ def open_viewer(cmd: str, path: str) -> None:
 # ---- words for a labeller ----------------------------------------------------------------------
 
 #: what each built-in acquisition means to the person answering (the header's plain words)
-ACQUISITION_PHRASES = {
-    "random": "picked at random",
-    "ensem-dis": "chosen where the reward models disagree most",
-    "ensem-info": "chosen to teach the reward models the most",
-    "drop-dis": "chosen where the reward model is least sure",
-    "drop-info": "chosen to teach the reward model the most",
-}
-
-
 def acquisition_phrase(acq: str | None, live: bool = True) -> str:
     """Plain words for how the pairs were chosen (``ensem-dis`` -> "chosen where the reward
-    models disagree most"); an acquisition without a phrase (a plugin's) is named as
-    "chosen by NAME". ``live=False``: pairs of a queries file, chosen before the session."""
+    models disagree most": the registered acquisition's ``phrase``); one without a phrase (a
+    plugin's, or a name no longer registered) is named as "chosen by NAME". ``live=False``:
+    pairs of a queries file, chosen before the session."""
     if not acq:
         return "from the queries file"
-    phrase = ACQUISITION_PHRASES.get(acq, f"chosen by {acq}")
+    try:
+        phrase = get_acquisition(acq).phrase or f"chosen by {acq}"
+    except OprlError:
+        phrase = f"chosen by {acq}"
     return phrase if live else f"{phrase} (in advance)"
 
 

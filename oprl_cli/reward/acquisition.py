@@ -256,7 +256,9 @@ class Acquisition:
     ``measure``: the built-ins' name for the fused fast path of :func:`score_pairs`.
     ``select``: how a batch is taken from the ranking: ``"top"`` (the best-scored pairs without
     shared snippets) or ``"kcenter"`` (greedy k-centre over the top-scored candidates'
-    snippet features, :func:`kcenter_greedy`).
+    snippet features, :func:`kcenter_greedy`). ``phrase``: how the pairs were chosen, in
+    plain words for a labeller (the terminal prompt's and the page's header); empty: "chosen
+    by NAME".
     """
 
     name: str
@@ -265,6 +267,7 @@ class Acquisition:
     description: str = ""
     measure: str | None = None
     select: str = "top"
+    phrase: str = ""
 
     def __post_init__(self):
         if self.select not in SELECTIONS:
@@ -324,25 +327,30 @@ def _builtins() -> dict[str, Acquisition]:
           f"{KCENTER_POOL}k best by soft disagreement, labelled pairs as centres (B-Pref)")
 
     return {a.name: a for a in [
-        Acquisition("random", None, None, "uniformly random pairs (no model)"),
+        Acquisition("random", None, None, "uniformly random pairs (no model)",
+                    phrase="picked at random"),
         Acquisition("ensem-dis", "ensemble", dis, "disagreement p(1-p) of an ensemble's votes",
-                    "dis"),
+                    "dis", phrase="chosen where the reward models disagree most"),
         Acquisition("ensem-info", "ensemble", info, "information gain H(mean p) - mean H(p) of "
-                    "an ensemble", "info"),
+                    "an ensemble", "info", phrase="chosen to teach the reward models the most"),
         Acquisition("drop-dis", "dropout", dis, "disagreement of MC-dropout samples' votes",
-                    "dis"),
+                    "dis", phrase="chosen where the reward model is least sure"),
         Acquisition("drop-info", "dropout", info, "information gain of MC-dropout samples",
-                    "info"),
+                    "info", phrase="chosen to teach the reward model the most"),
         Acquisition("ensem-soft", "ensemble", soft, "soft disagreement: std of the members' "
-                    "Bradley-Terry probabilities (B-Pref, Lee et al. 2021)", "soft"),
+                    "Bradley-Terry probabilities (B-Pref, Lee et al. 2021)", "soft",
+                    phrase="chosen where the reward models' odds differ most"),
         Acquisition("ensem-ent", "ensemble", ent, "predictive entropy H(mean p) of an ensemble "
-                    "(Gal et al. 2017; PEBBLE's entropy sampling)", "ent"),
-        Acquisition("ensem-kcenter", "ensemble", soft, "ensemble: " + kc, "soft", "kcenter"),
+                    "(Gal et al. 2017; PEBBLE's entropy sampling)", "ent",
+                    phrase="chosen where the reward models are least sure together"),
+        Acquisition("ensem-kcenter", "ensemble", soft, "ensemble: " + kc, "soft", "kcenter",
+                    phrase="chosen where the reward models differ, spread over the data"),
         Acquisition("drop-soft", "dropout", soft, "soft disagreement of MC-dropout samples",
-                    "soft"),
+                    "soft", phrase="chosen where the reward model's odds vary most"),
         Acquisition("drop-ent", "dropout", ent, "predictive entropy of MC-dropout samples",
-                    "ent"),
-        Acquisition("drop-kcenter", "dropout", soft, "MC dropout: " + kc, "soft", "kcenter"),
+                    "ent", phrase="chosen where the reward model is least sure overall"),
+        Acquisition("drop-kcenter", "dropout", soft, "MC dropout: " + kc, "soft", "kcenter",
+                    phrase="chosen where the reward model is unsure, spread over the data"),
     ]}
 
 
