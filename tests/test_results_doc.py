@@ -43,11 +43,9 @@ def test_the_first_screen_is_one_summary_table_linking_each_row_to_its_section()
     for what in ("Table 1", "Table 2", "Table 5", "Constrained maze", "orbit-ccw", "orbit-cw",
                  "stay-top", "z-shape", "digit-2"):
         assert what in kinds, what
-    placeholders = [r for r in rows if "to be added" in r]
-    assert any("issue 28" in r for r in placeholders) and any("issue 25" in r for r in placeholders)
+    assert not [r for r in rows if "to be added" in r], "a placeholder row is left"
+    assert any("issue 28" in r for r in rows) and any("issue 25" in r for r in rows)
     for row in rows:
-        if row in placeholders:
-            continue
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert all(cells[:5]), row  # a paper figure (or target), oprl's, the size, met or not
         targets = LINK.findall(cells[5])
@@ -57,7 +55,7 @@ def test_the_first_screen_is_one_summary_table_linking_each_row_to_its_section()
 def test_each_section_links_its_log_and_every_link_and_picture_resolves():
     text = RESULTS.read_text()
     sections = re.findall(r"^## (\d)\. ", text, re.M)
-    assert sections == ["1", "2", "3", "4", "5"], sections  # cited as "RESULTS.md section N"
+    assert sections == ["1", "2", "3", "4", "5", "6", "7"], sections  # cited as "RESULTS.md section N"
     for block in re.split(r"^## \d\. ", text, flags=re.M)[1:]:
         assert re.search(r"\]\(results/[\w-]+\.md\)", block), block[:80]
     for doc in [RESULTS, *sorted((ROOT / "results").glob("*.md"))]:
