@@ -41,7 +41,8 @@ from oprl_cli.formats.queries import Queries
 from oprl_cli.reward.acquisition import Acquisition, get_acquisition
 from oprl_cli.reward.fit import fit_reward
 from oprl_cli.reward.model import RewardConfig
-from oprl_cli.reward.select import SearchResult, check_mc_masks, check_model_for, parse_acquisition
+from oprl_cli.reward.select import (SearchResult, check_mc_masks, check_model_for, check_tie_break,
+                                    parse_acquisition)
 from oprl_cli.reward.teachers import TeacherConfig, teach
 
 
@@ -165,7 +166,8 @@ class LoopConfig:
     teacher. acq_beta: Bradley-Terry temperature of information gain (None: ``reward.beta``).
     budget_s: anytime search budget per query round. keep_models: write every round's model.
     mc_masks: MC dropout's posterior samples when scoring pairs, ``fixed`` or ``per-pair`` (the
-    paper's; :func:`oprl_cli.reward.select.search`).
+    paper's; :func:`oprl_cli.reward.select.search`). tie_break: how equal scores are ordered,
+    ``soft``, ``random`` or ``first`` (None: ``select.DEFAULT_TIE_BREAK``).
     """
 
     acq: str = "ensem-dis"
@@ -182,10 +184,13 @@ class LoopConfig:
     seed: int = 0
     keep_models: bool = False
     mc_masks: str = "fixed"
+    tie_break: str | None = None
 
     def validate(self) -> "LoopConfig":
         parse_acquisition(self.acq)
         check_mc_masks(self.mc_masks)
+        if self.tie_break is not None:
+            check_tie_break(self.tie_break)
         if self.initial < 1:
             raise OprlError(f"--initial must be at least 1, got {self.initial}")
         if self.per_round < 1:
