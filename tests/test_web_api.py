@@ -33,8 +33,9 @@ def test_bad_input_gets_the_right_4xx(setup, tmp_path):
     out = tmp_path / "l.h5"
     with Server(setup["q"], "-o", out, "--annotators", "alice,bob") as s:
         assert s.url, s.err
+        tok = _token(s.link("alice"))
+        s.link("bob")
         assert set(s.links) == {"alice", "bob"}, s.err
-        tok = _token(s.links["alice"])
         # no token, a wrong token (also on the page and its assets): 403
         for path in ("api/state", "", "static/app.js", "api/health", "media/q0/a.jpg"):
             code, body = api(s.url, path)
@@ -87,7 +88,7 @@ def test_bad_input_gets_the_right_4xx(setup, tmp_path):
         assert lab.watch_s.tolist() == [2.5] and lab.teacher == ["human:alice"]
         # bob, with his own token, is never given alice's pair at the same time
         code, sa = api(s.url, "api/state", token=tok)
-        code, sb = api(s.url, "api/state", token=_token(s.links["bob"]))
+        code, sb = api(s.url, "api/state", token=_token(s.link("bob")))
         assert sb["annotator"] == "bob" and sa["pair"]["id"] != sb["pair"]["id"]
         code, stdout = s.stop()  # Ctrl-C: the labels path on stdout, as when done
         assert code == 0 and stdout.strip() == str(out), s.err
@@ -354,7 +355,7 @@ def test_one_annotator_live_on_the_page_is_the_terminal_sequence(setup, model, t
     with Server("--active", setup["pool"], "--model", model, "--acq", "ensem-dis", "-n", "4",
                 "--seed", "5", "-o", out, "--annotators", "solo") as s:
         assert s.url, s.err
-        tok = _token(s.links["solo"])
+        tok = _token(s.link("solo"))
         shown = []
         for lab in ["A", "B", "undo", "equal", "skip", "A", "B"]:
             code, st = api(s.url, "api/state", token=tok)
@@ -388,7 +389,7 @@ def test_a_live_session_begun_at_the_terminal_continues_on_the_page(setup, model
     with Server(*common, "-n", "4", "--annotators", "solo") as s:
         assert s.url, s.err
         assert "resum" in s.err
-        tok = _token(s.links["solo"])
+        tok = _token(s.link("solo"))
         for k, lab in enumerate(("B", "A")):
             code, st = api(s.url, "api/state", token=tok)
             assert code == 200 and st["progress"]["done"] == 2 + k

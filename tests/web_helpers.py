@@ -67,6 +67,17 @@ class Server:
             if m:
                 self.links[m.group(1)] = m.group(2)
 
+    def link(self, name: str, timeout: float = 15.0) -> str:
+        """The annotator's link: the server prints them on stderr after the ``url:`` line, so
+        wait for the reader thread to get there."""
+        t0 = time.monotonic()
+        while name not in self.links and time.monotonic() - t0 < timeout:
+            if self.proc.poll() is not None and not self._t.is_alive():
+                break
+            time.sleep(0.02)
+        assert name in self.links, f"no link for {name!r} on stderr: {self.err}"
+        return self.links[name]
+
     @property
     def err(self) -> str:
         return "".join(self.err_lines)
