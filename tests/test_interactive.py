@@ -15,6 +15,7 @@ import pytest
 pexpect = pytest.importorskip("pexpect")
 
 from conftest import run_cli  # noqa: E402
+from web_helpers import make_setup  # noqa: E402
 from oprl_cli.formats.labels import (LABEL_A, LABEL_B, LABEL_EQUAL, LABEL_SKIP,  # noqa: E402
                                      read_labels)
 
@@ -28,23 +29,13 @@ def setup(tmp_path_factory):
     """A small maze2d-umaze dataset, a pool, 4 random queries, and a tiny 3-member reward model
     fitted on 3 oracle labels."""
     d = tmp_path_factory.mktemp("interactive")
-    ds = d / "umaze.h5"
-    assert run_cli("collect", "maze2d-umaze", "--steps", "3000", "-o", ds).code == 0
-    pool = d / "pool.h5"
-    r = run_cli("pool", ds, "-o", pool, "--snippets", "24", "--pairs", "80", "--heldout", "5",
-                "--length", "25")
-    assert r.code == 0, r.err
-    q = d / "q.h5"
-    assert run_cli("query", pool, "--acq", "random", "-n", "4", "-o", q, "--seed", "1").code == 0
-    q0 = d / "q0.h5"
-    assert run_cli("query", pool, "--acq", "random", "-n", "3", "-o", q0, "--seed", "2").code == 0
-    lab0 = d / "lab0.h5"
-    assert run_cli("label", "--oracle", q0, "-o", lab0).code == 0
+    data = make_setup(d, length=25)
+    lab0 = data["lab0"]
     model = d / "reward.h5"
     r = run_cli("fit-reward", lab0, "-o", model, "--members", "3", "--hidden", "32,32",
                 "--epochs", "3", "--lr", "1e-3")
     assert r.code == 0, r.err
-    return {"dir": d, "ds": ds, "pool": pool, "q": q, "lab0": lab0, "model": model}
+    return {**data, "model": model}
 
 
 def spawn(args, cwd, **env_extra):

@@ -18,15 +18,16 @@ from urllib.parse import urlsplit
 PY = sys.executable
 
 
-def make_setup(d: Path) -> dict:
-    """maze2d-umaze 3,000 steps, a pool, 4 random queries (q) and 3 labelled ones (lab0)."""
+def make_setup(d: Path, length: int = 20) -> dict:
+    """maze2d-umaze 3,000 steps, a pool of ``length``-step snippets, 4 random queries (q) and
+    3 labelled ones (lab0); the web tests' and the terminal prompt's tests' data."""
     from conftest import run_cli
 
     ds = d / "umaze.h5"
     assert run_cli("collect", "maze2d-umaze", "--steps", "3000", "-o", ds).code == 0
     pool = d / "pool.h5"
     r = run_cli("pool", ds, "-o", pool, "--snippets", "24", "--pairs", "80", "--heldout", "5",
-                "--length", "20")
+                "--length", str(length))
     assert r.code == 0, r.err
     q = d / "q.h5"
     assert run_cli("query", pool, "--acq", "random", "-n", "4", "-o", q, "--seed", "1").code == 0
