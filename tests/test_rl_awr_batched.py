@@ -227,6 +227,36 @@ def test_an_interrupted_batch_resumes_to_the_same_policies(tmp_path, sets):
     assert_close(params(solo.algo), params(full[0].algo), atol=1e-6)
 
 
+def test_a_batch_whose_checkpoints_disagree_starts_again_to_the_same_policies(tmp_path, sets):
+    """A worker killed between writing two runs' checkpoints leaves them at different
+    iterations: the retried batch trains from the start and ends where an uninterrupted one
+    does (it used to stop with an error, which failed a Ray sweep's retry)."""
+    class Stop(Exception):
+        pass
+
+    full = train_awr_batch(sets[:2], [0, 1], config=CFG, total=6)
+    for folder, at in (("early", 3), ("late", 5)):  # checkpoints at iterations 2 and 4
+        (tmp_path / folder).mkdir()
+
+        def boom(done, ms, at=at):
+            if done == at:
+                raise Stop
+
+        with pytest.raises(Stop):
+            train_awr_batch(sets[:2], [0, 1], config=CFG, total=6, checkpoint_every=2,
+                            checkpoints=[tmp_path / folder / "a.ckpt.h5",
+                                         tmp_path / folder / "b.ckpt.h5"], on_unit=boom)
+    mixed = [tmp_path / "early" / "a.ckpt.h5", tmp_path / "late" / "b.ckpt.h5"]
+    with pytest.warns(UserWarning, match="from the start"):
+        res = train_awr_batch(sets[:2], [0, 1], config=CFG, total=6, checkpoints=mixed,
+                              checkpoint_every=2)
+    for x, y in zip(full, res):
+        assert y.resumed_from is None and y.units == 6
+        pa, pb = params(x.algo), params(y.algo)
+        for k in pa:
+            np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+
+
 def test_a_batch_rejects_datasets_of_different_sizes():
     from oprl_cli.errors import OprlError
 

@@ -49,6 +49,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
@@ -968,8 +969,13 @@ def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int
     algos, buffers, results = _start_runs(awr, datasets, seeds, config, total, ckpts, resume,
                                           refs, shas, n_threads)
     if len({r.units for r in results}) != 1:
-        raise OprlError("the checkpoints of a batch are at different iterations; run them in "
-                        "separate batches")
+        # a kill between writing two runs' checkpoints (a Ray worker killed mid-sweep) leaves
+        # them at different iterations; a run cannot be rewound, so the batch starts again from
+        # scratch: the same result as an uninterrupted batch, since training is seeded
+        warnings.warn(f"the checkpoints of a batch are at iterations "
+                      f"{sorted({r.units for r in results})}; training the batch from the start")
+        algos, buffers, results = _start_runs(awr, datasets, seeds, config, total, ckpts, False,
+                                              refs, shas, n_threads)
     done = results[0].units
     walls = [r.wall_s for r in results]
     engine = AWREngine(algos, buffers, overlap=overlap)
