@@ -110,10 +110,13 @@ def main() -> None:
         ref_algo.use_engine = False
         ref_algo.prepare(ref_buf)
         engines = {}
-        for name, ov in (("engine", "off"), ("engine+threads", "thread"),
-                         ("engine+overlap", "process")):
+        for name, ov, loop in (("engine", "off", "torch"), ("engine+threads", "thread", "torch"),
+                               ("engine+overlap", "process", "torch"),
+                               ("compiled", "off", "compiled"),
+                               ("compiled+threads", "thread", "compiled"),
+                               ("compiled+overlap", "process", "compiled")):
             algo, buf = make(conds["gt"], 0)
-            engines[name] = AWREngine([algo], [buf], overlap=ov)
+            engines[name] = AWREngine([algo], [buf], overlap=ov, step_loop=loop)
         variants = {"reference": lambda: ref_algo.train_unit(ref_buf),
                     **{n: (lambda e=e: e.train_unit(None)) for n, e in engines.items()}}
         for f in variants.values():  # warm-up: the first value pass
@@ -125,9 +128,8 @@ def main() -> None:
                 times[n][0].append(w)
                 times[n][1].append(c)
         res = {n: report(n, *times[n]) for n in variants}
-        print(f"  speed-up over the reference: engine {res['reference'] / res['engine']:.2f}x, "
-              f"engine+threads {res['reference'] / res['engine+threads']:.2f}x, "
-              f"engine+overlap {res['reference'] / res['engine+overlap']:.2f}x; {load()}")
+        print("  speed-up over the reference: " + ", ".join(
+            f"{n} {res['reference'] / res[n]:.2f}x" for n in engines) + f"; {load()}")
         for n, e in engines.items():
             tm = e.timing
             print(f"  {n} phase totals (s): critic {tm['critic']:.2f}, values {tm['values']:.2f}"

@@ -132,6 +132,11 @@ class Peer:
         self.proc.wait(timeout=30)
 
 
+#: issue 27's goals: (ratio, in every window rather than the median); AWR has none (its
+#: peer, AWAC, is another algorithm)
+GOALS = {"bc": (3.0, True), "iql": (3.0, False), "cql": (1.6, False), "bcq": (2.3, False)}
+
+
 def oprl_settings(algo: str, precision: str | None) -> dict:
     """The oprl config the stepper builds, as printed beside the numbers."""
     from bench_rl import overrides
@@ -233,7 +238,16 @@ def main() -> None:
         step = make_stepper(algo, ds, prec)
         oprl_window(step, min(args.seconds, 1.0))  # warm-up, both sides
         peer.ask(cmd="window", algo=PEER[algo], seconds=min(args.seconds, 1.0))
-        flops = step_flops(step)
+        # torch counts the FLOPs of the products it runs: those of a compiled step happen in C,
+        # so count them on the same algorithm's pure-torch step
+        os.environ["OPRL_ENGINE"], prev = "torch", os.environ.get("OPRL_ENGINE")
+        try:
+            count = make_stepper(algo, ds, prec)
+            count()
+            flops = step_flops(count)
+        finally:
+            os.environ.pop("OPRL_ENGINE") if prev is None else os.environ.update(OPRL_ENGINE=prev)
+        del count
         peer_flops = peer.ask(cmd="flops", algo=PEER[algo])["flops"]
         la = os.getloadavg()[0]
         ours, theirs, mm = [], [], []
@@ -253,6 +267,8 @@ def main() -> None:
                        "best": max(x[0] for x in t), "cpu_best": max(x[1] for x in t),
                        "windows": theirs, "settings": info["settings"][PEER[algo]]},
             "ratio": statistics.median(a[0] / b[0] for a, b in zip(o, t)),
+            "ratio_min": min(a[0] / b[0] for a, b in zip(o, t)),
+            "window_ratios": [a[0] / b[0] for a, b in zip(o, t)],
             "ratio_best": max(x[0] for x in o) / max(x[0] for x in t),
             "cpu_ratio": statistics.median(a[1] / b[1] for a, b in zip(o, t)),
             "load": [la, lb],
@@ -282,15 +298,21 @@ def main() -> None:
     print(f"cores {os.cpu_count()}; load average at start {load0[0]:.2f} {load0[1]:.2f} "
           f"{load0[2]:.2f}, at end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     print(f"\n{'oprl':5} {'d3rlpy':6} {'oprl/s':>8} {'(best)':>8} {'d3rlpy/s':>9} {'(best)':>8} "
-          f"{'ratio':>6} {'best':>6} {'cpu':>6}  {'load':>9}  goal 3x  {'GFLOP':>6} "
+          f"{'ratio':>6} {'min':>5} {'best':>6} {'cpu':>6}  {'load':>9}  {'goal':12} {'GFLOP':>6} "
           f"{'(d3rlpy)':>8} {'ceiling':>7}")
     for algo, r in results.items():
-        ok = "yes" if r["ratio"] >= 3 else "NO"
+        goal, every = GOALS.get(algo, (None, False))
+        if goal is None:
+            ok = "-"
+        else:
+            met = (r["ratio_min"] if every else r["ratio"]) >= goal
+            ok = f"{goal:g}x{' all' if every else ''} {'yes' if met else 'NO'}"
         print(f"{algo:5} {r['peer']:6} {r['oprl']['median']:8.1f} {r['oprl']['best']:8.1f} "
               f"{r['d3rlpy']['median']:9.1f} {r['d3rlpy']['best']:8.1f} {r['ratio']:6.2f} "
+              f"{r['ratio_min']:5.2f} "
               f"{r['ratio_best']:6.2f} {r['cpu_ratio']:6.2f}  "
               f"{r['load'][0]:4.1f}-{r['load'][1]:<4.1f}"
-              f"  {ok:7} {r['gflop_per_step']:6.3f} {r['d3rlpy_gflop_per_step']:8.3f} "
+              f"  {ok:12} {r['gflop_per_step']:6.3f} {r['d3rlpy_gflop_per_step']:8.3f} "
               f"{r['ceiling_ratio']:7.2f}")
     print("(steps/s: median of the windows; ratio: median over rounds of oprl/d3rlpy in adjacent "
           "windows; best: best/best; cpu: the same ratio in steps per CPU-second; GFLOP: matmul "
@@ -304,6 +326,10 @@ def main() -> None:
         print(f"  d3rlpy {r['peer']}: {json.dumps(r['d3rlpy']['settings'])}")
     print("  both: a step = draw a batch of 256 from the dataset + one update; oprl awr's update "
           "= 1 critic + 1 actor step")
+    from oprl_cli import fused
+
+    print(f"  oprl's compiled step loop (OPRL_ENGINE={fused.engine_choice()}): "
+          f"{fused.engine_name()}; it runs BC's step (the others: torch's autograd)")
 
 
 if __name__ == "__main__":

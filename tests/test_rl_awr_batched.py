@@ -1,5 +1,7 @@
 """Batched AWR (oprl_cli.rl.awr_batched): K runs in one batch equal the same runs trained alone;
-overlapped phases equal the sequential order; the same seed gives the same result."""
+overlapped phases equal the sequential order; the same seed gives the same result. Every test
+runs twice: with the compiled step loop (OPRL_ENGINE=compiled, which must build here) and with
+the pure-torch fallback (OPRL_ENGINE=torch)."""
 
 from __future__ import annotations
 
@@ -17,6 +19,12 @@ from rl_fixtures import bandit, chain
 CFG = {"actor_hidden": [32, 16], "critic_hidden": [32, 16], "actor_steps": 100,
        "critic_steps": 50, "batch_size": 64}
 TOTAL = 4
+
+
+@pytest.fixture(autouse=True, params=["compiled", "torch"])
+def step_loop(request, monkeypatch):
+    monkeypatch.setenv("OPRL_ENGINE", request.param)
+    return request.param
 
 
 def relabelled(ds: Dataset, scale: float) -> Dataset:

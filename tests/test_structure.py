@@ -22,7 +22,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("formats and process basics", (
         "oprl_cli.version", "oprl_cli.errors", "oprl_cli.runtime", "oprl_cli.device",
         "oprl_cli.paths", "oprl_cli.locking", "oprl_cli.registry", "oprl_cli.executors",
-        "oprl_cli.formats", "oprl_cli.runs")),
+        "oprl_cli.formats", "oprl_cli.runs", "oprl_cli.fused")),
     ("environments", ("oprl_cli.envs",)),
     ("domain: reward, rl, render and the stages on them", (
         "oprl_cli.reward", "oprl_cli.rl", "oprl_cli.render", "oprl_cli.checks",

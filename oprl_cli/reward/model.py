@@ -40,6 +40,9 @@ from oprl_cli.formats.reward_model import read_reward_model, write_reward_model
 KINDS = ("ensemble", "dropout")
 #: rows per batched forward chunk; ~2k rows keeps each member's activations cache-friendly
 DEFAULT_CHUNK = 2048
+#: rows normalised at a time before the compiled forward pass (oprl_cli.fused) shares their
+#: (member, chunk) tasks among the cores
+COMPILED_SLAB = 1 << 17
 #: how the stacked networks run at inference: "loop" (one GEMM per member and layer on the shared
 #: chunk) measured faster than "bmm" (baddbmm over stacked weights) on the 2-core CPU
 #: (PERFORMANCE.md, "Measurements behind defaults")
@@ -431,6 +434,20 @@ class RewardModel:
             w_mc = (masks * Wl[0, :, 0]).T.contiguous()  # (H, S): sample s = mask s
             b_mc = bl[0, 0].expand(S).contiguous()
         out = torch.empty((S, T), dtype=torch.float32, device=dev)
+        from oprl_cli import fused  # lazy: it imports torch (this module must not, see above)
+
+        lib = (fused.library() if self.config.kind == "ensemble" and low is None
+               and backend == "loop" and torch.device(dev).type == "cpu" else None)
+        if lib is not None:  # the compiled forward pass: members x chunks over the cores
+            with torch.inference_mode():
+                W = [w.contiguous() for w, _ in self.layers]
+                b = [bb.contiguous() for _, bb in self.layers]
+                work: list = []
+                for s in range(0, T, COMPILED_SLAB):
+                    x = self.normalize(x_all[s:s + COMPILED_SLAB]).contiguous()
+                    fused.forward_into(lib, W, b, x, out[:, s:s + COMPILED_SLAB].unsqueeze(-1),
+                                       work, chunk=chunk, threads=torch.get_num_threads())
+            return out.numpy()
         with torch.inference_mode():
             bufs = self._buffers(min(chunk, max(T, 1)), low)
             for s in range(0, T, chunk):

@@ -59,6 +59,7 @@ import torch
 from torch import nn
 
 from oprl_cli.errors import OprlError
+from oprl_cli import fused
 from oprl_cli.rl import algorithm_class
 from oprl_cli.rl.base import config_to_dict
 from oprl_cli.rl.data import ReplayBuffer, td_lambda_returns as scan
@@ -139,6 +140,7 @@ class StackedMLP:
             self.b = [torch.stack([ls[i].bias for ls in lins]).unsqueeze(1).contiguous()
                       for i in range(self.n_layers)]
         self.params = [t for i in range(self.n_layers) for t in (self.W[i], self.b[i])]
+        self.lib = None  # the compiled step loop (oprl_cli.fused) when the engine uses it
 
     def forward(self, x: torch.Tensor, keep: bool = True):
         """x: (K, B, in), or (B, in) shared by every run. Returns (output (K, B, out), the
@@ -161,6 +163,9 @@ class StackedMLP:
         """Forward pass without autograd into preallocated buffers (no allocation per chunk:
         the dataset-wide value pass). x: (n, in) shared or (K, n, in); out: (K, n, out_dim);
         bufs: a list this method fills with one (K, n, width) buffer per hidden layer."""
+        if self.lib is not None:
+            fused.forward_into(self.lib, self.W, self.b, x, out, bufs)
+            return
         K = self.W[0].shape[0]
         n = x.shape[-2]
         if x.dim() == 2:
@@ -402,7 +407,9 @@ class AWREngine:
     every run and returns K metric dicts."""
 
     def __init__(self, algos: list, buffers: list, overlap: bool | None = None,
-                 value_chunk: int | None = None):
+                 value_chunk: int | None = None, step_loop: str | None = None):
+        """``step_loop``: ``compiled``, ``torch`` or None (``OPRL_ENGINE``, see
+        :mod:`oprl_cli.fused`)."""
 
         if not algos or len(algos) != len(buffers):
             raise OprlError("a batch needs one buffer per run")
@@ -456,6 +463,13 @@ class AWREngine:
         self.value_chunk = int(value_chunk or c.value_chunk)
         self.critic = StackedMLP([a.critic for a in algos])
         self.actor = StackedMLP([a.actor.net for a in algos])
+        # the step loop: compiled (a block of steps per call) or pure torch (OPRL_ENGINE)
+        if step_loop not in (None, "auto", "compiled", "torch"):
+            raise OprlError(f"step_loop {step_loop!r}: compiled, torch or auto")
+        self.lib = (None if step_loop == "torch"
+                    else fused.library(required=step_loop == "compiled" or None))
+        self.engine = "torch" if self.lib is None else "compiled"
+        self.critic.lib = self.actor.lib = self.lib
         self.critic_opt = StackedSGD(self.critic.params, c.critic_lr, c.critic_momentum)
         self.actor_opt = StackedSGD(self.actor.params, c.actor_lr, c.actor_momentum)
         self.critic_opt.load([a.critic_opt for a in algos], [a.critic for a in algos])
@@ -505,6 +519,7 @@ class AWREngine:
             else:
                 net = StackedMLP.__new__(StackedMLP)
                 net.n_layers = self.actor.n_layers
+                net.lib = self.actor.lib
                 net.W = [w[r0:r1] for w in self.actor.W]
                 net.b = [b[r0:r1] for b in self.actor.b]
                 net.params = [t for i in range(net.n_layers) for t in (net.W[i], net.b[i])]
@@ -609,7 +624,11 @@ class AWREngine:
             X = self.obs.index_select(0, obs_idx[s0:s1].reshape(-1)).view(n, K, B, d)
             T = tgt.index_select(0, flat[s0:s1].reshape(-1)).view(n, K, B, 1)
             D = torch.empty(n, K, B, 1)  # residuals, kept for the loss
-            for j in range(n):
+            if self.lib is not None:
+                opt = self.critic_opt
+                fused.sgd_steps(self.lib, self.critic.W, self.critic.b, opt.bufs, "critic", X,
+                                Y=T, R=D, lr=opt.lr, momentum=opt.momentum, inv_b=inv_b)
+            for j in range(n if self.lib is None else 0):
                 v, hs = self.critic.forward(X[j])
                 diff = torch.sub(v, T[j], out=D[j])
                 self.critic_opt.step(self.critic.backward(hs, diff * inv_b))
@@ -663,7 +682,11 @@ class AWREngine:
             Wt = weights.index_select(0, flat[s0:s1].reshape(-1)).view(n, K, B, 1)
             if self.discrete:
                 Ac = self.act.index_select(0, act_idx[s0:s1].reshape(-1)).view(n, K, B, 1)
-                for j in range(n):
+                if self.lib is not None:
+                    fused.sgd_steps(self.lib, net.W, net.b, opt.bufs, "discrete", X, Y=Ac,
+                                    Wt=Wt, acc=acc, lr=opt.lr, momentum=opt.momentum,
+                                    inv_b=inv_b)
+                for j in range(n if self.lib is None else 0):
                     out, hs = net.forward(X[j])
                     a, w = Ac[j], Wt[j]
                     logp_all = torch.log_softmax(out, -1)
@@ -678,7 +701,11 @@ class AWREngine:
             Wg = Wt * (-inv_var * inv_b)  # d loss / d mu = -w (a - mu) / (var B)
             R = torch.empty(n, K, B, A)  # residuals a - mu, kept for the loss
             V = torch.empty(n, K, B, A) if lam else None  # violations of [-1, 1]
-            for j in range(n):
+            if self.lib is not None:
+                fused.sgd_steps(self.lib, net.W, net.b, opt.bufs, "gaussian", X, Y=Ac, Wt=Wt,
+                                R=R, V=V, lr=opt.lr, momentum=opt.momentum, inv_b=inv_b,
+                                inv_var=inv_var, lam=lam)
+            for j in range(n if self.lib is None else 0):
                 out, hs = net.forward(X[j])
                 g = torch.sub(Ac[j], out, out=R[j]) * Wg[j]
                 if lam:  # violation of [-1, 1]: mu - clamp(mu, -1, 1)

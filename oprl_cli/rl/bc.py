@@ -14,6 +14,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from oprl_cli import fused
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, ReplayBuffer, Spaces
 from oprl_cli.rl.nets import Actor, ActorConfig, LOG_2PI, check_precision, mixed_precision
@@ -61,6 +62,19 @@ class BC(Algorithm):
         self.actor = Actor(ActorConfig(kind, spaces.obs_dim, spaces.act_dim, tuple(config.hidden),
                                        std=None if spaces.discrete else 1.0), norm)
         self.opt = adam(self.actor.parameters(), config.lr)
+        self._fast: fused.LinearAdam | None | bool = None  # the compiled step, made on first use
+
+    def _compiled(self):
+        """The compiled step (oprl_cli.fused) when it applies: float32, CPU, Adam state made
+        by a first torch step; else None (the autograd step)."""
+        if self._fast is None:
+            lib = fused.library() if self.config.precision == "float32" else None
+            p = next(self.actor.parameters())
+            self._fast = (fused.LinearAdam(lib, self.actor.net, self.opt, self.config.batch_size)
+                          if lib is not None and p.device.type == "cpu" else False)
+        if self._fast is False or not self._fast.usable():
+            return None
+        return self._fast
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor}
@@ -75,6 +89,17 @@ class BC(Algorithm):
                                  None, None, None))  # type: ignore[arg-type]
 
     def update(self, batch: Batch) -> dict[str, float]:
+        fast = self._compiled() if batch.obs.shape[0] == self.config.batch_size else None
+        if fast is not None:
+            self.counters["updates"] += 1
+            if self.spaces.discrete:
+                return {"loss": fast.step("discrete", batch.obs, batch.act.view(-1)) /
+                        batch.obs.shape[0]}
+            std = self.actor.cfg.std
+            A = self.spaces.act_dim
+            sq = fast.step("gaussian", batch.obs, batch.act, inv_var=1.0 / std ** 2)
+            return {"loss": 0.5 * sq / (batch.obs.shape[0] * std ** 2)
+                    + A * (math.log(std) + 0.5 * LOG_2PI)}
         with mixed_precision(self.config.precision):
             if self.spaces.discrete:
                 loss = bc_loss(self.actor.log_prob(batch.obs, batch.act))

@@ -1,0 +1,363 @@
+"""The compiled step loop (``fused_steps.c``): built once per machine, loaded with ctypes, and a
+pure-torch fallback whenever it cannot be.
+
+``OPRL_ENGINE`` picks the step loop of the AWR engine (:mod:`oprl_cli.rl.awr_batched`):
+
+* ``auto`` (default): the compiled loop when it builds and loads, otherwise the pure-torch
+  loop, with one warning saying why;
+* ``compiled``: the compiled loop or a clear error (what CI uses to prove the compiled path);
+* ``torch``: always the pure-torch loop (what CI uses to prove the fallback).
+
+The library is plain C over float pointers (no torch header, so a build takes about a second)
+and links against the BLAS inside ``libtorch_cpu`` (``sgemm_``), the one torch itself calls.
+It is compiled with ``-O3 -march=native`` by the C compiler found as ``$CC``, ``cc`` or
+``gcc``, into ``$OPRL_CACHE_DIR`` (default ``$XDG_CACHE_HOME/oprl`` or ``~/.cache/oprl``),
+under a name that hashes the source, the compiler's version, torch's version and this CPU's
+flags, so a cache shared between machines never hands one CPU another's build. ``make``
+builds it at install (``python -m oprl_cli.fused --build``); otherwise the first training
+does. Builds go to a temporary file and are renamed into place, so concurrent first uses
+(pytest -n 2, a sweep's workers) are safe.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from oprl_cli.errors import OprlError
+
+SOURCE = Path(__file__).with_name("fused_steps.c")
+ENGINES = ("auto", "compiled", "torch")
+ABI_VERSION = 3
+MODES = {"critic": 0, "gaussian": 1, "discrete": 2}
+
+_lock = threading.Lock()
+_lib: ctypes.CDLL | None = None
+_why_not: str | None = None  # why the compiled loop is unavailable (cached)
+_warned = False
+
+
+def engine_choice() -> str:
+    v = os.environ.get("OPRL_ENGINE", "auto").strip().lower() or "auto"
+    if v not in ENGINES:
+        raise OprlError(f"OPRL_ENGINE={v!r} is not one of {', '.join(ENGINES)}; unset it or "
+                        f"pick one")
+    return v
+
+
+def cache_dir() -> Path:
+    d = os.environ.get("OPRL_CACHE_DIR")
+    if d:
+        return Path(d)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "oprl"
+
+
+def _compiler() -> str | None:
+    for c in (os.environ.get("CC"), "cc", "gcc"):
+        if c and shutil.which(c):
+            return c
+    return None
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _torch_lib() -> Path:
+    return Path(torch.__file__).parent / "lib"
+
+
+def _flags() -> list[str]:
+    return ["-O3", "-march=native", "-fno-math-errno", "-fopenmp", "-fPIC", "-shared", "-std=c99"]
+
+
+def library_path(cc: str) -> Path:
+    ver = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+    h = hashlib.sha256()
+    for part in (SOURCE.read_bytes(), ver.encode(), torch.__version__.encode(),
+                 _cpu_flags().encode(), " ".join(_flags()).encode(), str(_torch_lib()).encode()):
+        h.update(part)
+        h.update(b"\0")
+    return cache_dir() / f"fused_steps-{h.hexdigest()[:16]}.so"
+
+
+def build(verbose: bool = False) -> Path:
+    """Compile the library into the cache (no-op when it is there); returns its path. Raises
+    OprlError saying what failed."""
+    if sys.platform != "linux" and sys.platform != "darwin":
+        raise OprlError(f"the compiled step loop is built on Linux and macOS, not {sys.platform}")
+    cc = _compiler()
+    if cc is None:
+        raise OprlError("no C compiler (set CC, or install gcc: apt-get install gcc)")
+    out = library_path(cc)
+    if out.exists():
+        return out
+    lib = _torch_lib()
+    if not any(lib.glob("libtorch_cpu.*")):
+        raise OprlError(f"libtorch_cpu not found in {lib}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=out.stem + ".", suffix=".tmp.so", dir=out.parent)
+    os.close(fd)
+    cmd = [cc, *_flags(), str(SOURCE), "-o", tmp, f"-L{lib}", "-ltorch_cpu", "-lc10",
+           f"-Wl,-rpath,{lib}", "-lm"]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        if r.returncode != 0:
+            msg = (r.stderr or r.stdout).strip().splitlines()
+            raise OprlError(f"building {SOURCE.name} failed: {msg[-1] if msg else r.returncode}"
+                            f" (command: {' '.join(cmd)})")
+        if verbose:
+            print(" ".join(cmd), file=sys.stderr)
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
+
+
+def _load() -> ctypes.CDLL:
+    path = build()
+    lib = ctypes.CDLL(str(path))
+    if lib.oprl_abi_version() != ABI_VERSION:
+        raise OprlError(f"{path} is of another version; delete it and run again")
+    P, I, F, L = ctypes.c_void_p, ctypes.c_int, ctypes.c_float, ctypes.c_int64
+    lib.oprl_workspace_floats.restype = L
+    lib.oprl_workspace_floats.argtypes = [I, P, I]
+    lib.oprl_mlp_sgd_steps.restype = I
+    lib.oprl_mlp_sgd_steps.argtypes = [I, I, I, I, I, P, P, P, P, P, P, P, P, P, P, P, P,
+                                       F, F, F, F, F, P]
+    lib.oprl_mlp_forward.restype = I
+    lib.oprl_mlp_forward.argtypes = [I, L, I, P, P, P, P, L, P, L, P, L, I]
+    D = ctypes.c_double
+    lib.oprl_linear_adam_steps.restype = I
+    lib.oprl_linear_adam_steps.argtypes = [I, I, I, I, P, P, P, P, P, P, P, P, P, P, D, D, D,
+                                           D, D, F, F, P]
+    return lib
+
+
+def library(required: bool | None = None) -> ctypes.CDLL | None:
+    """The loaded library, or None when OPRL_ENGINE=torch or (auto) it cannot be built; with
+    OPRL_ENGINE=compiled (or ``required``) a failure is an OprlError."""
+    global _lib, _why_not, _warned
+    choice = engine_choice()
+    if choice == "torch" and not required:
+        return None
+    need = required or choice == "compiled"
+    with _lock:
+        if _lib is None and _why_not is None:
+            try:
+                _lib = _load()
+            except (OprlError, OSError, subprocess.SubprocessError) as e:
+                _why_not = str(e)
+        if _lib is not None:
+            return _lib
+        if need:
+            raise OprlError(f"OPRL_ENGINE=compiled but the compiled step loop is unavailable: "
+                            f"{_why_not}")
+        if not _warned:
+            _warned = True
+            warnings.warn(f"the compiled step loop is unavailable ({_why_not}); training uses "
+                          f"the pure-torch loop (slower; set OPRL_ENGINE=torch to silence)",
+                          stacklevel=2)
+        return None
+
+
+def reset() -> None:
+    """Forget the loaded library and why it was unavailable (tests)."""
+    global _lib, _why_not, _warned
+    with _lock:
+        _lib, _why_not, _warned = None, None, False
+
+
+def engine_name() -> str:
+    """'compiled' or 'torch': the step loop a training started now would use."""
+    return "compiled" if library() is not None else "torch"
+
+
+# ---- typed wrappers --------------------------------------------------------------------------
+
+def _ptrs(ts: list[torch.Tensor]):
+    return (ctypes.c_void_p * len(ts))(*[t.data_ptr() for t in ts])
+
+
+def _dims(W: list[torch.Tensor]):
+    dims = [W[0].shape[1]] + [w.shape[2] for w in W]
+    return (ctypes.c_int * len(dims))(*dims), dims
+
+
+def _contiguous_f32(ts, what: str) -> None:
+    for t in ts:
+        if t is not None and (t.dtype != torch.float32 or not t.is_contiguous()
+                              or t.device.type != "cpu"):
+            raise OprlError(f"compiled step loop: {what} must be contiguous CPU float32 tensors")
+
+
+def sgd_steps(lib: ctypes.CDLL, W: list[torch.Tensor], b: list[torch.Tensor],
+              bufs: list[torch.Tensor] | None, mode: str, X: torch.Tensor, *, lr: float,
+              momentum: float, inv_b: float, Y: torch.Tensor | None = None,
+              Wt: torch.Tensor | None = None, R: torch.Tensor | None = None,
+              V: torch.Tensor | None = None, acc: torch.Tensor | None = None,
+              inv_var: float = 0.0, lam: float = 0.0) -> None:
+    """``X.shape[0]`` SGD steps of the K stacked MLPs ``W`` / ``b`` (``(K, in, out)`` /
+    ``(K, 1, out)``) with momentum buffers ``bufs`` (the order of ``params``: W0, b0, W1, ...;
+    None when momentum is 0). ``mode``: ``critic`` / ``gaussian`` / ``discrete`` (see
+    fused_steps.c for what each computes and the arrays' shapes)."""
+    n, K, B = X.shape[:3]
+    if W[0].shape[0] != K:
+        raise OprlError(f"compiled step loop: a block of {K} runs for {W[0].shape[0]} networks")
+    if bufs is None:  # no momentum: the buffers only hold each step's gradient
+        if momentum != 0.0:
+            raise OprlError("compiled step loop: momentum without momentum buffers")
+        bufs = [torch.empty_like(t) for pair in zip(W, b) for t in pair]
+    discrete = mode == "discrete"
+    _contiguous_f32([*W, *b, *bufs, X, None if discrete else Y, Wt, R, V, acc],
+                    "weights, buffers and a block's arrays")
+    if discrete and (Y is None or Y.dtype != torch.int64 or not Y.is_contiguous()):
+        raise OprlError("compiled step loop: discrete actions must be contiguous int64")
+    cdims, dims = _dims(W)
+    work = torch.empty(int(lib.oprl_workspace_floats(len(W), cdims, B)))
+    p = lambda t: None if t is None else t.data_ptr()  # noqa: E731
+    rc = lib.oprl_mlp_sgd_steps(
+        MODES[mode], n, K, B, len(W), cdims, _ptrs(W), _ptrs(b), _ptrs(bufs[0::2]),
+        _ptrs(bufs[1::2]), p(X), None if discrete else p(Y), p(Y) if discrete else None, p(Wt),
+        p(R), p(V), p(acc), lr, momentum, inv_b, inv_var, lam, work.data_ptr())
+    if rc != 0:
+        raise OprlError(f"compiled step loop failed (code {rc}): "
+                        + ("an action index out of range" if rc == -2 else "bad arguments"))
+
+
+def forward_into(lib: ctypes.CDLL, W: list[torch.Tensor], b: list[torch.Tensor],
+                 x: torch.Tensor, out: torch.Tensor, work: list, chunk: int = 4096,
+                 threads: int = 1) -> None:
+    """out (K, n, d_out) = the K stacked MLPs on x: (n, d) shared by every run, or (K, n, d);
+    each run's rows contiguous (slices along n of a contiguous array are). ``work``: a list
+    this function keeps its scratch buffer in between calls. ``threads``: OpenMP threads
+    sharing the (run, chunk) tasks, each running the BLAS single-threaded."""
+    K = W[0].shape[0]
+    n = x.shape[-2]
+    if x.dim() == 2:
+        xs, ok = 0, x.is_contiguous()
+    else:
+        xs, ok = x.stride(0), x.shape[0] == K and x[0].is_contiguous()
+    cdims, dims = _dims(W)
+    if not (ok and tuple(out.shape) == (K, n, dims[-1]) and out[0].is_contiguous()
+            and x.dtype == out.dtype == torch.float32):
+        raise OprlError("compiled forward pass: the rows of each run must be contiguous float32")
+    _contiguous_f32([*W, *b], "weights")
+    rows = max(1, min(int(chunk), n))
+    threads = max(1, int(threads))
+    need = threads * 2 * rows * max(dims[1:-1] or [1])
+    if not work or work[0].numel() < need:
+        work[:] = [torch.empty(need)]
+    rc = lib.oprl_mlp_forward(K, n, len(W), cdims, _ptrs(W), _ptrs(b), x.data_ptr(), xs,
+                              out.data_ptr(), out.stride(0), work[0].data_ptr(), rows, threads)
+    if rc != 0:
+        raise OprlError(f"compiled forward pass failed (code {rc})")
+
+
+class LinearAdam:
+    """Adam steps of one ``nn.Sequential`` MLP of ``nn.Linear`` + ReLU layers (the policy
+    network of behaviour cloning), through ``oprl_linear_adam_steps``: the modules' own
+    parameters and the ``torch.optim.Adam`` state's own moment tensors, updated in place, and
+    the state's step counts advanced, so that what torch would save is what this saves.
+    :meth:`usable` says when the optimiser is one this reproduces (plain Adam, float lr, state
+    initialised by a first torch step)."""
+
+    def __init__(self, lib: ctypes.CDLL, net: nn.Module, opt: torch.optim.Optimizer,
+                 batch: int):
+        self.lib = lib
+        self.linears = [m for m in net.modules() if isinstance(m, nn.Linear)]
+        self.params = [t for m in self.linears for t in (m.weight, m.bias)]
+        self.opt = opt
+        dims = [self.linears[0].in_features] + [m.out_features for m in self.linears]
+        self.dims = dims
+        self.cdims = (ctypes.c_int * len(dims))(*dims)
+        self.B = int(batch)
+        self.grads = [torch.empty_like(p) for p in self.params]
+        self.work = torch.empty(int(lib.oprl_workspace_floats(len(self.linears), self.cdims,
+                                                               self.B)))
+        self.loss = torch.empty(1, dtype=torch.float64)
+
+    def usable(self) -> bool:
+        groups = self.opt.param_groups
+        ids = {id(p) for g in groups for p in g["params"]}
+        if ids != {id(p) for p in self.params} or len(groups) != 1:
+            return False
+        g = groups[0]
+        if (g.get("amsgrad") or g.get("maximize") or g.get("weight_decay", 0) != 0
+                or torch.is_tensor(g["lr"]) or g.get("decoupled_weight_decay", False)):
+            return False
+        for p in self.params:
+            st = self.opt.state.get(p)
+            if not st or "exp_avg" not in st or p.dtype != torch.float32:
+                return False
+        return True
+
+    def step(self, mode: str, X: torch.Tensor, Y: torch.Tensor, inv_var: float = 1.0,
+             Wt: torch.Tensor | None = None) -> float:
+        """One step on a batch: X (B, d) inputs, Y (B, A) actions (gaussian) or (B,) int64
+        choices (discrete). Returns the batch's sum of |mu - a|^2 (gaussian) or of
+        -log pi(a|s) (discrete)."""
+        discrete = mode == "discrete"
+        X = X.contiguous()
+        Y = Y.contiguous()
+        if X.dtype != torch.float32 or X.shape[0] != self.B:
+            raise OprlError(f"compiled BC step: a batch of {X.shape[0]} float32 rows, "
+                            f"expected {self.B}")
+        if discrete != (Y.dtype == torch.int64):
+            raise OprlError("compiled BC step: discrete actions must be int64, others float32")
+        g = self.opt.param_groups[0]
+        st = [self.opt.state[p] for p in self.params]
+        step = float(st[0]["step"]) + 1.0
+        P = self.params
+        rc = self.lib.oprl_linear_adam_steps(
+            MODES[mode], 1, self.B, len(self.linears), self.cdims, _ptrs(P), _ptrs(self.grads),
+            _ptrs([s["exp_avg"] for s in st]), _ptrs([s["exp_avg_sq"] for s in st]),
+            X.data_ptr(), None if discrete else Y.data_ptr(), Y.data_ptr() if discrete else None,
+            None if Wt is None else Wt.contiguous().data_ptr(), self.loss.data_ptr(),
+            float(g["lr"]), float(g["betas"][0]), float(g["betas"][1]), float(g["eps"]), step,
+            1.0 / self.B, float(inv_var), self.work.data_ptr())
+        if rc != 0:
+            raise OprlError(f"compiled BC step failed (code {rc}): "
+                            + ("an action index out of range" if rc == -2 else "bad arguments"))
+        for s in st:
+            s["step"] += 1
+        return float(self.loss[0])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m oprl_cli.fused --build``: build the library now (make does, at install);
+    prints its path, or says why it cannot be built (exit 0: training falls back)."""
+    args = sys.argv[1:] if argv is None else argv
+    if args not in (["--build"], []):
+        print("usage: python -m oprl_cli.fused [--build]", file=sys.stderr)
+        return 2
+    try:
+        print(build(verbose=True))
+    except OprlError as e:
+        print(f"oprl: the compiled step loop was not built ({e}); training will use the "
+              f"pure-torch loop", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

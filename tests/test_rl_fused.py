@@ -1,0 +1,272 @@
+"""The compiled step loop (oprl_cli/fused_steps.c via oprl_cli.fused): each mode's block
+of SGD steps equals the pure-torch steps of the AWR engine within float rounding, the value
+pass's forward equals StackedMLP's, a training through either loop gives the same policy, and
+when the library cannot be built training falls back (auto) or stops with a clear error
+(compiled)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from oprl_cli.errors import OprlError
+from oprl_cli import fused
+from oprl_cli.rl.awr_batched import AWREngine, StackedMLP, StackedSGD
+
+
+def mlp(dims, seed):
+    torch.manual_seed(seed)
+    layers = []
+    for i in range(len(dims) - 1):
+        layers.append(nn.Linear(dims[i], dims[i + 1]))
+        if i < len(dims) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def lib():
+    return fused.library(required=True)  # must build on every machine the suite runs on
+
+
+def stacks(dims, K, momentum):
+    nets = [mlp(dims, k) for k in range(K)]
+    net = StackedMLP(nets)
+    opt = StackedSGD(net.params, 0.01, momentum)
+    opt.ensure_buffers()
+    if opt.bufs is not None:  # non-zero momentum state, as after some steps
+        g = torch.Generator().manual_seed(1)
+        for b in opt.bufs:
+            b.copy_(torch.randn(b.shape, generator=g) * 0.01)
+    return net, opt
+
+
+def torch_steps(net, opt, mode, X, Y, Wt, inv_var=1.0, lam=0.0):
+    """The pure-torch loop of AWREngine (critic_phase / actor_runs), for comparison."""
+    n, K, B = X.shape[:3]
+    inv_b = 1.0 / B
+    R = torch.empty(n, K, B, net.W[-1].shape[2])
+    V = torch.empty_like(R)
+    acc = torch.zeros(K)
+    for j in range(n):
+        out, hs = net.forward(X[j])
+        if mode == "critic":
+            g = torch.sub(out, Y[j], out=R[j]) * inv_b
+        elif mode == "gaussian":
+            g = torch.sub(Y[j], out, out=R[j]) * (Wt[j] * (-inv_var * inv_b))
+            if lam:
+                g.add_(torch.sub(out, out.clamp(-1.0, 1.0), out=V[j]), alpha=lam * inv_b)
+        else:
+            logp_all = torch.log_softmax(out, -1)
+            acc.sub_((Wt[j] * logp_all.gather(2, Y[j])).sum((1, 2)), alpha=inv_b)
+            g = logp_all.exp_()
+            g.scatter_add_(2, Y[j], torch.full_like(Wt[j], -1.0))
+            g.mul_(Wt[j] * inv_b)
+        opt.step(net.backward(hs, g))
+    return R, V, acc
+
+
+def block(mode, dims, K, n=6, B=32, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.randn(n, K, B, dims[0], generator=g)
+    Wt = torch.rand(n, K, B, 1, generator=g) * 2
+    if mode == "discrete":
+        Y = torch.randint(0, dims[-1], (n, K, B, 1), generator=g)
+    elif mode == "gaussian":
+        Y = torch.rand(n, K, B, dims[-1], generator=g) * 2 - 1
+    else:
+        Y = torch.randn(n, K, B, 1, generator=g)
+    return X, Y, Wt
+
+
+@pytest.mark.parametrize("mode,dims", [
+    ("critic", [5, 32, 16, 1]),
+    ("gaussian", [5, 32, 16, 2]),     # a narrow output (hand-written loops)
+    ("gaussian", [3, 24, 20]),        # one hidden layer, a wide output (BLAS)
+    ("discrete", [4, 32, 16, 3]),
+    ("discrete", [4, 16, 12]),
+])
+@pytest.mark.parametrize("momentum", [0.9, 0.0])
+def test_a_compiled_block_equals_the_torch_steps(mode, dims, momentum):
+    K = 3
+    X, Y, Wt = block(mode, dims, K)
+    lam = 0.7 if mode == "gaussian" else 0.0
+    inv_var = 2.5
+    a_net, a_opt = stacks(dims, K, momentum)
+    Ra, Va, acc_a = torch_steps(a_net, a_opt, mode, X, Y, Wt, inv_var, lam)
+    b_net, b_opt = stacks(dims, K, momentum)
+    n, _, B = X.shape[:3]
+    R = torch.empty(n, K, B, dims[-1]) if mode != "discrete" else None
+    V = torch.empty(n, K, B, dims[-1]) if lam else None
+    acc = torch.zeros(K)
+    fused.sgd_steps(lib(), b_net.W, b_net.b, b_opt.bufs, mode, X, lr=b_opt.lr,
+                    momentum=b_opt.momentum, inv_b=1.0 / B, Y=Y,
+                    Wt=None if mode == "critic" else Wt, R=R, V=V, acc=acc,
+                    inv_var=inv_var, lam=lam)
+    for pa, pb in zip(a_net.params, b_net.params):
+        np.testing.assert_allclose(pb.numpy(), pa.numpy(), rtol=0, atol=2e-5)
+    if momentum:
+        for ba, bb in zip(a_opt.bufs, b_opt.bufs):
+            np.testing.assert_allclose(bb.numpy(), ba.numpy(), rtol=0, atol=2e-5)
+    if mode == "discrete":
+        np.testing.assert_allclose(acc.numpy(), acc_a.numpy(), rtol=1e-5, atol=1e-5)
+    else:
+        np.testing.assert_allclose(R.numpy(), Ra.numpy(), rtol=0, atol=2e-5)
+    if lam:
+        np.testing.assert_allclose(V.numpy(), Va.numpy(), rtol=0, atol=2e-5)
+    # the steps moved the weights (the comparison is not between two untouched copies)
+    fresh, _ = stacks(dims, K, momentum)
+    assert not torch.allclose(fresh.W[0], b_net.W[0])
+
+
+def test_a_discrete_action_out_of_range_is_an_error_not_a_write_out_of_bounds():
+    net, opt = stacks([4, 8, 3], 1, 0.9)
+    X, Y, Wt = block("discrete", [4, 8, 3], 1)
+    Y[0, 0, 0, 0] = 3
+    with pytest.raises(OprlError, match="out of range"):
+        fused.sgd_steps(lib(), net.W, net.b, opt.bufs, "discrete", X, lr=0.01, momentum=0.9,
+                        inv_b=1 / 32, Y=Y, Wt=Wt, acc=torch.zeros(1))
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_the_compiled_forward_pass_equals_stacked_mlp(shared):
+    K, n = 3, 1000
+    net, _ = stacks([4, 32, 16, 1], K, 0.0)
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(n, 4, generator=g) if shared else torch.randn(K, n, 4, generator=g)
+    want = torch.empty(K, n, 1)
+    net.evaluate_into(x, want, [])
+    got = torch.empty(K, n, 1)
+    work: list = []
+    for i in range(0, n, 300):  # slices along n (the value pass's chunks), small work chunks
+        fused.forward_into(lib(), net.W, net.b, x[..., i:i + 300, :], got[:, i:i + 300], work,
+                           chunk=128)
+    np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_the_library_is_cached_per_source_and_machine(tmp_path, monkeypatch):
+    monkeypatch.setenv("OPRL_CACHE_DIR", str(tmp_path))
+    p = fused.build()
+    assert p.parent == tmp_path and p.exists()
+    mtime = p.stat().st_mtime_ns
+    assert fused.build() == p and p.stat().st_mtime_ns == mtime  # built once
+    assert not list(tmp_path.glob("*.tmp.so"))  # no temporary file left behind
+
+
+@pytest.fixture
+def no_compiler(monkeypatch, tmp_path):
+    monkeypatch.setenv("OPRL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(fused, "_compiler", lambda: None)
+    fused.reset()
+    yield
+    fused.reset()
+
+
+def test_without_a_compiler_auto_falls_back_with_one_warning(no_compiler, monkeypatch):
+    monkeypatch.setenv("OPRL_ENGINE", "auto")
+    with pytest.warns(UserWarning, match="no C compiler"):
+        assert fused.library() is None
+    assert fused.engine_name() == "torch"  # and no second warning (pytest would not fail on
+    # one, so count them)
+    import warnings
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        fused.library()
+    assert not w
+
+
+def test_without_a_compiler_engine_compiled_is_a_clear_error(no_compiler, monkeypatch):
+    monkeypatch.setenv("OPRL_ENGINE", "compiled")
+    with pytest.raises(OprlError, match="OPRL_ENGINE=compiled.*no C compiler"):
+        fused.library()
+
+
+def test_a_bad_engine_name_is_a_clear_error(monkeypatch):
+    monkeypatch.setenv("OPRL_ENGINE", "fast")
+    with pytest.raises(OprlError, match="OPRL_ENGINE='fast'"):
+        fused.engine_choice()
+
+
+def test_a_training_through_either_loop_gives_the_same_policy(monkeypatch):
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+    from test_rl_awr_batched import episodic
+
+    ds = episodic()
+    cfg = make_config("awr", {"actor_hidden": [32, 16], "critic_hidden": [32, 16],
+                              "actor_steps": 60, "critic_steps": 30, "batch_size": 64})
+    out = {}
+    for loop in ("torch", "compiled"):
+        torch.manual_seed(0)
+        algo, spaces, norm = build("awr", ds, cfg)
+        e = AWREngine([algo], [ReplayBuffer(ds, norm, spaces, 0)], overlap="off",
+                      step_loop=loop)
+        assert e.engine == loop
+        for _ in range(3):
+            e.train_unit(None)
+        e.write_back()
+        out[loop] = [p.detach().clone() for p in (*algo.actor.parameters(),
+                                                  *algo.critic.parameters())]
+    start = mlp([3, 32, 16, 1], 0)  # not the trained weights
+    for a, b in zip(out["torch"], out["compiled"]):
+        np.testing.assert_allclose(b.numpy(), a.numpy(), rtol=0, atol=1e-4)
+    assert not torch.allclose(out["compiled"][-1], start[-1].bias.detach())
+
+
+def bc_train(ds, loop, monkeypatch, total=300, **cfg):
+    from oprl_cli.rl.train import train
+
+    monkeypatch.setenv("OPRL_ENGINE", loop)
+    used = []
+
+    def hook(algo):
+        used.append(algo)
+
+    res = train(ds, "bc", config={"hidden": [32, 16], **cfg}, total=total, seed=0, threads=1,
+                on_build=hook)
+    algo = used[0]
+    assert (algo._fast not in (None, False)) == (loop == "compiled")  # the loop asked for ran
+    return res
+
+
+@pytest.mark.parametrize("data", ["behaviour_mean", "chain"])
+def test_bc_through_the_compiled_step_equals_the_autograd_step(data, monkeypatch):
+    """Continuous (fixed-std Gaussian: MSE on the mean) and discrete (cross-entropy) BC: the
+    same policy, Adam state and losses either way, within float rounding."""
+    import rl_fixtures
+
+    ds = getattr(rl_fixtures, data)()
+    a = bc_train(ds, "torch", monkeypatch)
+    b = bc_train(ds, "compiled", monkeypatch)
+    sa, sb = a.algo.actor.state_dict(), b.algo.actor.state_dict()
+    for k in sa:
+        np.testing.assert_allclose(sb[k].numpy(), sa[k].numpy(), rtol=0, atol=2e-4, err_msg=k)
+    oa, ob = a.algo.opt.state_dict()["state"], b.algo.opt.state_dict()["state"]
+    for i in oa:
+        assert float(ob[i]["step"]) == float(oa[i]["step"]) == 300
+        np.testing.assert_allclose(ob[i]["exp_avg_sq"].numpy(), oa[i]["exp_avg_sq"].numpy(),
+                                   rtol=1e-3, atol=1e-7)
+
+
+def test_compiled_bc_still_learns_the_behaviour_mean(monkeypatch):
+    from rl_fixtures import behaviour_mean
+
+    ds = behaviour_mean()
+    res = bc_train(ds, "compiled", monkeypatch, total=400)
+    x = np.linspace(-0.8, 0.8, 9, dtype=np.float32)
+    a = res.algo.actor.act(np.stack([x, np.zeros_like(x)], 1))[:, 0]
+    assert np.abs(a - 0.5 * x).max() < 0.1, a
+
+
+def test_bfloat16_bc_keeps_the_autograd_step(monkeypatch):
+    from rl_fixtures import behaviour_mean
+
+    bc_train(behaviour_mean(), "torch", monkeypatch, total=20, precision="bfloat16")
+    from oprl_cli.rl.train import train
+
+    monkeypatch.setenv("OPRL_ENGINE", "compiled")
+    got = []
+    train(behaviour_mean(), "bc", config={"hidden": [32, 16], "precision": "bfloat16"},
+          total=20, seed=0, threads=1, on_build=got.append)
+    assert got[0]._fast is False  # bfloat16: no compiled step
