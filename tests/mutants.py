@@ -46,6 +46,7 @@ class Mutant:
 
 M = Mutant
 T_ACQ = "tests/test_acquisition.py"
+T_FUSED = "tests/test_rl_fused.py"
 T_TEACH = "tests/test_teachers.py"
 T_FIT = ("tests/test_fit_reward.py::test_bt_loss_matches_hand_computation",
          "tests/test_fit_reward.py::test_labels_to_pairs_targets_skip_and_padding",
@@ -289,6 +290,35 @@ MUTANTS: list[Mutant] = [
        "    except ZeroDivisionError:\n        try:\n            sys.stdout = None"),
       ("tests/test_cli_basics.py::test_sigpipe_is_quiet",),
       "a closed output pipe is not handled (BrokenPipeError or an error line)"),
+    # ---- the compiled step loop (oprl_cli/fused_steps.c; the library rebuilds) --------------
+    M("fused-relu-mask", "oprl_cli/fused_steps.c",
+      "            for (int64_t j = 0; j < n; j++)\n                if (!(h[j] > 0.0f)) gi[j] = 0.0f;",
+      "            (void)h;",
+      (T_FUSED,), "the backward pass does not apply the ReLU's mask"),
+    M("fused-momentum-ignored", "oprl_cli/fused_steps.c",
+      "gemm_rm(1, 0, din, dout, B, 1.0f, hs[i], din, g, dout, momentum, mW[i] + wo, dout);",
+      "gemm_rm(1, 0, din, dout, B, 1.0f, hs[i], din, g, dout, 0.0f, mW[i] + wo, dout);",
+      (T_FUSED,), "SGD forgets the weights' momentum (buf = grad)"),
+    M("fused-bias-grad", "oprl_cli/fused_steps.c",
+      "            for (int c = 0; c < dout; c++) mbk[c] += row[c];",
+      "            for (int c = 0; c < dout; c++) mbk[c] += row[c] * (r == 0);",
+      (T_FUSED,), "the bias gradient sums only the batch's first row"),
+    M("fused-narrow-transpose", "oprl_cli/fused_steps.c",
+      "for (int i = 0; i < din; i++) Wt[c * din + i] = W[(int64_t)i * dout + c];",
+      "for (int i = 0; i < din; i++) Wt[c * din + i] = W[((int64_t)c * din + i) % ((int64_t)din * dout)];",
+      (T_FUSED,), "a narrow layer reads its weights untransposed"),
+    M("fused-bound-penalty", "oprl_cli/fused_steps.c",
+      "                            gq += viol * vscale;",
+      "                            (void)vscale;",
+      (T_FUSED,), "the actor's bound penalty has no gradient"),
+    M("fused-softmax-onehot", "oprl_cli/fused_steps.c",
+      "                    gr[ai] -= ws;\n",
+      "\n",
+      (T_FUSED,), "the discrete actor's gradient misses the chosen action's -1"),
+    M("fused-adam-bias-correction", "oprl_cli/fused_steps.c",
+      "const float step_size = (float)(lr / bc1)",
+      "const float step_size = (float)(lr)",
+      (T_FUSED,), "Adam without its first-moment bias correction"),
     # ---- degradation % -------------------------------------------------------------------
     M("deg-random-ignored", "oprl_cli/rl/degradation.py",
       "    lo = min(avg, zero, rand)\n",
@@ -324,7 +354,9 @@ def pytest_cmd(tests) -> list[str]:
 
 def run_tests(tree: Path, tests, timeout: float) -> tuple[str, float, str]:
     env = dict(os.environ, PYTHONPATH=str(tree), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
-               PYTHONDONTWRITEBYTECODE="1")
+               PYTHONDONTWRITEBYTECODE="1",
+               # a mutant of the compiled step loop builds its own library: keep it with the tree
+               OPRL_CACHE_DIR=str(tree / ".oprl-cache"))
     t0 = time.perf_counter()
     try:
         p = subprocess.run(pytest_cmd(tests), cwd=tree, env=env, capture_output=True, text=True,

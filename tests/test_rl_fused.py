@@ -129,8 +129,9 @@ def test_a_discrete_action_out_of_range_is_an_error_not_a_write_out_of_bounds():
                         inv_b=1 / 32, Y=Y, Wt=Wt, acc=torch.zeros(1))
 
 
+@pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("shared", [True, False])
-def test_the_compiled_forward_pass_equals_stacked_mlp(shared):
+def test_the_compiled_forward_pass_equals_stacked_mlp(shared, threads):
     K, n = 3, 1000
     net, _ = stacks([4, 32, 16, 1], K, 0.0)
     g = torch.Generator().manual_seed(0)
@@ -141,7 +142,7 @@ def test_the_compiled_forward_pass_equals_stacked_mlp(shared):
     work: list = []
     for i in range(0, n, 300):  # slices along n (the value pass's chunks), small work chunks
         fused.forward_into(lib(), net.W, net.b, x[..., i:i + 300, :], got[:, i:i + 300], work,
-                           chunk=128)
+                           chunk=16, threads=threads)
     np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-5, atol=1e-5)
 
 
