@@ -40,7 +40,7 @@ from oprl_cli.errors import OprlError
 
 SOURCE = Path(__file__).with_name("fused_steps.c")
 ENGINES = ("auto", "compiled", "torch")
-ABI_VERSION = 3
+ABI_VERSION = 4
 MODES = {"critic": 0, "gaussian": 1, "discrete": 2}
 
 _lock = threading.Lock()
@@ -151,6 +151,9 @@ def _load() -> ctypes.CDLL:
     lib.oprl_linear_adam_steps.restype = I
     lib.oprl_linear_adam_steps.argtypes = [I, I, I, I, P, P, P, P, P, P, P, P, P, P, D, D, D,
                                            D, D, F, F, P]
+    lib.oprl_iql_step.restype = I
+    lib.oprl_iql_step.argtypes = [I, I, I, I, P, P, P, P, P, P, P, I, P, P, P, I, P, P, P, P,
+                                  P, I, P, P, P, P, P, P, P, P, P, P, P, P, P]
     return lib
 
 
@@ -296,6 +299,7 @@ class LinearAdam:
         self.work = torch.empty(int(lib.oprl_workspace_floats(len(self.linears), self.cdims,
                                                                self.B)))
         self.loss = torch.empty(1, dtype=torch.float64)
+        self.calls = 0  # compiled steps taken
 
     def usable(self) -> bool:
         groups = self.opt.param_groups
@@ -339,9 +343,102 @@ class LinearAdam:
         if rc != 0:
             raise OprlError(f"compiled BC step failed (code {rc}): "
                             + ("an action index out of range" if rc == -2 else "bad arguments"))
+        self.calls += 1
         for s in st:
             s["step"] += 1
         return float(self.loss[0])
+
+
+class IQLStep:
+    """IQL's update (:class:`oprl_cli.rl.iql.IQL`, continuous actions, float32) through
+    ``oprl_iql_step``: the modules' own parameters, the Adam state's own moments (steps
+    advanced), the target critics' Polyak update; see fused_steps.c."""
+
+    def __init__(self, lib: ctypes.CDLL, algo):
+        self.lib, self.algo = lib, algo
+        c = algo.config
+        self.q_layers = list(algo.q.layers)
+        self.qt_layers = list(algo.q_target.layers)
+        self.v_lin = [m for m in algo.v.modules() if isinstance(m, nn.Linear)]
+        self.a_lin = [m for m in algo.actor.net.modules() if isinstance(m, nn.Linear)]
+        self.opt = algo.opt
+        self.params = [p for g in self.opt.param_groups for p in g["params"]]
+        self.grad = {id(p): torch.zeros_like(p) for p in self.params}
+        self.B = int(c.batch_size)
+        sp = algo.spaces
+        self.dobs, self.dact = sp.obs_dim, sp.act_dim
+        dq = [self.q_layers[0].weight.shape[1]] + [m.weight.shape[2] for m in self.q_layers]
+        dv = [self.v_lin[0].in_features] + [m.out_features for m in self.v_lin]
+        da = [self.a_lin[0].in_features] + [m.out_features for m in self.a_lin]
+        self.cd = [(ctypes.c_int * len(d))(*d) for d in (dq, dv, da)]
+        n = self.B * (self.dobs + self.dact) + 3 * self.B + sum(
+            int(lib.oprl_workspace_floats(len(d) - 1, cd, self.B))
+            for d, cd in zip((dq, dv, da), self.cd))
+        self.work = torch.empty(n)
+        self.metrics = torch.empty(4, dtype=torch.float64)
+        self.sizes = (ctypes.c_int64 * len(self.params))(*[p.numel() for p in self.params])
+        self.calls = 0  # compiled steps taken
+
+    def usable(self) -> bool:
+        a = self.algo
+        c = a.config
+        if a.discrete or c.precision != "float32" or a.actor.cfg.std is not None or \
+                not a.actor.cfg.tanh_mean or len(self.q_layers[0].weight) != 2:
+            return False
+        g0 = self.opt.param_groups[0]
+        for g in self.opt.param_groups:
+            if (g.get("amsgrad") or g.get("maximize") or g.get("weight_decay", 0) != 0
+                    or torch.is_tensor(g["lr"]) or g.get("decoupled_weight_decay", False)
+                    or g["lr"] != g0["lr"] or tuple(g["betas"]) != tuple(g0["betas"])
+                    or g["eps"] != g0["eps"]):
+                return False
+        sts = [self.opt.state.get(p) for p in self.params]
+        if any(not st or "exp_avg" not in st for st in sts):
+            return False
+        step = float(sts[0]["step"])
+        return all(float(st["step"]) == step for st in sts) and all(
+            p.dtype == torch.float32 and p.device.type == "cpu" and p.is_contiguous()
+            for p in self.params)
+
+    def step(self, batch) -> dict[str, float]:
+        a = self.algo
+        c = a.config
+        g0 = self.opt.param_groups[0]
+        sts = [self.opt.state[p] for p in self.params]
+        G = self.grad
+        ql, qtl = self.q_layers, self.qt_layers
+        vp = [t for m in self.v_lin for t in (m.weight, m.bias)]
+        ap = [t for m in self.a_lin for t in (m.weight, m.bias)]
+        cfg = a.actor.cfg
+        hp = (ctypes.c_double * 13)(c.discount, c.reward_scale, c.expectile, c.beta,
+                                    c.exp_adv_max, cfg.log_std_min, cfg.log_std_max, c.tau,
+                                    float(g0["lr"]), float(g0["betas"][0]),
+                                    float(g0["betas"][1]), float(g0["eps"]),
+                                    float(sts[0]["step"]) + 1.0)
+        ts = [batch.obs, batch.act, batch.next_obs, batch.rew, batch.done]
+        ts = [t.contiguous() if t.dtype == torch.float32 else t.float().contiguous()
+              for t in ts]
+        if ts[0].shape[0] != self.B:
+            raise OprlError(f"compiled IQL step: a batch of {ts[0].shape[0]}, expected {self.B}")
+        rc = self.lib.oprl_iql_step(
+            self.B, self.dobs, self.dact, len(ql), self.cd[0],
+            _ptrs([m.weight for m in ql]), _ptrs([m.bias for m in ql]),
+            _ptrs([m.weight for m in qtl]), _ptrs([m.bias for m in qtl]),
+            _ptrs([G[id(m.weight)] for m in ql]), _ptrs([G[id(m.bias)] for m in ql]),
+            len(self.v_lin), self.cd[1], _ptrs(vp), _ptrs([G[id(t)] for t in vp]),
+            len(self.a_lin), self.cd[2], _ptrs(ap), _ptrs([G[id(t)] for t in ap]),
+            a.actor.log_std.data_ptr(), G[id(a.actor.log_std)].data_ptr(),
+            len(self.params), _ptrs(self.params), _ptrs([G[id(p)] for p in self.params]),
+            _ptrs([s["exp_avg"] for s in sts]), _ptrs([s["exp_avg_sq"] for s in sts]),
+            self.sizes, *[t.data_ptr() for t in ts], hp, self.metrics.data_ptr(),
+            self.work.data_ptr())
+        if rc != 0:
+            raise OprlError(f"compiled IQL step failed (code {rc}): bad arguments")
+        self.calls += 1
+        for s in sts:
+            s["step"] += 1
+        m = self.metrics.tolist()
+        return {"v_loss": m[0], "q_loss": m[1], "actor_loss": m[2], "q": m[3]}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -132,7 +132,7 @@ static void narrow_input_grad(int B, int din, int dout, const float *g, const fl
     }
 }
 
-int oprl_abi_version(void) { return 3; }
+int oprl_abi_version(void) { return 4; }
 
 int64_t oprl_workspace_floats(int L, const int *d, int B) {
     int64_t n = 0;
@@ -407,6 +407,57 @@ static void adam_update(int64_t n, float *p, const float *g, float *m, float *v,
     }
 }
 
+/* Gradients of one MLP in torch.nn.Linear layout (G[2i], G[2i+1]: layer i's weight and bias)
+ * from gs[L] = d loss / d output, with hs[i] the inputs of layer i (gs[1..L-1]: scratch). */
+static void linear_backward(int L, const int *d, int B, float *const *P, float *const *G,
+                            float **hs, float **gs) {
+    for (int i = L - 1; i >= 0; i--) {
+        const int din = d[i], dout = d[i + 1];
+        const float *gi1 = gs[i + 1], *h = hs[i], *Wt_ = P[2 * i];
+        float *gW = G[2 * i], *gb = G[2 * i + 1];
+        /* weight gradient (dout x din) = g^T h; bias gradient = column sums of g */
+        if (dout <= NARROW) {
+            for (int64_t q = 0; q < (int64_t)dout * din; q++) gW[q] = 0.0f;
+            for (int r = 0; r < B; r++) {
+                const float *hr = h + (int64_t)r * din;
+                for (int c = 0; c < dout; c++) {
+                    const float gv = gi1[(int64_t)r * dout + c];
+                    float *row = gW + (int64_t)c * din;
+#pragma omp simd
+                    for (int q = 0; q < din; q++) row[q] += gv * hr[q];
+                }
+            }
+        } else {
+            gemm_rm(1, 0, dout, din, B, 1.0f, gi1, dout, h, din, 0.0f, gW, din);
+        }
+        for (int c = 0; c < dout; c++) gb[c] = 0.0f;
+        for (int r = 0; r < B; r++) {
+            const float *row = gi1 + (int64_t)r * dout;
+            for (int c = 0; c < dout; c++) gb[c] += row[c];
+        }
+        if (i > 0) {  /* input gradient (B x din) = g W, masked by the ReLU */
+            float *gi = gs[i];
+            if (dout <= NARROW) {
+                for (int r = 0; r < B; r++) {
+                    float *o = gi + (int64_t)r * din;
+                    for (int q = 0; q < din; q++) o[q] = 0.0f;
+                    for (int c = 0; c < dout; c++) {
+                        const float gv = gi1[(int64_t)r * dout + c];
+                        const float *wr = Wt_ + (int64_t)c * din;
+#pragma omp simd
+                        for (int q = 0; q < din; q++) o[q] += gv * wr[q];
+                    }
+                }
+            } else {
+                gemm_rm(0, 0, B, din, dout, 1.0f, gi1, dout, Wt_, din, 0.0f, gi, din);
+            }
+            const int64_t nn = (int64_t)B * din;
+            for (int64_t q = 0; q < nn; q++)
+                if (!(h[q] > 0.0f)) gi[q] = 0.0f;
+        }
+    }
+}
+
 /* n_steps Adam steps of one MLP in torch.nn.Linear layout on behaviour cloning's loss:
  * mode 1 (gaussian, fixed std): the gradient of 0.5 inv_var |a - mu|^2 averaged over the batch,
  * mode 2 (discrete): cross-entropy. X (n, B, d[0]); Y (n, B, A) actions, or Yi (n, B) indices.
@@ -463,51 +514,7 @@ int oprl_linear_adam_steps(int mode, int n_steps, int B, int L, const int *d, fl
             return -1;
         }
         if (loss) loss[j] = total;
-        for (int i = L - 1; i >= 0; i--) {
-            const int din = d[i], dout = d[i + 1];
-            const float *gi1 = gs[i + 1], *h = hs[i], *Wt_ = P[2 * i];
-            float *gW = G[2 * i], *gb = G[2 * i + 1];
-            /* weight gradient (dout x din) = g^T h; bias gradient = column sums of g */
-            if (dout <= NARROW) {
-                for (int64_t q = 0; q < (int64_t)dout * din; q++) gW[q] = 0.0f;
-                for (int r = 0; r < B; r++) {
-                    const float *hr = h + (int64_t)r * din;
-                    for (int c = 0; c < dout; c++) {
-                        const float gv = gi1[(int64_t)r * dout + c];
-                        float *row = gW + (int64_t)c * din;
-#pragma omp simd
-                        for (int q = 0; q < din; q++) row[q] += gv * hr[q];
-                    }
-                }
-            } else {
-                gemm_rm(1, 0, dout, din, B, 1.0f, gi1, dout, h, din, 0.0f, gW, din);
-            }
-            for (int c = 0; c < dout; c++) gb[c] = 0.0f;
-            for (int r = 0; r < B; r++) {
-                const float *row = gi1 + (int64_t)r * dout;
-                for (int c = 0; c < dout; c++) gb[c] += row[c];
-            }
-            if (i > 0) {  /* input gradient (B x din) = g W, masked by the ReLU */
-                float *gi = gs[i];
-                if (dout <= NARROW) {
-                    for (int r = 0; r < B; r++) {
-                        float *o = gi + (int64_t)r * din;
-                        for (int q = 0; q < din; q++) o[q] = 0.0f;
-                        for (int c = 0; c < dout; c++) {
-                            const float gv = gi1[(int64_t)r * dout + c];
-                            const float *wr = Wt_ + (int64_t)c * din;
-#pragma omp simd
-                            for (int q = 0; q < din; q++) o[q] += gv * wr[q];
-                        }
-                    }
-                } else {
-                    gemm_rm(0, 0, B, din, dout, 1.0f, gi1, dout, Wt_, din, 0.0f, gi, din);
-                }
-                const int64_t nn = (int64_t)B * din;
-                for (int64_t q = 0; q < nn; q++)
-                    if (!(h[q] > 0.0f)) gi[q] = 0.0f;
-            }
-        }
+        linear_backward(L, d, B, P, G, hs, gs);
         for (int i = 0; i < L; i++) {
             const int64_t nw = (int64_t)d[i] * d[i + 1];
             adam_update(nw, P[2 * i], G[2 * i], M[2 * i], V[2 * i], lr, beta1, beta2, eps,
@@ -516,5 +523,164 @@ int oprl_linear_adam_steps(int mode, int n_steps, int B, int L, const int *d, fl
                         beta1, beta2, eps, step + j);
         }
     }
+    return 0;
+}
+
+/* ---- IQL (Kostrikov et al. 2021): one step of oprl_cli/rl/iql.py's update -------------------
+ *
+ * Continuous actions, float32. Twin critics Q (stacked layout, 2 members, on [s, a]) and their
+ * Polyak targets QT; the value network V and the actor (a Gaussian with a tanh-squashed mean and
+ * a learned, clamped log-std) in torch.nn.Linear layout. All losses from the current
+ * parameters, one Adam step over every parameter (n_adam tensors in the optimiser's order,
+ * their gradients at the same addresses as the per-network gradient pointers), then
+ * QT <- QT + tau (Q - QT). hp: discount, reward_scale, expectile, beta, exp_adv_max,
+ * log_std_min, log_std_max, tau, lr, beta1, beta2, eps, step (the Adam step after its
+ * increment). metrics: v_loss, q_loss, actor_loss, mean of min QT. */
+
+/* gradients of stacked member k into GW / Gb (beta = 0), from gs[L]; hs: inputs per layer */
+static void stacked_grads(int L, const int *d, int B, int k, float *const *W, float *const *GW,
+                          float *const *Gb, float **hs, float **gs) {
+    for (int i = L - 1; i >= 0; i--) {
+        const int din = d[i], dout = d[i + 1];
+        const int64_t wo = (int64_t)k * din * dout, bo = (int64_t)k * dout;
+        const float *g = gs[i + 1];
+        if (dout <= NARROW)
+            narrow_weight_grad(B, din, dout, hs[i], g, 0.0f, GW[i] + wo);
+        else
+            gemm_rm(1, 0, din, dout, B, 1.0f, hs[i], din, g, dout, 0.0f, GW[i] + wo, dout);
+        float *gb = Gb[i] + bo;
+        for (int c = 0; c < dout; c++) gb[c] = 0.0f;
+        for (int r = 0; r < B; r++) {
+            const float *row = g + (int64_t)r * dout;
+            for (int c = 0; c < dout; c++) gb[c] += row[c];
+        }
+        if (i > 0) {
+            float *gi = gs[i];
+            if (dout <= NARROW)
+                narrow_input_grad(B, din, dout, g, W[i] + wo, gi);
+            else
+                gemm_rm(0, 1, B, din, dout, 1.0f, g, dout, W[i] + wo, dout, 0.0f, gi, din);
+            const float *h = hs[i];
+            const int64_t n = (int64_t)B * din;
+            for (int64_t j = 0; j < n; j++)
+                if (!(h[j] > 0.0f)) gi[j] = 0.0f;
+        }
+    }
+}
+
+static void linear_net_forward(int L, const int *d, int B, float *const *P, const float *x,
+                               float **hs, float *out) {
+    hs[0] = (float *)x;
+    for (int i = 0; i < L; i++)
+        linear_forward(B, d[i], d[i + 1], hs[i], P[2 * i], P[2 * i + 1], i < L - 1,
+                       i == L - 1 ? out : hs[i + 1]);
+}
+
+int oprl_iql_step(int B, int dobs, int dact, int LQ, const int *dq, float *const *QW,
+                  float *const *Qb, float *const *QTW, float *const *QTb, float *const *GQW,
+                  float *const *GQb, int LV, const int *dv, float *const *VP, float *const *GVP,
+                  int LA, const int *dA, float *const *AP, float *const *GAP, float *log_std,
+                  float *g_log_std, int n_adam, float *const *AdP, float *const *AdG,
+                  float *const *AdM, float *const *AdV, const int64_t *AdN, const float *obs,
+                  const float *act, const float *next_obs, const float *rew, const float *done,
+                  const double *hp, double *metrics, float *work) {
+    if (dq[0] != dobs + dact || dq[LQ] != 1 || dv[0] != dobs || dv[LV] != 1 || dA[0] != dobs ||
+        dA[LA] != dact)
+        return -1;
+    const float discount = (float)hp[0], rscale = (float)hp[1], expectile = (float)hp[2],
+                beta = (float)hp[3], max_w = (float)hp[4], ls_min = (float)hp[5],
+                ls_max = (float)hp[6], tau = (float)hp[7];
+    const float inv_b = 1.0f / (float)B;
+    float *hq[MAX_LAYERS + 1], *gq[MAX_LAYERS + 1], *oq;
+    float *hv[MAX_LAYERS + 1], *gv[MAX_LAYERS + 1], *ov;
+    float *ha[MAX_LAYERS + 1], *ga[MAX_LAYERS + 1], *oa;
+    float *p = work;
+    float *sa = p; p += (int64_t)B * (dobs + dact);
+    float *qt = p; p += B;
+    float *target = p; p += B;
+    float *adv = p; p += B;
+    if (setup(LQ, dq, B, p, hq, gq, &oq) != 0) return -1;
+    p += oprl_workspace_floats(LQ, dq, B);
+    if (setup(LV, dv, B, p, hv, gv, &ov) != 0) return -1;
+    p += oprl_workspace_floats(LV, dv, B);
+    if (setup(LA, dA, B, p, ha, ga, &oa) != 0) return -1;
+    for (int r = 0; r < B; r++) {
+        memcpy(sa + (int64_t)r * (dobs + dact), obs + (int64_t)r * dobs, sizeof(float) * dobs);
+        memcpy(sa + (int64_t)r * (dobs + dact) + dobs, act + (int64_t)r * dact,
+               sizeof(float) * dact);
+    }
+    /* target critics: min over the twins */
+    for (int k = 0; k < 2; k++) {
+        forward(LQ, dq, B, k, QTW, QTb, sa, hq, oq);
+        for (int r = 0; r < B; r++) qt[r] = k == 0 ? oq[r] : (oq[r] < qt[r] ? oq[r] : qt[r]);
+    }
+    /* V(s') -> the critics' target */
+    linear_net_forward(LV, dv, B, VP, next_obs, hv, ov);
+    for (int r = 0; r < B; r++) target[r] = rscale * rew[r] + discount * (1.0f - done[r]) * ov[r];
+    /* V(s): expectile regression towards min QT */
+    linear_net_forward(LV, dv, B, VP, obs, hv, ov);
+    double v_loss = 0.0, q_loss = 0.0, a_loss = 0.0, q_mean = 0.0;
+    for (int r = 0; r < B; r++) {
+        const float u = qt[r] - ov[r];
+        const float w = u > 0.0f ? expectile : 1.0f - expectile;
+        adv[r] = u;
+        v_loss += (double)w * u * u;
+        gv[LV][r] = -2.0f * w * u * inv_b;
+        q_mean += qt[r];
+    }
+    linear_backward(LV, dv, B, VP, GVP, hv, gv);
+    /* twin critics: MSE to the target, averaged over both members */
+    for (int k = 0; k < 2; k++) {
+        forward(LQ, dq, B, k, QW, Qb, sa, hq, oq);
+        for (int r = 0; r < B; r++) {
+            const float e = oq[r] - target[r];
+            q_loss += (double)e * e;
+            gq[LQ][r] = e * inv_b;  /* d/dq of mean over 2B terms of e^2: 2 e / (2 B) */
+        }
+        stacked_grads(LQ, dq, B, k, QW, GQW, GQb, hq, gq);
+    }
+    /* actor: -mean(min(exp(beta adv), max_w) log pi(a|s)), mu = tanh(net(s)) */
+    linear_net_forward(LA, dA, B, AP, obs, ha, oa);
+    float ls[64], inv_var[64], in_range[64];
+    if (dact > 64) return -1;
+    for (int c = 0; c < dact; c++) {
+        const float l = log_std[c];
+        ls[c] = l < ls_min ? ls_min : (l > ls_max ? ls_max : l);
+        in_range[c] = (l >= ls_min && l <= ls_max) ? 1.0f : 0.0f;
+        inv_var[c] = expf(-2.0f * ls[c]);
+        g_log_std[c] = 0.0f;
+    }
+    const float half_log_2pi = 0.91893853320467274f;
+    for (int r = 0; r < B; r++) {
+        float ew = expf(beta * adv[r]);
+        ew = ew < max_w ? ew : max_w;
+        const float cw = ew * inv_b;
+        double logp = 0.0;
+        for (int c = 0; c < dact; c++) {
+            const int64_t q = (int64_t)r * dact + c;
+            const float mu = tanhf(oa[q]);
+            const float res = act[q] - mu;
+            const float z2 = res * res * inv_var[c];
+            logp += -0.5 * z2 - ls[c] - half_log_2pi;
+            /* d loss / d pre-tanh = -cw (a - mu) / var * (1 - mu^2) */
+            ga[LA][q] = -cw * res * inv_var[c] * (1.0f - mu * mu);
+            g_log_std[c] += -cw * (z2 - 1.0f);
+        }
+        a_loss -= (double)ew * logp;
+    }
+    for (int c = 0; c < dact; c++) g_log_std[c] *= in_range[c];
+    linear_backward(LA, dA, B, AP, GAP, ha, ga);
+    /* one Adam step over every parameter, then the targets */
+    for (int t = 0; t < n_adam; t++)
+        adam_update(AdN[t], AdP[t], AdG[t], AdM[t], AdV[t], hp[8], hp[9], hp[10], hp[11], hp[12]);
+    for (int i = 0; i < LQ; i++) {
+        const int64_t nw = 2 * (int64_t)dq[i] * dq[i + 1], nb = 2 * (int64_t)dq[i + 1];
+        for (int64_t j = 0; j < nw; j++) QTW[i][j] += tau * (QW[i][j] - QTW[i][j]);
+        for (int64_t j = 0; j < nb; j++) QTb[i][j] += tau * (Qb[i][j] - QTb[i][j]);
+    }
+    metrics[0] = v_loss / B;
+    metrics[1] = q_loss / (2.0 * B);
+    metrics[2] = a_loss / B;
+    metrics[3] = q_mean / B;
     return 0;
 }

@@ -227,7 +227,8 @@ def bc_train(ds, loop, monkeypatch, total=300, **cfg):
     res = train(ds, "bc", config={"hidden": [32, 16], **cfg}, total=total, seed=0, threads=1,
                 on_build=hook)
     algo = used[0]
-    assert (algo._fast not in (None, False)) == (loop == "compiled")  # the loop asked for ran
+    # the loop asked for ran: every step but the first (which makes Adam's state) compiled
+    assert (algo._fast.calls if algo._fast else 0) == (total - 1 if loop == "compiled" else 0)
     return res
 
 
@@ -271,3 +272,57 @@ def test_bfloat16_bc_keeps_the_autograd_step(monkeypatch):
     train(behaviour_mean(), "bc", config={"hidden": [32, 16], "precision": "bfloat16"},
           total=20, seed=0, threads=1, on_build=got.append)
     assert got[0]._fast is False  # bfloat16: no compiled step
+
+
+def iql_train(ds, loop, monkeypatch, total=200, **cfg):
+    from oprl_cli.rl.train import train
+
+    monkeypatch.setenv("OPRL_ENGINE", loop)
+    used = []
+    res = train(ds, "iql", config={"hidden": [32, 16], "batch_size": 64, **cfg}, total=total,
+                seed=0, threads=1, on_build=used.append)
+    f = used[0]._fast
+    assert (f.calls if f else 0) == (total - 1 if loop == "compiled" else 0)
+    return res
+
+
+def test_iql_through_the_compiled_step_equals_the_autograd_step(monkeypatch):
+    """Value, twin critics, their Polyak targets, the tanh-mean actor and its learned log-std,
+    and Adam's state: the same after 200 steps either way, within float rounding."""
+    from test_rl_awr_batched import episodic
+
+    ds = episodic()
+    a = iql_train(ds, "torch", monkeypatch)
+    b = iql_train(ds, "compiled", monkeypatch)
+    for name in ("actor", "q", "q_target", "v"):
+        sa = getattr(a.algo, name).state_dict()
+        sb = getattr(b.algo, name).state_dict()
+        for k in sa:
+            if sa[k].dtype.is_floating_point:
+                np.testing.assert_allclose(sb[k].numpy(), sa[k].numpy(), rtol=0, atol=5e-4,
+                                           err_msg=f"{name}.{k}")
+    oa, ob = a.algo.opt.state_dict()["state"], b.algo.opt.state_dict()["state"]
+    assert all(float(ob[i]["step"]) == float(oa[i]["step"]) == 200 for i in oa)
+    start = iql_train(ds, "torch", monkeypatch, total=1)  # the weights did move
+    assert not torch.allclose(start.algo.actor.log_std, b.algo.actor.log_std)
+
+
+def test_iql_metrics_of_a_compiled_step_match_the_autograd_step(monkeypatch):
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+    from test_rl_awr_batched import episodic
+
+    ds = episodic()
+    cfg = make_config("iql", {"hidden": [32, 16], "batch_size": 64})
+    out = {}
+    for loop in ("torch", "compiled"):
+        monkeypatch.setenv("OPRL_ENGINE", loop)
+        torch.manual_seed(0)
+        algo, spaces, norm = build("iql", ds, cfg)
+        buf = ReplayBuffer(ds, norm, spaces)
+        g = torch.Generator().manual_seed(3)
+        batches = [buf.batch(torch.randint(0, len(buf), (64,), generator=g)) for _ in range(4)]
+        out[loop] = [algo.update(bt) for bt in batches]
+    for ma, mb in zip(out["torch"][1:], out["compiled"][1:]):  # step 0: torch's either way
+        for k in ma:
+            assert mb[k] == pytest.approx(ma[k], rel=1e-4, abs=1e-6), k

@@ -23,6 +23,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from oprl_cli import fused
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, Spaces
 from oprl_cli.rl.nets import Actor, ActorConfig, EnsembleMLP, check_precision, mixed_precision, mlp
@@ -94,6 +95,20 @@ class IQL(Algorithm):
                          {"params": list(self.q.parameters())},
                          {"params": list(self.v.parameters())}], c.lr)
 
+        self._fast: fused.IQLStep | None | bool = None  # the compiled step, made on first use
+
+    def _compiled(self):
+        """The compiled step (oprl_cli.fused) when it applies (continuous, float32, CPU, Adam
+        state made by a first torch step), else None: the autograd step."""
+        if self._fast is None:
+            lib = fused.library() if (self.config.precision == "float32" and not self.discrete
+                                      and next(self.q.parameters()).device.type == "cpu") \
+                else None
+            self._fast = fused.IQLStep(lib, self) if lib is not None else False
+        if self._fast is False or not self._fast.usable():
+            return None
+        return self._fast
+
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "q": self.q, "q_target": self.q_target, "v": self.v}
 
@@ -116,6 +131,11 @@ class IQL(Algorithm):
         networks' parameters are disjoint, so one backward pass and one fused Adam step over
         all of them equal three separate updates."""
         c = self.config
+        fast = self._compiled() if batch.obs.shape[0] == c.batch_size else None
+        if fast is not None:
+            out = fast.step(batch)
+            self.counters["updates"] += 1
+            return out
         sa = None if self.discrete else torch.cat([batch.obs, batch.act], dim=-1)
         with mixed_precision(c.precision):
             with torch.no_grad():
