@@ -1,14 +1,17 @@
 """The compiled step loop (``fused_steps.c``): built once per machine, loaded with ctypes, and a
 pure-torch fallback whenever it cannot be.
 
-``OPRL_ENGINE`` picks the step loop of the AWR engine (:mod:`oprl_cli.rl.awr_batched`):
+What runs through it: the AWR engine's critic and actor steps, a block per call, and its value
+pass (:mod:`oprl_cli.rl.awr_batched`); BC's and IQL's update (continuous actions, float32;
+:class:`LinearAdam`, :class:`IQLStep`); the reward ensemble's float32 forward pass on CPU
+(relabelling, query scoring; :func:`forward_into`, over every core). ``OPRL_ENGINE`` picks:
 
 * ``auto`` (default): the compiled loop when it builds and loads, otherwise the pure-torch
   loop, with one warning saying why;
 * ``compiled``: the compiled loop or a clear error (what CI uses to prove the compiled path);
 * ``torch``: always the pure-torch loop (what CI uses to prove the fallback).
 
-The library is plain C over float pointers (no torch header, so a build takes about a second)
+The library is plain C over float pointers (no torch header, so a build takes a few seconds)
 and links against the BLAS inside ``libtorch_cpu`` (``sgemm_``), the one torch itself calls.
 It is compiled with ``-O3 -march=native`` by the C compiler found as ``$CC``, ``cc`` or
 ``gcc``, into ``$OPRL_CACHE_DIR`` (default ``$XDG_CACHE_HOME/oprl`` or ``~/.cache/oprl``),

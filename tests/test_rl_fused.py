@@ -326,3 +326,18 @@ def test_iql_metrics_of_a_compiled_step_match_the_autograd_step(monkeypatch):
     for ma, mb in zip(out["torch"][1:], out["compiled"][1:]):  # step 0: torch's either way
         for k in ma:
             assert mb[k] == pytest.approx(ma[k], rel=1e-4, abs=1e-6), k
+
+
+@pytest.mark.parametrize("loop", ["compiled", "torch"])
+def test_the_policy_file_records_the_step_loop(loop, tmp_path, monkeypatch):
+    from oprl_cli.formats.policy import read_policy
+    from oprl_cli.formats.common import Provenance
+    from oprl_cli.rl.train import save_policy, train
+    from rl_fixtures import behaviour_mean
+
+    monkeypatch.setenv("OPRL_ENGINE", loop)
+    for algo, cfg in (("bc", {"hidden": [16]}), ("awr", {"actor_hidden": [16],
+                      "critic_hidden": [16], "actor_steps": 5, "critic_steps": 5})):
+        res = train(behaviour_mean(T=300), algo, config=cfg, total=2, seed=0, threads=1)
+        out = save_policy(res, tmp_path / f"{algo}.h5", Provenance.make(seed=0))
+        assert read_policy(out).training["step_loop"] == loop, algo

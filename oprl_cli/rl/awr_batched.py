@@ -469,6 +469,8 @@ class AWREngine:
         self.lib = (None if step_loop == "torch"
                     else fused.library(required=step_loop == "compiled" or None))
         self.engine = "torch" if self.lib is None else "compiled"
+        for a in algos:
+            a.step_loop = self.engine  # into the policy files' training record
         self.critic.lib = self.actor.lib = self.lib
         self.critic_opt = StackedSGD(self.critic.params, c.critic_lr, c.critic_momentum)
         self.actor_opt = StackedSGD(self.actor.params, c.actor_lr, c.actor_momentum)

@@ -56,6 +56,9 @@ class Algorithm:
     name = "base"
     unit = "step"
     discrete_ok = False
+    #: which step loop trained it: "torch", or "compiled" once a step ran through
+    #: oprl_cli.fused (recorded in the policy file's training record)
+    step_loop = "torch"
 
     config: Any
     actor: Actor

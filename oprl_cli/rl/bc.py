@@ -91,6 +91,7 @@ class BC(Algorithm):
     def update(self, batch: Batch) -> dict[str, float]:
         fast = self._compiled() if batch.obs.shape[0] == self.config.batch_size else None
         if fast is not None:
+            self.step_loop = "compiled"
             self.counters["updates"] += 1
             if self.spaces.discrete:
                 return {"loss": fast.step("discrete", batch.obs, batch.act.view(-1)) /

@@ -133,6 +133,7 @@ class IQL(Algorithm):
         c = self.config
         fast = self._compiled() if batch.obs.shape[0] == c.batch_size else None
         if fast is not None:
+            self.step_loop = "compiled"
             out = fast.step(batch)
             self.counters["updates"] += 1
             return out

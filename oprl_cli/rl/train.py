@@ -196,6 +196,7 @@ def _policy_file(res: TrainResult, with_state: bool) -> PolicyFile:
     meta = res.dataset_meta
     training = {"units": res.units, "total": res.total, "unit": res.unit, "seed": res.seed,
                 "threads": res.threads, "wall_s": round(res.wall_s, 3),
+                "step_loop": getattr(res.algo, "step_loop", "torch"),
                 "metrics": res.metrics, "resumed_from": res.resumed_from}
     pf = PolicyFile(algo=res.name, policy=res.algo.actor.config_json(),
                     config=config_to_dict(res.config), spaces=res.spaces.to_json(),
