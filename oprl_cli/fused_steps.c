@@ -171,28 +171,26 @@ static void forward(int L, const int *d, int B, int k, float *const *W, float *c
     }
 }
 
-/* Backward pass of run k from g = d loss / d out (B x d[L]), with the momentum buffers
- * updated as buf = momentum * buf + grad, then SGD: p -= lr * buf. gs[i] (B x d[i]) are
- * scratch for the gradients of the hidden layers' outputs (gs[L] = g). */
-static void backward_sgd(int L, const int *d, int B, int k, float *const *W, float *const *b,
-                         float *const *mW, float *const *mb, float **hs, float **gs, float lr,
-                         float momentum) {
+/* Gradients of stacked run k from gs[L] = d loss / d out (B x d[L]), hs[i] the inputs of layer
+ * i, accumulated as GW = beta * GW + grad (and Gb): beta = 0 gives the gradients, beta =
+ * momentum updates SGD's momentum buffers in the same pass (gs[1..L-1]: scratch). */
+static void stacked_grads(int L, const int *d, int B, int k, float *const *W, float *const *GW,
+                          float *const *Gb, float **hs, float **gs, float beta) {
     for (int i = L - 1; i >= 0; i--) {
         const int din = d[i], dout = d[i + 1];
         const int64_t wo = (int64_t)k * din * dout, bo = (int64_t)k * dout;
         const float *g = gs[i + 1];
-        /* buf_W = momentum * buf_W + h_i^T g */
         if (dout <= NARROW)
-            narrow_weight_grad(B, din, dout, hs[i], g, momentum, mW[i] + wo);
+            narrow_weight_grad(B, din, dout, hs[i], g, beta, GW[i] + wo);
         else
-            gemm_rm(1, 0, din, dout, B, 1.0f, hs[i], din, g, dout, momentum, mW[i] + wo, dout);
-        float *mbk = mb[i] + bo;
-        for (int c = 0; c < dout; c++) mbk[c] *= momentum;
+            gemm_rm(1, 0, din, dout, B, 1.0f, hs[i], din, g, dout, beta, GW[i] + wo, dout);
+        float *gb = Gb[i] + bo;
+        for (int c = 0; c < dout; c++) gb[c] = beta == 0.0f ? 0.0f : gb[c] * beta;
         for (int r = 0; r < B; r++) {
             const float *row = g + (int64_t)r * dout;
-            for (int c = 0; c < dout; c++) mbk[c] += row[c];
+            for (int c = 0; c < dout; c++) gb[c] += row[c];
         }
-        if (i > 0) {  /* g_{i} = (g W_i^T) * (h_i > 0), from the weights before the step */
+        if (i > 0) {  /* g_{i} = (g W_i^T) * (h_i > 0), from the weights before any step */
             float *gi = gs[i];
             if (dout <= NARROW)
                 narrow_input_grad(B, din, dout, g, W[i] + wo, gi);
@@ -204,6 +202,14 @@ static void backward_sgd(int L, const int *d, int B, int k, float *const *W, flo
                 if (!(h[j] > 0.0f)) gi[j] = 0.0f;
         }
     }
+}
+
+/* Backward pass of run k from g = d loss / d out (B x d[L]), with the momentum buffers
+ * updated as buf = momentum * buf + grad, then SGD: p -= lr * buf. */
+static void backward_sgd(int L, const int *d, int B, int k, float *const *W, float *const *b,
+                         float *const *mW, float *const *mb, float **hs, float **gs, float lr,
+                         float momentum) {
+    stacked_grads(L, d, B, k, W, mW, mb, hs, gs, momentum);
     for (int i = 0; i < L; i++) {
         const int din = d[i], dout = d[i + 1];
         float *Wk = W[i] + (int64_t)k * din * dout, *bk = b[i] + (int64_t)k * dout;
@@ -212,6 +218,32 @@ static void backward_sgd(int L, const int *d, int B, int k, float *const *W, flo
         for (int64_t j = 0; j < n; j++) Wk[j] -= lr * mWk[j];
         for (int c = 0; c < dout; c++) bk[c] -= lr * mbk[c];
     }
+}
+
+/* Cross-entropy of B rows of A logits `out` against the choices `a`, weighted by w (NULL: all
+ * 1): g = w inv_b (softmax - onehot(a)); *wlogp += sum_s w_s log softmax(out_s)[a_s].
+ * Returns -2 when a choice is outside 0..A-1. */
+static int softmax_xent(int B, int A, const float *out, const int64_t *a, const float *w,
+                        float inv_b, float *g, double *wlogp) {
+    double acc = 0.0;
+    for (int s = 0; s < B; s++) {
+        const float *o = out + (int64_t)s * A;
+        float *gr = g + (int64_t)s * A;
+        float mx = o[0];
+        for (int c = 1; c < A; c++) mx = o[c] > mx ? o[c] : mx;
+        float z = 0.0f;
+        for (int c = 0; c < A; c++) z += expf(o[c] - mx);
+        const float lz = mx + logf(z);
+        const int64_t ai = a[s];
+        if (ai < 0 || ai >= A) return -2;
+        const float wv = w ? w[s] : 1.0f;
+        acc += (double)wv * (o[ai] - lz);
+        const float ws = wv * inv_b;
+        for (int c = 0; c < A; c++) gr[c] = expf(o[c] - lz) * ws;
+        gr[ai] -= ws;
+    }
+    *wlogp += acc;
+    return 0;
 }
 
 static int setup(int L, const int *d, int B, float *work, float **hs, float **gs, float **out) {
@@ -274,24 +306,9 @@ int oprl_mlp_sgd_steps(int mode, int n_steps, int K, int B, int L, const int *d,
                     }
                 }
             } else if (mode == 2) {
-                const int64_t *a = Yi + row0;
-                const float *w = Wt + row0;
                 double loss = 0.0;
-                for (int s = 0; s < B; s++) {
-                    const float *o = out + (int64_t)s * A;
-                    float *gr = g + (int64_t)s * A;
-                    float mx = o[0];
-                    for (int c = 1; c < A; c++) mx = o[c] > mx ? o[c] : mx;
-                    float z = 0.0f;
-                    for (int c = 0; c < A; c++) z += expf(o[c] - mx);
-                    const float lz = mx + logf(z);
-                    const int64_t ai = a[s];
-                    if (ai < 0 || ai >= A) return -2;
-                    loss += (double)w[s] * (o[ai] - lz);
-                    const float ws = w[s] * inv_b;
-                    for (int c = 0; c < A; c++) gr[c] = expf(o[c] - lz) * ws;
-                    gr[ai] -= ws;
-                }
+                if (softmax_xent(B, A, out, Yi + row0, Wt + row0, inv_b, g, &loss) != 0)
+                    return -2;
                 acc[k] -= (float)(loss * inv_b);
             } else {
                 return -1;
@@ -494,22 +511,10 @@ int oprl_linear_adam_steps(int mode, int n_steps, int B, int L, const int *d, fl
                 }
             }
         } else if (mode == 2) {
-            const int64_t *a = Yi + (int64_t)j * B;
-            for (int s = 0; s < B; s++) {
-                const float *o = out + (int64_t)s * A;
-                float *gr = g + (int64_t)s * A;
-                float mx = o[0];
-                for (int c = 1; c < A; c++) mx = o[c] > mx ? o[c] : mx;
-                float z = 0.0f;
-                for (int c = 0; c < A; c++) z += expf(o[c] - mx);
-                const float lz = mx + logf(z);
-                const int64_t ai = a[s];
-                if (ai < 0 || ai >= A) return -2;
-                const float ws = w ? w[s] : 1.0f;
-                total -= (double)ws * (o[ai] - lz);
-                for (int c = 0; c < A; c++) gr[c] = expf(o[c] - lz) * ws * inv_b;
-                gr[ai] -= ws * inv_b;
-            }
+            double wlogp = 0.0;
+            if (softmax_xent(B, A, out, Yi + (int64_t)j * B, w, inv_b, g, &wlogp) != 0)
+                return -2;
+            total = -wlogp;
         } else {
             return -1;
         }
@@ -536,37 +541,6 @@ int oprl_linear_adam_steps(int mode, int n_steps, int B, int L, const int *d, fl
  * QT <- QT + tau (Q - QT). hp: discount, reward_scale, expectile, beta, exp_adv_max,
  * log_std_min, log_std_max, tau, lr, beta1, beta2, eps, step (the Adam step after its
  * increment). metrics: v_loss, q_loss, actor_loss, mean of min QT. */
-
-/* gradients of stacked member k into GW / Gb (beta = 0), from gs[L]; hs: inputs per layer */
-static void stacked_grads(int L, const int *d, int B, int k, float *const *W, float *const *GW,
-                          float *const *Gb, float **hs, float **gs) {
-    for (int i = L - 1; i >= 0; i--) {
-        const int din = d[i], dout = d[i + 1];
-        const int64_t wo = (int64_t)k * din * dout, bo = (int64_t)k * dout;
-        const float *g = gs[i + 1];
-        if (dout <= NARROW)
-            narrow_weight_grad(B, din, dout, hs[i], g, 0.0f, GW[i] + wo);
-        else
-            gemm_rm(1, 0, din, dout, B, 1.0f, hs[i], din, g, dout, 0.0f, GW[i] + wo, dout);
-        float *gb = Gb[i] + bo;
-        for (int c = 0; c < dout; c++) gb[c] = 0.0f;
-        for (int r = 0; r < B; r++) {
-            const float *row = g + (int64_t)r * dout;
-            for (int c = 0; c < dout; c++) gb[c] += row[c];
-        }
-        if (i > 0) {
-            float *gi = gs[i];
-            if (dout <= NARROW)
-                narrow_input_grad(B, din, dout, g, W[i] + wo, gi);
-            else
-                gemm_rm(0, 1, B, din, dout, 1.0f, g, dout, W[i] + wo, dout, 0.0f, gi, din);
-            const float *h = hs[i];
-            const int64_t n = (int64_t)B * din;
-            for (int64_t j = 0; j < n; j++)
-                if (!(h[j] > 0.0f)) gi[j] = 0.0f;
-        }
-    }
-}
 
 static void linear_net_forward(int L, const int *d, int B, float *const *P, const float *x,
                                float **hs, float *out) {
@@ -637,7 +611,7 @@ int oprl_iql_step(int B, int dobs, int dact, int LQ, const int *dq, float *const
             q_loss += (double)e * e;
             gq[LQ][r] = e * inv_b;  /* d/dq of mean over 2B terms of e^2: 2 e / (2 B) */
         }
-        stacked_grads(LQ, dq, B, k, QW, GQW, GQb, hq, gq);
+        stacked_grads(LQ, dq, B, k, QW, GQW, GQb, hq, gq, 0.0f);
     }
     /* actor: -mean(min(exp(beta adv), max_w) log pi(a|s)), mu = tanh(net(s)) */
     linear_net_forward(LA, dA, B, AP, obs, ha, oa);
