@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	@command -v cc >/dev/null 2>&1 || command -v gcc >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq gcc) \
+	  || echo "no C compiler: training falls back to the slower pure-torch loop (install gcc)" >&2
 	$(BIN)/python -m oprl_cli.fused --build
 	$(MAKE) --no-print-directory man-install
 	touch $(STAMP)
