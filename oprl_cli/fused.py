@@ -280,6 +280,18 @@ def forward_into(lib: ctypes.CDLL, W: list[torch.Tensor], b: list[torch.Tensor],
         raise OprlError(f"compiled forward pass failed (code {rc})")
 
 
+def _cached_usable(obj) -> bool:
+    """``obj._check()`` once per optimiser state: the check walks every parameter's state, so a
+    step reuses its answer until ``load_state_dict`` replaces the state or its groups."""
+    opt = obj.opt
+    key = (id(opt.state), id(opt.param_groups), len(opt.state))
+    if getattr(obj, "_usable_key", None) == key:
+        return True
+    ok = obj._check()
+    obj._usable_key = key if ok else None
+    return ok
+
+
 class LinearAdam:
     """Adam steps of one ``nn.Sequential`` MLP of ``nn.Linear`` + ReLU layers (the policy
     network of behaviour cloning), through ``oprl_linear_adam_steps``: the modules' own
@@ -305,6 +317,9 @@ class LinearAdam:
         self.calls = 0  # compiled steps taken
 
     def usable(self) -> bool:
+        return _cached_usable(self)
+
+    def _check(self) -> bool:
         groups = self.opt.param_groups
         ids = {id(p) for g in groups for p in g["params"]}
         if ids != {id(p) for p in self.params} or len(groups) != 1:
@@ -383,6 +398,9 @@ class IQLStep:
         self.calls = 0  # compiled steps taken
 
     def usable(self) -> bool:
+        return _cached_usable(self)
+
+    def _check(self) -> bool:
         a = self.algo
         c = a.config
         if a.discrete or c.precision != "float32" or a.actor.cfg.std is not None or \
