@@ -2,7 +2,8 @@
 
 An acquisition may name its tie-break, ``ACQ@TIE`` (``ensem-dis@soft``; oprl_cli.reward.select):
 its run folder is ``ACQ@TIE-seedS`` and its summary records the tie-break, so ``oprl table``
-shows it as its own column. A run whose ``summary.json`` exists already is read, not re-run
+shows it as its own column. ``random~dropout`` is random queries on an MC-dropout model (the
+control for the ``drop-*`` rows, whose model differs from Random's ensemble). A run whose ``summary.json`` exists already is read, not re-run
 (``--resume``), so a sweep can be stopped and continued. ``examples/acquisition_bench.sh``
 runs it on the three datasets of results/acquisition.md.
 
@@ -68,7 +69,8 @@ def run_one(job: dict) -> dict:
     ds = _DATASETS.get(job["dataset"])
     if ds is None:
         ds = _DATASETS[job["dataset"]] = read_dataset(job["dataset"])
-    rcfg = RewardConfig(kind=model_kind_for(job["acq"]), batch_size=job["batch_size"])
+    rcfg = RewardConfig(kind=model_kind_for(job["acq"], job.get("kind")),
+                        batch_size=job["batch_size"])
     cfg = LoopConfig(acq=job["acq"], initial=job["initial"], rounds=job["rounds"],
                      per_round=job.get("per_round", 1),
                      epochs_initial=job["epochs_initial"], reward=rcfg,
@@ -133,7 +135,9 @@ def main() -> None:
             write_pool(pool, pool_path, Provenance.make([args.dataset], seed=seed, command=cmd))
         for label in acqs:
             acq, _, tb = label.partition("@")
+            acq, _, kind = acq.partition("~")  # random~dropout: random queries, dropout model
             jobs.append({"acq": acq, "label": label, "tie_break": tb or None,
+                         "kind": kind or None,
                          "per_round": args.per_round, "resume": args.resume,
                          "seed": seed, "dataset": str(Path(args.dataset).resolve()
                                                                  if Path(args.dataset).exists()

@@ -19,10 +19,11 @@
 #
 #   --seeds N        seeds 0..N-1 (9)
 #   --datasets LIST  comma-separated (maze2d-umaze,maze2d-medium,halfcheetah-random)
-#   --acqs LIST      comma-separated acquisitions, ACQ@TIE for an explicit tie-break
+#   --acqs LIST      comma-separated acquisitions, ACQ@TIE for an explicit tie-break;
+#                    random~dropout: random queries on an MC-dropout model (drop-*'s control)
 #   --steps N        steps collected per dataset (1,000,000, the paper's)
 #   --quick          a tiny check of the whole chain (the test suite runs it): 20,000 umaze
-#                    steps, 2 seeds, 3 acquisitions, 2 rounds of 2 queries, a small pool
+#                    steps, 2 seeds, 4 acquisitions, 2 rounds of 2 queries, a small pool
 #
 # Writes OUT/data/*.h5, OUT/runs/DATASET/ACQ-seedS/ (learn-reward's files), OUT/tables/;
 # prints the path of OUT/tables/tables.md.
@@ -44,14 +45,14 @@ while [ $# -gt 0 ]; do
     --datasets) DATASETS=$2; shift ;;
     --acqs) ACQS=$2; shift ;;
     --steps) STEPS=$2; shift ;;
-    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
     *) echo "acquisition_bench.sh: error: unknown option '$1'; see --help" >&2; exit 2 ;;
   esac
   shift
 done
 EXTRA=()
 if [ "$QUICK" = 1 ]; then
-  STEPS=20000; SEEDS=2; DATASETS=maze2d-umaze; ACQS=random,ensem-dis@soft,ensem-kcenter
+  STEPS=20000; SEEDS=2; DATASETS=maze2d-umaze; ACQS=random,ensem-dis@soft,ensem-kcenter,random~dropout
   EXTRA=(--snippets 60 --pairs 300 --heldout 60)
 fi
 mkdir -p "$OUT/data" "$OUT/runs"

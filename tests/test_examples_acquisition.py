@@ -28,7 +28,8 @@ def test_acquisition_bench_quick(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     assert p.stdout.strip() == str(out / "tables" / "tables.md")
     rows = json.loads((out / "tables" / "accuracy.json").read_text())["rows"]
-    assert [r["acquisition"] for r in rows] == ["random", "ensem-dis/soft", "ensem-kcenter"]
+    assert [r["acquisition"] for r in rows] == ["random", "ensem-dis/soft", "ensem-kcenter",
+                                                "random~dropout"]
     for r in rows:
         assert r["seeds"] == [0, 1] and [pt["labels"] for pt in r["points"]] == [4, 6, 8]
         assert all(0 <= pt["mean"] <= 1 and math.isfinite(pt["boot"]["iqm"])
@@ -41,7 +42,12 @@ def test_acquisition_bench_quick(tmp_path):
     assert s["tie_break"] == "soft"
     for h in s["history"][1:]:
         assert h["search"]["top_ties"] >= h["search"]["top_ties_after"] >= 1
-    assert "P(improvement over Random)" in (out / "tables" / "accuracy.md").read_text()
+    # random queries on a dropout model are their own row, compared with (not merged into) Random
+    d = json.loads((out / "runs" / "maze2d-umaze" / "random~dropout-seed0" /
+                    "summary.json").read_text())
+    assert d["acquisition"] == "random" and d["reward_config"]["kind"] == "dropout"
+    md = (out / "tables" / "accuracy.md").read_text()
+    assert "P(improvement over Random)" in md and "Random (dropout model) (n=2)" in md
     # a second run finds every run done (resume) and rebuilds only the tables
     p2 = subprocess.run(["bash", str(ROOT / "examples" / "acquisition_bench.sh"), "--quick",
                          "--out", str(out)], capture_output=True, text=True, env=env,

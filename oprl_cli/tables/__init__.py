@@ -45,7 +45,10 @@ from oprl_cli.errors import FormatError, OprlError
 ACQ_NAMES = {"random": "Random", "ensem-dis": "EnsemDis", "ensem-info": "EnsemInfo",
              "drop-dis": "DropDis", "drop-info": "DropInfo", "ensem-soft": "EnsemSoft",
              "ensem-ent": "EnsemEnt", "ensem-kcenter": "EnsemKCenter", "drop-soft": "DropSoft",
-             "drop-ent": "DropEnt", "drop-kcenter": "DropKCenter"}
+             "drop-ent": "DropEnt", "drop-kcenter": "DropKCenter",
+             # random queries on an MC-dropout model (`--acq random --kind dropout`): a control
+             # for the drop-* rows, never the baseline they are compared with
+             "random~dropout": "Random (dropout model)"}
 #: the paper's dataset order (others follow alphabetically)
 DATASET_ORDER = ["maze2d-umaze", "maze2d-medium", "maze2d-large", "maze2d-open",
                  "halfcheetah-random", "hopper-random", "cartpole-free"]
@@ -145,6 +148,8 @@ def _learn_run(path: Path, obj: dict, names: dict) -> LearnRun:
         acq = str(obj["acquisition"])
         if obj.get("tie_break") and acq != "random":
             acq = f"{acq}/{obj['tie_break']}"
+        if acq == "random" and (obj.get("reward_config") or {}).get("kind") == "dropout":
+            acq = "random~dropout"  # random queries, an MC-dropout model: not the baseline
         run = LearnRun(str(path), _dataset_name(obj.get("dataset"), names), acq,
                        int(obj["seed"]), int(obj["initial"]), int(obj["per_round"]), rounds,
                        hist, {})
