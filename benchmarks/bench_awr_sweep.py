@@ -1,7 +1,7 @@
 """AWR wall time: one training, and the degradation table's 9 trainings as one batch.
 
     python benchmarks/bench_awr_sweep.py DATASET [--iterations 3] [--what single,table]
-        [--profile] [--full]
+        [--profile] [--full] [--device cpu]
 
 DATASET: e.g. ``oprl collect maze2d-umaze --format hdf5 -o /tmp/umaze1m.h5`` (1M steps).
 
@@ -23,11 +23,17 @@ throughout: the work per iteration is fixed). ``uptime``'s load is printed: on a
 the wall times are slower than on a quiet one. ``--profile`` prints cProfile's top entries of
 two engine iterations. ``--full`` also runs the real thing: one 400-iteration training
 (``train``) and the 400-iteration batched table (``run_degradation``, evaluation included).
+
+``--device`` (default cpu; cuda or cuda:N): the runs are built and trained as ``oprl
+train-policy --device`` builds and trains them (networks made under that default device, the
+dataset's tensors moved there, every iteration run under it); ``--full`` uses it too. The
+``single`` variants with a forked worker (``*+overlap``) are CPU-only by design.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import io
 import os
@@ -51,15 +57,7 @@ def main() -> None:
         configure()
     except ImportError:
         pass
-    import numpy as np
     import torch
-
-    from oprl_cli.formats.dataset import read_dataset
-    from oprl_cli.relabelling import relabel
-    from oprl_cli.rl.awr_batched import AWREngine
-    from oprl_cli.rl.data import ReplayBuffer
-    from oprl_cli.runtime import set_threads, tune_allocator
-    from oprl_cli.rl.train import build, make_config
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("dataset")
@@ -71,13 +69,39 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="AWR config fields, e.g. the paper preset's umaze choices: --set "
                          "recent_transitions=50000 --set critic_steps=513 --set actor_steps=1026")
+    ap.add_argument("--device", default="cpu", help="where the runs train: cpu (default), "
+                    "cuda or cuda:N")
     a = ap.parse_args()
+    from oprl_cli.device import use_device
+    from oprl_cli.errors import OprlError
+
+    try:
+        dev = use_device(a.device)  # the process's device: train() and run_degradation's too
+    except OprlError as e:  # no such device on this machine
+        sys.exit(f"bench_awr_sweep: {e}")
+    # off the CPU, as oprl_cli.rl.train.train does: tensors made meanwhile default to the device
+    with contextlib.nullcontext() if dev.type == "cpu" else torch.device(dev):
+        run(a, dev)
+
+
+def run(a, dev) -> None:
+    import numpy as np
+    import torch
+
+    from oprl_cli.device import describe
+    from oprl_cli.formats.dataset import read_dataset
+    from oprl_cli.relabelling import relabel
+    from oprl_cli.rl.awr_batched import AWREngine
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.runtime import set_threads, tune_allocator
+    from oprl_cli.rl.train import _move_to, build, make_config
+
     what = set(a.what.split(","))
     set_threads(1)
     tune_allocator()
     base = read_dataset(a.dataset)
-    print(f"dataset {a.dataset}: {len(base):,} transitions; torch threads 1; {load()}",
-          flush=True)
+    print(f"dataset {a.dataset}: {len(base):,} transitions; torch threads 1; device "
+          f"{describe(dev)}; {load()}", flush=True)
     sets = {}
     for kv in a.set:
         k, _, v = kv.partition("=")
@@ -90,7 +114,10 @@ def main() -> None:
     def make(ds, seed):
         torch.manual_seed(seed)
         algo, spaces, norm = build("awr", ds, cfg)
-        return algo, ReplayBuffer(ds, norm, spaces, cfg.recent_transitions)
+        buf = ReplayBuffer(ds, norm, spaces, cfg.recent_transitions)
+        if dev.type != "cpu":
+            _move_to(dev, algo, buf)
+        return algo, buf
 
     def report(name, walls, cpus, k=1):
         w, c = statistics.median(walls), statistics.median(cpus)

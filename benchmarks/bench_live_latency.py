@@ -20,7 +20,8 @@ refits of 1 epoch per answer.
 
 ``--precision`` is the scoring precision (``oprl label --precision``); refits stay float32.
 ``--busy`` keeps one other process spinning on a core for the whole run (the "other core
-busy" condition of the live-loop goal).
+busy" condition of the live-loop goal). ``--device`` (default cpu; cuda or cuda:N) is where the
+refits and the picks run (``oprl label --device``), the verification's too.
 """
 
 from __future__ import annotations
@@ -193,8 +194,17 @@ def main() -> None:
     ap.add_argument("--precision", default="float32", help="scoring precision: float32, "
                     "bfloat16 or auto")
     ap.add_argument("--busy", action="store_true", help="keep another core busy meanwhile")
+    ap.add_argument("--device", default="cpu", help="where refits and picks run: cpu "
+                    "(default), cuda or cuda:N")
     ap.add_argument("--verify-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    from oprl_cli.device import describe, use_device
+    from oprl_cli.errors import OprlError
+
+    try:
+        dev = use_device(args.device)  # the process's: every fit and pick runs there
+    except OprlError as e:  # no such device on this machine
+        sys.exit(f"bench_live_latency: {e}")
     if args.verify_only:
         sys.exit(1 if verify(args, Path(args.workdir)) else 0)
     if not Path(args.dataset).exists():
@@ -217,7 +227,8 @@ def main() -> None:
         busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
         atexit.register(busy.kill)
     print(f"machine: {os.cpu_count()} CPUs visible, {len(os.sched_getaffinity(0))} usable, "
-          f"torch threads {torch.get_num_threads()}, load average {os.getloadavg()}")
+          f"torch threads {torch.get_num_threads()}, device {describe(dev)}, load average "
+          f"{os.getloadavg()}")
     work = Path(args.workdir or tempfile.mkdtemp(prefix="oprl-bench-live-"))
     work.mkdir(parents=True, exist_ok=True)
     setup(args, work)
@@ -229,7 +240,7 @@ def main() -> None:
 
         rc = subprocess.call([sys.executable, __file__, "--verify-only", "--workdir", str(work),
                               "--acq", args.acq, "--seed", str(args.seed),
-                              "--precision", args.precision])
+                              "--precision", args.precision, "--device", args.device])
         if rc:
             sys.exit(rc)
     if busy is not None:

@@ -18,6 +18,12 @@ its speed does not depend on its weights. Usage::
     python benchmarks/bench_relabel.py --dataset umaze.h5            # oprl HDF5, 1M steps
     python benchmarks/bench_relabel.py --dataset umaze.h5 --precision float32,bfloat16
     python benchmarks/bench_relabel.py --dataset maze2d-umaze        # a Minari folder
+    python benchmarks/bench_relabel.py --dataset umaze.h5 --device cuda  # on a GPU
+
+``--device`` (default cpu; cuda or cuda:N) is where the model scores (``oprl relabel --device``,
+in this process and in the subprocess runs); off the CPU the "float32 floor" is the FLOPs at
+the device's measured rate on the same product (a GPU's is far from its peak at that size),
+and ``bfloat16 native`` is always true on a CUDA GPU.
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ def main() -> None:
                     help="comma-separated: float32, bfloat16, auto")
     ap.add_argument("--no-cli", action="store_true", help="skip the subprocess runs")
     ap.add_argument("--workdir", default=None)
+    ap.add_argument("--device", default="cpu", help="where the model scores: cpu (default), "
+                    "cuda or cuda:N")
     args = ap.parse_args()
 
     import torch
@@ -61,9 +69,17 @@ def main() -> None:
     from oprl_cli.reward.model import (RewardConfig, RewardModel, configure_threads,
                                        native_bfloat16, save_reward_model, use_precision)
 
+    from oprl_cli.device import describe, use_device
+    from oprl_cli.errors import OprlError
+
+    try:
+        dev = use_device(args.device)  # the process's: the model below is made there
+    except OprlError as e:  # no such device on this machine
+        sys.exit(f"bench_relabel: {e}")
     threads = configure_threads()
-    print(f"torch {torch.__version__}, {threads} threads, bfloat16 native on this CPU: "
-          f"{native_bfloat16('cpu')}; {load()} at start", flush=True)
+    print(f"torch {torch.__version__}, {threads} threads, device {describe(dev)}, bfloat16 "
+          f"native on this {'CPU' if dev.type == 'cpu' else 'device'}: {native_bfloat16(dev)}; "
+          f"{load()} at start", flush=True)
     work = Path(args.workdir or tempfile.mkdtemp(prefix="oprl-bench-relabel-"))
     work.mkdir(parents=True, exist_ok=True)
     precs = [p.strip() for p in args.precision.split(",") if p.strip()]
@@ -84,19 +100,33 @@ def main() -> None:
     # widest product (a chunk of 2,048 rows x 512 x 256), times the threads
     a_, b_ = torch.randn(2048, cfg.hidden[0]), torch.randn(cfg.hidden[0], cfg.hidden[1])
     o_ = torch.empty(2048, cfg.hidden[1])
-    torch.set_num_threads(1)
-    torch.mm(a_, b_, out=o_)
-    t = time.perf_counter()
-    for _ in range(200):
-        torch.mm(a_, b_, out=o_)
-    rate = 200 * 2 * a_.numel() * b_.shape[1] / (time.perf_counter() - t)
-    torch.set_num_threads(threads)
-    floor = flops / (rate * threads)
     from oprl_cli import fused
 
-    print(f"float32 floor: {rate / 1e9:.1f} GFLOP/s per thread on 2048x{cfg.hidden[0]}x"
-          f"{cfg.hidden[1]} products x {threads} threads -> {floor:.2f} s for the forward pass; "
-          f"step loop: {fused.engine_name()} ({load()})", flush=True)
+    if dev.type == "cpu":
+        torch.set_num_threads(1)
+        torch.mm(a_, b_, out=o_)
+        t = time.perf_counter()
+        for _ in range(200):
+            torch.mm(a_, b_, out=o_)
+        rate = 200 * 2 * a_.numel() * b_.shape[1] / (time.perf_counter() - t)
+        torch.set_num_threads(threads)
+        floor = flops / (rate * threads)
+        print(f"float32 floor: {rate / 1e9:.1f} GFLOP/s per thread on 2048x{cfg.hidden[0]}x"
+              f"{cfg.hidden[1]} products x {threads} threads -> {floor:.2f} s for the forward "
+              f"pass; step loop: {fused.engine_name()} ({load()})", flush=True)
+    else:  # the same product on the device, timed to its end
+        a_, b_, o_ = a_.to(dev), b_.to(dev), o_.to(dev)
+        torch.mm(a_, b_, out=o_)
+        torch.cuda.synchronize(dev)
+        t = time.perf_counter()
+        for _ in range(2000):
+            torch.mm(a_, b_, out=o_)
+        torch.cuda.synchronize(dev)
+        rate = 2000 * 2 * a_.numel() * b_.shape[1] / (time.perf_counter() - t)
+        floor = flops / rate
+        print(f"float32 floor: {rate / 1e9:.1f} GFLOP/s on 2048x{cfg.hidden[0]}x{cfg.hidden[1]} "
+              f"products on {describe(dev)} -> {floor:.2f} s for the forward pass ({load()})",
+              flush=True)
     rewards = {}
     for p in precs:
         use_precision(p)
@@ -124,7 +154,8 @@ def main() -> None:
         for p in precs:
             out = work / f"cli-{p}{ext}"
             cmd = [sys.executable, "-m", "oprl_cli", "relabel", str(args.dataset), "--reward",
-                   str(mp), "--precision", p, "--device", "cpu", "-o", str(out), "--force"]
+                   str(mp), "--precision", p, "--device", args.device, "-o", str(out),
+                   "--force"]
             t = time.perf_counter()
             rc = subprocess.call(cmd, stdout=subprocess.DEVNULL)
             dt = time.perf_counter() - t

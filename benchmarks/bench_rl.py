@@ -87,19 +87,28 @@ def overrides(algo: str, precision: str | None = None) -> dict:
     return over
 
 
-def make_stepper(algo: str, ds, precision: str | None = None):
-    """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks)."""
+def make_stepper(algo: str, ds, precision: str | None = None, device=None):
+    """A closure doing one ``update`` on a fresh batch of ``algo`` (256x256 networks).
+
+    ``device`` (default the CPU): off the CPU the networks (built on the CPU) and the dataset's
+    tensors are moved there, as the training driver moves them, and each step runs under that
+    default device, as ``oprl train-policy --device`` runs its steps (batch indices and random
+    draws are then made on the device). Every update returns its losses as Python floats, so a
+    step ends when the device has finished it."""
     import torch
 
     from oprl_cli.rl.data import ReplayBuffer
-    from oprl_cli.rl.train import build, make_config
+    from oprl_cli.rl.train import _move_to, build, make_config
 
     torch.manual_seed(0)
     a, sp, nm = build(algo, ds, make_config(algo, overrides(algo, precision)))
     buf = ReplayBuffer(ds, nm, sp)
+    dev = torch.device("cpu" if device is None else device)
+    if dev.type != "cpu":
+        _move_to(dev, a, buf)
     if algo == "awr":
-        targets = torch.randn(len(buf))
-        weights = torch.rand(len(buf)) * 2
+        targets = torch.randn(len(buf)).to(dev)
+        weights = (torch.rand(len(buf)) * 2).to(dev)
 
         def step():
             idx = buf.sample_indices(256)
@@ -108,7 +117,13 @@ def make_stepper(algo: str, ds, precision: str | None = None):
     else:
         def step():  # one step of the training loop: a.update(buf.sample(256)) or leaner
             a.train_unit(buf)
-    return step
+    if dev.type == "cpu":
+        return step
+
+    def step_on_device():
+        with torch.device(dev):
+            step()
+    return step_on_device
 
 
 def time_window(step, seconds: float) -> float:

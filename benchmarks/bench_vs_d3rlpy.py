@@ -2,7 +2,7 @@
 
     python benchmarks/bench_vs_d3rlpy.py [--algos bc,iql,cql,bcq,awr] [--seconds 2]
         [--repeats 5] [--threads 1] [--venv PATH] [--no-install] [--precision default]
-        [--transitions 100000] [--json]
+        [--transitions 100000] [--device cpu] [--json]
 
 d3rlpy cannot share oprl's virtual environment (2.8.1 pins gymnasium 1.0.0, which breaks
 gymnasium-robotics), so it runs in its own: ``--venv`` (default
@@ -33,7 +33,13 @@ round also times a window of float32 (2048 x 256) @ (256 x 256) products; with t
 FLOPs of one oprl step (counted by ``torch.utils.flop_counter``), "ceiling" is the ratio that a
 step spending its time in nothing but its matmuls, at that rate, would reach against d3rlpy:
 the most any float32 implementation of the same work can show on this CPU.
-``--json`` prints the whole result as one JSON object instead of the table.
+``--device`` (default cpu; cuda or cuda:N) runs both sides' steps there: oprl's networks and
+data are moved to it and its steps run under it as ``oprl train-policy --device`` runs them,
+and d3rlpy's algorithms are created with ``create(device="cuda:N")``, whose ``update`` moves
+each batch drawn from its dataset to the GPU, as its ``fit()`` does. The matmul window then
+times the same product on the device (on a GPU such a small product is bound by its launch,
+so the "ceiling" column says little there). ``--json`` prints the whole result as one JSON
+object instead of the table.
 """
 
 from __future__ import annotations
@@ -172,20 +178,26 @@ def step_flops(step) -> int:
     return int(fc.get_total_flops())
 
 
-def matmul_window(seconds: float, rows: int = 2048) -> dict:
-    """A window of float32 (rows x 256) @ (256 x 256) products: this core's matmul rate now."""
+def matmul_window(seconds: float, rows: int = 2048, device: str = "cpu") -> dict:
+    """A window of float32 (rows x 256) @ (256 x 256) products: this core's (or the device's)
+    matmul rate now."""
     import torch
 
-    a, b = torch.randn(rows, 256), torch.randn(256, 256)
-    out = torch.empty(rows, 256)
+    dev = torch.device(device)
+    a, b = torch.randn(rows, 256).to(dev), torch.randn(256, 256).to(dev)
+    out = torch.empty(rows, 256, device=dev)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    sync()
     n = 0
     t0 = time.perf_counter()
     while True:
         torch.mm(a, b, out=out)
         n += 1
-        dt = time.perf_counter() - t0
-        if dt >= seconds:
-            return {"flop_s": 2.0 * rows * 256 * 256 * n / dt}
+        if n % 64 == 0 or dev.type == "cpu":
+            sync()
+            dt = time.perf_counter() - t0
+            if dt >= seconds:
+                return {"flop_s": 2.0 * rows * 256 * 256 * n / dt}
 
 
 def rates(w: dict) -> tuple[float, float]:
@@ -206,6 +218,8 @@ def main() -> None:
                     help="oprl's `precision` option where an algorithm has one (default: "
                     "each algorithm's default)")
     ap.add_argument("--transitions", type=int, default=100_000)
+    ap.add_argument("--device", default="cpu", help="where both sides' steps run: cpu "
+                    "(default), cuda or cuda:N")
     ap.add_argument("--json", action="store_true", help="one JSON object instead of the table")
     args = ap.parse_args()
     algos = args.algos.split(",")
@@ -214,13 +228,22 @@ def main() -> None:
         sys.exit(f"bench_vs_d3rlpy: unknown algorithm(s) {', '.join(bad)}; known: "
                  f"{', '.join(PEER)}")
 
+    from oprl_cli.device import describe, resolve_device
+    from oprl_cli.errors import OprlError
+
+    try:
+        dev = resolve_device(args.device)
+    except OprlError as e:  # no such device on this machine
+        sys.exit(f"bench_vs_d3rlpy: {e}")
+    peer_device = False if dev.type == "cpu" else f"cuda:{dev.index or 0}"  # d3rlpy's spelling
     python = ensure_venv(args.venv.expanduser(), not args.no_install)
     load0 = os.getloadavg()
     peer = Peer(python, args.threads)
     log("building d3rlpy's algorithms ...")
     info = peer.ask(cmd="setup", algos=[PEER[a] for a in algos], obs_dim=17, act_dim=6,
                     transitions=args.transitions, episode_length=1000, batch_size=BATCH,
-                    hidden=HIDDEN, n_action_samples=N_ACTIONS, threads=args.threads, seed=0)
+                    hidden=HIDDEN, n_action_samples=N_ACTIONS, threads=args.threads, seed=0,
+                    device=peer_device)
 
     from bench_rl import make_stepper, synthetic
 
@@ -235,14 +258,14 @@ def main() -> None:
     results = {}
     for algo in algos:
         log(f"{algo} vs d3rlpy {PEER[algo]} ...")
-        step = make_stepper(algo, ds, prec)
+        step = make_stepper(algo, ds, prec, dev)
         oprl_window(step, min(args.seconds, 1.0))  # warm-up, both sides
         peer.ask(cmd="window", algo=PEER[algo], seconds=min(args.seconds, 1.0))
         # torch counts the FLOPs of the products it runs: those of a compiled step happen in C,
         # so count them on the same algorithm's pure-torch step
         os.environ["OPRL_ENGINE"], prev = "torch", os.environ.get("OPRL_ENGINE")
         try:
-            count = make_stepper(algo, ds, prec)
+            count = make_stepper(algo, ds, prec, dev)
             count()
             flops = step_flops(count)
         finally:
@@ -254,7 +277,7 @@ def main() -> None:
         for _ in range(args.repeats):
             ours.append(oprl_window(step, args.seconds))
             theirs.append(peer.ask(cmd="window", algo=PEER[algo], seconds=args.seconds))
-            mm.append(matmul_window(min(args.seconds, 0.5)))
+            mm.append(matmul_window(min(args.seconds, 0.5), device=str(dev)))
         lb = os.getloadavg()[0]
         o = [rates(w) for w in ours]
         t = [rates(w) for w in theirs]
@@ -283,7 +306,8 @@ def main() -> None:
         del step
     peer.close()
     load1 = os.getloadavg()
-    out = {"cores": os.cpu_count(), "threads": args.threads, "seconds": args.seconds,
+    out = {"cores": os.cpu_count(), "device": describe(dev), "threads": args.threads,
+           "seconds": args.seconds,
            "repeats": args.repeats, "transitions": args.transitions,
            "oprl_torch": torch.__version__, "d3rlpy": info["versions"],
            "load_start": load0, "load_end": load1, "results": results,
@@ -295,7 +319,8 @@ def main() -> None:
           f"{info['versions']['torch']}), {args.threads} thread(s) each, batch {BATCH}, "
           f"networks {HIDDEN[0]}x{HIDDEN[1]}, 17-D obs, 6-D actions, {args.transitions:,} "
           f"transitions; {args.repeats} alternating windows of {args.seconds:g} s")
-    print(f"cores {os.cpu_count()}; load average at start {load0[0]:.2f} {load0[1]:.2f} "
+    print(f"device {describe(dev)} (d3rlpy: {peer_device or 'cpu'}); cores {os.cpu_count()}; "
+          f"load average at start {load0[0]:.2f} {load0[1]:.2f} "
           f"{load0[2]:.2f}, at end {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
     print(f"\n{'oprl':5} {'d3rlpy':6} {'oprl/s':>8} {'(best)':>8} {'d3rlpy/s':>9} {'(best)':>8} "
           f"{'ratio':>6} {'min':>5} {'best':>6} {'cpu':>6}  {'load':>9}  {'goal':12} {'GFLOP':>6} "

@@ -6,7 +6,7 @@ JSON object per line:
 
     -> {"cmd": "setup", "algos": ["bc", ...], "obs_dim": 17, "act_dim": 6, "transitions": N,
         "episode_length": L, "batch_size": 256, "hidden": [256, 256], "n_action_samples": 10,
-        "threads": 1, "seed": 0}
+        "threads": 1, "seed": 0, "device": false}
     <- {"ok": true, "settings": {algo: {...}}, "versions": {...}}
     -> {"cmd": "window", "algo": "bc", "seconds": 1.0}
     <- {"ok": true, "steps": n, "wall_s": t, "cpu_s": c}
@@ -16,7 +16,8 @@ JSON object per line:
 
 A timed step is what ``fit()`` does per gradient step: draw a transition batch from the
 dataset (``sample_transition_batch``) and ``update`` on it. Errors come back as
-``{"ok": false, "error": "..."}``; nothing else is written to stdout.
+``{"ok": false, "error": "..."}``; nothing else is written to stdout. ``device`` is d3rlpy's
+``create(device=...)``: false (the CPU, the default) or "cuda:N".
 """
 
 from __future__ import annotations
@@ -120,13 +121,14 @@ def main() -> None:
                 cfgs = _configs(req)
                 settings = {}
                 for name in req["algos"]:
-                    algo = cfgs[name].create(device=False)
+                    algo = cfgs[name].create(device=req.get("device", False))
                     algo.build_with_dataset(ds)
                     algos[name] = algo
                     settings[name] = _describe(cfgs[name])
                 _out({"ok": True, "settings": settings,
                       "versions": {"d3rlpy": d3rlpy.__version__, "torch": torch.__version__,
-                                   "threads": torch.get_num_threads()}})
+                                   "threads": torch.get_num_threads(),
+                                   "device": str(req.get("device", False) or "cpu")}})
             elif cmd == "flops":
                 from torch.utils.flop_counter import FlopCounterMode
 

@@ -66,3 +66,14 @@ def current_device(device=None):
 
 def is_cuda(device) -> bool:
     return getattr(device, "type", str(device)) == "cuda"
+
+
+def describe(device=None) -> str:
+    """The device in words for a header: ``cpu``, or ``cuda:0 (NVIDIA H100 80GB HBM3)``."""
+    dev = current_device(device)
+    if is_cuda(dev):
+        import torch
+
+        i = dev.index if dev.index is not None else torch.cuda.current_device()
+        return f"cuda:{i} ({torch.cuda.get_device_name(i)})"
+    return str(dev)
