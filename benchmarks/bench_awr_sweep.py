@@ -25,9 +25,11 @@ two engine iterations. ``--full`` also runs the real thing: one 400-iteration tr
 (``train``) and the 400-iteration batched table (``run_degradation``, evaluation included).
 
 ``--device`` (default cpu; cuda or cuda:N): the runs are built and trained as ``oprl
-train-policy --device`` builds and trains them (networks made under that default device, the
-dataset's tensors moved there, every iteration run under it); ``--full`` uses it too. The
-``single`` variants with a forked worker (``*+overlap``) are CPU-only by design.
+train-policy --device`` builds and trains them (networks initialised on the CPU, then they and
+the dataset's tensors moved there, every iteration run under it); ``--full`` uses it too. Off
+the CPU the ``single`` variants are the reference and ``engine``: the compiled loop and the
+overlapped phases (threads, a forked worker) are CPU machinery, which the engine does not use
+there.
 """
 
 from __future__ import annotations
@@ -113,7 +115,8 @@ def run(a, dev) -> None:
 
     def make(ds, seed):
         torch.manual_seed(seed)
-        algo, spaces, norm = build("awr", ds, cfg)
+        with torch.device("cpu"):  # initialised on the CPU's generator, as train() does
+            algo, spaces, norm = build("awr", ds, cfg)
         buf = ReplayBuffer(ds, norm, spaces, cfg.recent_transitions)
         if dev.type != "cpu":
             _move_to(dev, algo, buf)
@@ -142,6 +145,8 @@ def run(a, dev) -> None:
                                ("compiled", "off", "compiled"),
                                ("compiled+threads", "thread", "compiled"),
                                ("compiled+overlap", "process", "compiled")):
+            if dev.type != "cpu" and (ov, loop) != ("off", "torch"):
+                continue  # CPU machinery (see the module docstring)
             algo, buf = make(conds["gt"], 0)
             engines[name] = AWREngine([algo], [buf], overlap=ov, step_loop=loop)
         variants = {"reference": lambda: ref_algo.train_unit(ref_buf),

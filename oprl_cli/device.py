@@ -9,6 +9,11 @@ device the run asks for, so a file made on a GPU reads anywhere and vice versa.
 
 The library's own default, when no command chose, is ``OPRL_DEVICE`` or the CPU (so that
 importing oprl never touches a GPU by surprise).
+
+Random numbers are drawn on the CPU, whatever the device (:func:`cpu_draw`): a CUDA generator
+is another stream, so the same seed would train another model there. Drawn on the CPU and
+moved, the numbers -- and so the files -- are the same on every device (and a CPU run's are
+those it always drew).
 """
 
 from __future__ import annotations
@@ -62,6 +67,16 @@ def current_device(device=None):
     if _CURRENT[0] is None:
         _CURRENT[0] = resolve_device(os.environ.get("OPRL_DEVICE") or "cpu")
     return _CURRENT[0]
+
+
+def cpu_draw(draw, *args, device=None, **kw):
+    """``draw(*args, **kw)`` (``torch.randn``, ``rand``, ``randint``...) made on the CPU's
+    generator (or the ``generator=`` given, a CPU one), then moved to ``device`` (default: torch's
+    default device). On the CPU the move is a no-op: the same tensor."""
+    import torch
+
+    dev = torch.get_default_device() if device is None else device
+    return draw(*args, device="cpu", **kw).to(dev)
 
 
 def is_cuda(device) -> bool:

@@ -530,30 +530,12 @@ def test_reward_fit(ds, data, other, kind):
     assert met_dev["steps"] == met_cpu["steps"]
 
 
-@contextmanager
-def _draws_on_the_cpu():
-    """``torch.rand``, ``randn``, ``randn_like`` and ``randint`` drawn from the CPU's generator
-    and then moved to the device they were asked on (default: the current default device):
-    the same numbers on every device. The CUDA generator is another stream (the same seed
-    gives other numbers there), so without this an update's arithmetic cannot be compared
-    across devices; with it, only where the random numbers are made differs."""
-    orig = {n: getattr(torch, n) for n in ("rand", "randn", "randint")}
-
-    def wrap(f):
-        def draw(*args, **kw):
-            dev = kw.pop("device", None) or torch.get_default_device()
-            return f(*args, device="cpu", **kw).to(dev)
-        return draw
-
-    def randn_like(t, **kw):
-        dt = kw.get("dtype") or t.dtype
-        return orig["randn"](t.shape, dtype=dt, device="cpu").to(kw.get("device") or t.device)
-
-    with pytest.MonkeyPatch.context() as mp:
-        for n, f in orig.items():
-            mp.setattr(torch, n, wrap(f))
-        mp.setattr(torch, "randn_like", randn_like)
-        yield
+#: tiny networks per algorithm, for building one in the library tests
+SMALL = {"awr": {"actor_hidden": [16, 16], "critic_hidden": [16, 16], "actor_steps": 4,
+                 "critic_steps": 3},
+         "bcq": {"actor_hidden": [16, 16], "critic_hidden": [16, 16], "vae_hidden": [16, 16]},
+         "bear": {"actor_hidden": [16, 16], "critic_hidden": [16, 16], "vae_hidden": [16, 16],
+                  "warmup_steps": 2}}
 
 
 def _to(batch, dev):
@@ -566,18 +548,16 @@ def _to(batch, dev):
 def test_rl_update(ds, other, algo):
     """Each algorithm's ``update`` on the device, from the same initial networks (built on the
     CPU, then moved, as the training driver moves them) on the same batches, with the same
-    random draws: every step's metrics and the whole training state (networks, optimiser state,
-    counters) must match the CPU's. This is the arithmetic alone; test_train_policy is the
-    whole training as a user runs it (initialisation, batch draws and all)."""
+    random draws (the updates draw on the CPU's generator and move the numbers,
+    :func:`oprl_cli.device.cpu_draw`; each step is seeded alike for both): every step's
+    metrics and the whole training state (networks, optimiser state, counters) must match the
+    CPU's. This is the arithmetic alone; test_train_policy is the whole training as a user
+    runs it (initialisation, batch draws and all)."""
     from oprl_cli.rl.base import flatten_state
     from oprl_cli.rl.data import ReplayBuffer
     from oprl_cli.rl.train import build, make_config
 
-    over = {"awr": {"actor_hidden": [16, 16], "critic_hidden": [16, 16]},
-            "bcq": {"actor_hidden": [16, 16], "critic_hidden": [16, 16], "vae_hidden": [16, 16]},
-            "bear": {"actor_hidden": [16, 16], "critic_hidden": [16, 16],
-                     "vae_hidden": [16, 16], "warmup_steps": 2}}.get(algo, {"hidden": [16, 16]})
-    cfg = make_config(algo, {**over, "batch_size": 32})
+    cfg = make_config(algo, {**SMALL.get(algo, {"hidden": [16, 16]}), "batch_size": 32})
     algos = []
     for dev in ("cpu", other):
         torch.manual_seed(11)
@@ -592,14 +572,13 @@ def test_rl_update(ds, other, algo):
         extra = {"target": torch.randn(len(buf), generator=gen),
                  "weight": torch.rand(len(buf), generator=gen) * 2}
     metrics = ([], [])
-    with _draws_on_the_cpu():
-        for _ in range(5):
-            idx = torch.randint(0, len(buf), (32,), generator=gen)
-            batch = buf.batch(idx, **{k: v.index_select(0, idx) for k, v in extra.items()})
-            for alg, dev, out in zip(algos, ("cpu", other), metrics):
-                with torch.random.fork_rng(devices=[]), torch.device(dev):
-                    torch.manual_seed(int(idx[0]))  # the same draws for both
-                    out.append(alg.update(_to(batch, dev)))
+    for _ in range(5):
+        idx = torch.randint(0, len(buf), (32,), generator=gen)
+        batch = buf.batch(idx, **{k: v.index_select(0, idx) for k, v in extra.items()})
+        for alg, dev, out in zip(algos, ("cpu", other), metrics):
+            with torch.random.fork_rng(devices=[]), torch.device(dev):
+                torch.manual_seed(int(idx[0]))  # the same draws for both
+                out.append(alg.update(_to(batch, dev)))
     for step, (m_cpu, m_dev) in enumerate(zip(*metrics)):
         assert set(m_cpu) == set(m_dev)
         for k in m_cpu:
@@ -610,6 +589,81 @@ def test_rl_update(ds, other, algo):
     for k, v in a_cpu.items():
         assert a_dev[k].dtype == v.dtype and a_dev[k].shape == v.shape, k
         np.testing.assert_allclose(a_dev[k], v, **TRAINED, err_msg=k)
+
+
+# ---- random draws: the CPU's generator on every device (run without a GPU) ---------------------
+# A CUDA generator is another stream: a draw made on the default device (the GPU's, in a CUDA
+# training) would train another model from the same seed. The tests below make the default
+# device ``meta`` (tensors without data: a draw made there is lost and mixing it with the CPU
+# tensors fails), which shows on the CPU that every draw names the CPU.
+
+@pytest.mark.parametrize("algo", list(ALGOS))
+def test_training_initialises_on_the_cpu_whatever_the_device(ds, algo):
+    """The driver builds (initialises) the networks on the CPU's generator and only then moves
+    them to the device: the initial weights are the CPU run's, exactly."""
+    from oprl_cli.rl.train import train
+
+    cfg = {**SMALL.get(algo, {"hidden": [16, 16]}), "batch_size": 32}
+    built = []
+
+    def grab(alg):
+        built.append({k: v.clone() for m in alg.modules().values()
+                      for k, v in m.state_dict().items()})
+
+    train(ds, algo, config=cfg, total=0, seed=3, device="cpu", on_build=grab)
+    res = train(ds, algo, config=cfg, total=0, seed=3, device=torch.device("meta"),
+                on_build=grab)
+    want, got = built
+    assert set(got) == set(want)
+    for k, v in want.items():
+        assert got[k].device.type == "cpu", k
+        assert torch.equal(got[k], v), k
+    assert all(p.device.type == "meta" for p in res.algo.actor.parameters())  # then moved
+
+
+@pytest.mark.parametrize("algo", list(ALGOS))
+def test_training_draws_on_the_cpu_whatever_the_default_device(ds, algo, monkeypatch):
+    """Training units (batch indices, sampled actions, VAE noise, CQL's uniform actions; AWR's
+    autograd path) on CPU tensors under a ``meta`` default device: bit for bit the units made
+    without it, with the global generator left in the same state."""
+    from oprl_cli.rl.base import flatten_state
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+
+    monkeypatch.setenv("OPRL_ENGINE", "torch")  # a GPU's step loop (the compiled one is CPU's)
+    cfg = make_config(algo, {**SMALL.get(algo, {"hidden": [16, 16]}), "batch_size": 32})
+    runs = []
+    for default in ("cpu", "meta"):
+        torch.manual_seed(11)
+        alg, spaces, norm = build(algo, ds, cfg)
+        alg.use_engine = False  # AWR: the autograd path (the engine's draws: the next test)
+        buf = ReplayBuffer(ds, norm, spaces)
+        with torch.device(default):
+            ms = [alg.train_unit(buf) for _ in range(3)]
+        runs.append((ms, flatten_state(alg.state_dict())[0], torch.get_rng_state()))
+    (m0, s0, r0), (m1, s1, r1) = runs
+    assert m1 == m0 and torch.equal(r1, r0)
+    for k, v in s0.items():
+        np.testing.assert_array_equal(s1[k], v, err_msg=k)
+
+
+def test_awr_engine_draws_on_the_cpu_whatever_the_default_device(ds):
+    """The batched AWR engine's batch indices come from each run's CPU generator, whatever the
+    default device, and are moved to the engine's device."""
+    from oprl_cli.rl.awr_batched import AWREngine
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+
+    torch.manual_seed(11)
+    alg, spaces, norm = build("awr", ds, make_config("awr", {**SMALL["awr"], "batch_size": 32}))
+    eng = AWREngine([alg], [ReplayBuffer(ds, norm, spaces)], overlap=False)
+    gen = alg.critic_gen
+    state = gen.get_state()
+    want = eng._indices([gen], 5)
+    gen.set_state(state)
+    with torch.device("meta"):
+        got = eng._indices([gen], 5)
+    assert got.device.type == "cpu" and torch.equal(got, want)
 
 
 def test_a_model_moved_to_the_device_saves_the_same_file(ds, tmp_path, other):

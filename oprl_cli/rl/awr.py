@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from oprl_cli.device import cpu_draw
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, ReplayBuffer, Spaces, td_lambda_returns
 from oprl_cli.rl.nets import Actor, ActorConfig, gaussian_log_prob, mlp
@@ -120,7 +121,7 @@ class AWR(Algorithm):
                                           momentum=c.critic_momentum, foreach=True)
         # one generator per phase, from the seeded global generator: the data order of a run
         # is the same alone, in a batch, and with the phases overlapped
-        s = torch.randint(0, 2 ** 62, (2,)).tolist()
+        s = torch.randint(0, 2 ** 62, (2,), device="cpu").tolist()
         self.critic_gen = torch.Generator().manual_seed(int(s[0]))
         self.actor_gen = torch.Generator().manual_seed(int(s[1]))
         self.counters.update(critic_iters=0, actor_iters=0)
@@ -158,7 +159,7 @@ class AWR(Algorithm):
         """V(s) in reward units for normalised observations, chunked."""
         scale = 1.0 / (1.0 - self.config.discount)
         n = obs_n.shape[0]
-        out = torch.empty(n)
+        out = torch.empty(n, device=obs_n.device)
         ch = self.config.value_chunk
         for i in range(0, n, ch):
             out[i:i + ch] = self.critic(obs_n[i:i + ch]).squeeze(-1)
@@ -166,17 +167,17 @@ class AWR(Algorithm):
 
     def returns(self, buffer: ReplayBuffer) -> tuple[np.ndarray, np.ndarray]:
         """(V(s_t), TD(lambda) return G_t) of every transition under the current critic."""
-        v = self.values(buffer.obs).numpy()
+        v = self.values(buffer.obs).cpu().numpy()
+        ends = buffer.ends.cpu().numpy()
         if buffer.next_is_shift:
             v_next = np.empty_like(v)
             v_next[:-1] = v[1:]
-            ends = buffer.ends.numpy()
-            e = np.flatnonzero(ends)
-            v_next[e] = self.values(buffer.next_obs[torch.from_numpy(e)]).numpy()
+            e = torch.from_numpy(np.flatnonzero(ends)).to(buffer.next_obs.device)
+            v_next[e.cpu().numpy()] = self.values(buffer.next_obs[e]).cpu().numpy()
         else:
-            v_next = self.values(buffer.next_obs).numpy()
-        g = td_lambda_returns(buffer.rew.numpy(), v_next, buffer.ends.numpy(),
-                              buffer.done.numpy().astype(bool), self.config.discount,
+            v_next = self.values(buffer.next_obs).cpu().numpy()
+        g = td_lambda_returns(buffer.rew.cpu().numpy(), v_next, ends,
+                              buffer.done.cpu().numpy().astype(bool), self.config.discount,
                               self.config.td_lambda)
         return v, g
 
@@ -218,8 +219,9 @@ class AWR(Algorithm):
             self._engine.close()  # its worker process; a later train_unit starts another
 
     def _draw(self, gen: torch.Generator, buffer: ReplayBuffer, steps: int) -> torch.Tensor:
-        """(steps, batch_size) indices of one phase, from that phase's generator."""
-        return torch.randint(0, len(buffer), (steps, self.config.batch_size), generator=gen)
+        """(steps, batch_size) indices of one phase, from that phase's (CPU) generator."""
+        return cpu_draw(torch.randint, 0, len(buffer), (steps, self.config.batch_size),
+                        generator=gen, device=buffer.obs.device)
 
     def train_unit(self, buffer: ReplayBuffer) -> dict[str, float]:
         """One AWR iteration (see the module docstring)."""
@@ -238,7 +240,7 @@ class AWR(Algorithm):
             self._vg = self.returns(buffer)
         cnt = self.counters
         if cnt["critic_iters"] == cnt["actor_iters"]:  # else a checkpoint's critic is ahead
-            targets = torch.from_numpy(self._vg[1].astype(np.float32))
+            targets = torch.from_numpy(self._vg[1].astype(np.float32)).to(buffer.obs.device)
             closs = 0.0
             for idx in self._draw(self.critic_gen, buffer, c.critic_steps):
                 obs = buffer.obs.index_select(0, idx)
@@ -254,7 +256,7 @@ class AWR(Algorithm):
         v, g = self._vg
         adv = g - v
         w = advantage_weights(adv, c.temperature, c.weight_clip, c.normalize_advantages)
-        weights = torch.from_numpy(w)
+        weights = torch.from_numpy(w).to(buffer.obs.device)
         aloss = 0.0
         for idx in self._draw(self.actor_gen, buffer, c.actor_steps):
             batch = Batch(buffer.obs.index_select(0, idx), buffer.act.index_select(0, idx),

@@ -37,6 +37,12 @@ iteration and their momentum buffers into the runs' ``torch.optim.SGD`` states w
 dict is taken, so policy files and checkpoints are exactly those of a single run.
 :func:`train_awr_batch` is the driver of a batch (``oprl degradation --batch-runs``); a single
 ``oprl train-policy --algo awr`` runs through the same engine with K = 1.
+
+On a CUDA device (the runs' buffers there) the engine runs the pure-torch step loop, the phases
+one after the other: the compiled loop is CPU code, and a forked worker cannot use CUDA once
+the parent has initialised it (a GPU runs the kernels asynchronously anyway). That is the
+sequential order, whose numbers the overlapped ones equal; batch indices are still drawn from
+the runs' CPU generators and moved, so the data order is the CPU's. (Not yet run on a GPU.)
 """
 
 from __future__ import annotations
@@ -58,13 +64,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from oprl_cli.device import current_device
 from oprl_cli.errors import OprlError
 from oprl_cli import fused
 from oprl_cli.rl import algorithm_class
 from oprl_cli.rl.base import config_to_dict
 from oprl_cli.rl.data import ReplayBuffer, td_lambda_returns as scan
-from oprl_cli.rl.train import (CHECKPOINT_MAX_AGE_S, TrainResult, _resume, build, make_config,
-                               write_checkpoint)
+from oprl_cli.rl.train import (CHECKPOINT_MAX_AGE_S, TrainResult, _move_to, _resume, build,
+                               make_config, write_checkpoint)
 from oprl_cli.runtime import set_threads, tune_allocator
 
 
@@ -409,7 +416,8 @@ class AWREngine:
     def __init__(self, algos: list, buffers: list, overlap: bool | None = None,
                  value_chunk: int | None = None, step_loop: str | None = None):
         """``step_loop``: ``compiled``, ``torch`` or None (``OPRL_ENGINE``, see
-        :mod:`oprl_cli.fused`)."""
+        :mod:`oprl_cli.fused`). Off the CPU (the buffers' device): the torch loop and no
+        overlap, whatever is asked (see the module docstring)."""
 
         if not algos or len(algos) != len(buffers):
             raise OprlError("a batch needs one buffer per run")
@@ -437,7 +445,11 @@ class AWREngine:
         self.N = N = sizes.pop()
         self.cfg = c = a0.config
         self.discrete = a0.spaces.discrete
-        self.overlap_mode = overlap_mode(overlap)
+        self.device = buffers[0].obs.device
+        on_cpu = self.device.type == "cpu"
+        if not on_cpu and step_loop == "compiled":
+            raise OprlError(f"the compiled step loop runs on the CPU, not {self.device}")
+        self.overlap_mode = overlap_mode(overlap) if on_cpu else "off"
         self.overlap = self.overlap_mode != "off"
         # batches per step to gather: shared arrays when every run has the same (relabelled
         # datasets), otherwise the K arrays one after the other (flat index k * N + i)
@@ -445,20 +457,20 @@ class AWREngine:
         self.obs = buffers[0].obs if self.obs_shared else torch.cat([b.obs for b in buffers])
         self.act_shared = _same([b.act for b in buffers])
         self.act = buffers[0].act if self.act_shared else torch.cat([b.act for b in buffers])
-        self.offsets = (torch.arange(K) * N).view(K, 1)
+        self.offsets = (torch.arange(K, device=self.device) * N).view(K, 1)
         self._val_obs = (self.obs if self.obs_shared else self.obs.view(K, N, -1))
         # rows of next_obs whose value is not that of the next row (per run)
         self._next_rows = []
         for b in buffers:
-            if b.next_is_shift:
-                e = torch.from_numpy(np.flatnonzero(b.ends.numpy()))
-                self._next_rows.append((e, b.next_obs.index_select(0, e)))
+            if b.next_is_shift:  # e: CPU indices (into numpy arrays), moved to gather
+                e = torch.from_numpy(np.flatnonzero(b.ends.cpu().numpy()))
+                self._next_rows.append((e, b.next_obs.index_select(0, e.to(self.device))))
             else:
                 self._next_rows.append((None, b.next_obs))
         # the K runs' rewards and episode ends one after the other, for one TD(lambda) call
-        self._rew = np.concatenate([b.rew.numpy() for b in buffers])
-        self._ends = np.concatenate([b.ends.numpy() for b in buffers])
-        self._done = np.concatenate([b.done.numpy().astype(bool) for b in buffers])
+        self._rew = np.concatenate([b.rew.cpu().numpy() for b in buffers])
+        self._ends = np.concatenate([b.ends.cpu().numpy() for b in buffers])
+        self._done = np.concatenate([b.done.cpu().numpy().astype(bool) for b in buffers])
         self._breaks = np.arange(1, K) * N - 1
         self.value_chunk = int(value_chunk or c.value_chunk)
         self.critic = StackedMLP([a.critic for a in algos])
@@ -466,7 +478,7 @@ class AWREngine:
         # the step loop: compiled (a block of steps per call) or pure torch (OPRL_ENGINE)
         if step_loop not in (None, "auto", "compiled", "torch"):
             raise OprlError(f"step_loop {step_loop!r}: compiled, torch or auto")
-        self.lib = (None if step_loop == "torch"
+        self.lib = (None if step_loop == "torch" or not on_cpu
                     else fused.library(required=step_loop == "compiled" or None))
         self.engine = "torch" if self.lib is None else "compiled"
         for a in algos:
@@ -483,7 +495,8 @@ class AWREngine:
         self._closs: dict[int, torch.Tensor] = {}  # critic phase -> (K,) mean loss
         if self.c_it > self.a_it:  # resumed with the critic ahead: its phase's loss
             self._closs[self.a_it] = torch.tensor(
-                [float(a.counters.get("critic_loss_ahead", 0.0)) for a in algos])
+                [float(a.counters.get("critic_loss_ahead", 0.0)) for a in algos],
+                device=self.device)
         self._pool: ThreadPoolExecutor | None = None
         self._shm: dict | None = None  # the actor worker's shared tensors
         self._shm_keep: list = []  # their mappings
@@ -557,7 +570,7 @@ class AWREngine:
         if rows is None:
             rows = self.value_rows()
             rows.work()
-        v_all = rows.out.squeeze(-1).mul_(1.0 / (1.0 - c.discount)).numpy()
+        v_all = rows.out.squeeze(-1).mul_(1.0 / (1.0 - c.discount)).cpu().numpy()
         shift = [r for r in self._next_rows if r[0] is not None]
         if shift:
             m = max(len(r[1]) for r in shift)
@@ -565,11 +578,11 @@ class AWREngine:
             for k, (e, nx) in enumerate(self._next_rows):
                 if e is not None:
                     x[k, :len(nx)] = nx
-            v_end = self._stacked_values(x).numpy()
+            v_end = self._stacked_values(x).cpu().numpy()
         full = [k for k, r in enumerate(self._next_rows) if r[0] is None]
         if full:
             v_full = self._stacked_values(torch.stack([self._next_rows[k][1] for k in range(
-                self.K)])).numpy()
+                self.K)])).cpu().numpy()
         K, N = self.K, self.N
         v_next = np.empty((K, N), np.float32)
         for k in range(K):
@@ -592,14 +605,15 @@ class AWREngine:
         targets = g.astype(np.float32)
         weights = w
         self.timing["values"] += time.perf_counter() - t0
-        return {"targets": torch.from_numpy(targets).view(-1),
-                "weights": torch.from_numpy(weights).view(-1), "stats": stats}
+        return {"targets": torch.from_numpy(targets).view(-1).to(self.device),
+                "weights": torch.from_numpy(weights).view(-1).to(self.device), "stats": stats}
 
     # ---- phases ----
     def _indices(self, gens: list[torch.Generator], steps: int) -> torch.Tensor:
-        """(steps, K, B) row indices, run k's drawn from its own generator."""
+        """(steps, K, B) row indices, run k's drawn from its own (CPU) generator."""
         B = self.cfg.batch_size
-        return torch.stack([torch.randint(0, self.N, (steps, B), generator=g) for g in gens], 1)
+        return torch.stack([torch.randint(0, self.N, (steps, B), generator=g, device="cpu")
+                            for g in gens], 1).to(self.device)
 
     def _blocks(self, steps: int):
         b = max(1, min(self.block, steps))
@@ -814,7 +828,14 @@ class AWREngine:
     def train_unit(self, total: int | None = None) -> list[dict[str, float]]:
         """One AWR iteration of every run: the actor phase of iteration ``a_it`` and, side by
         side with it, the critic phase (and value pass) of the next iteration unless ``total``
-        iterations are reached. Returns the iteration's metrics of each run."""
+        iterations are reached. Returns the iteration's metrics of each run. Off the CPU, the
+        tensors it makes default to the engine's device."""
+        if self.device.type == "cpu":
+            return self._train_unit(total)
+        with torch.device(self.device):
+            return self._train_unit(total)
+
+    def _train_unit(self, total: int | None) -> list[dict[str, float]]:
         t0 = time.perf_counter()
         if self._vals is None:
             self._vals = self.value_pass()
@@ -921,7 +942,8 @@ class _Chunks:
         self.net, self.x, self.chunk = net, x, chunk
         self.n = x.shape[-2]
         self.out = torch.empty(K, self.n, 1) if out is None else out
-        self._next = torch.zeros(1, dtype=torch.int64) if counter is None else counter
+        self._next = (torch.zeros(1, dtype=torch.int64, device="cpu") if counter is None
+                      else counter)
         self._lock = threading.Lock() if lock is None else lock
 
     def reset(self) -> None:
@@ -943,15 +965,18 @@ class _Chunks:
 # ---- the driver of a batch ---------------------------------------------------------------------
 
 def _start_runs(awr, datasets, seeds, config, total, ckpts, resume, refs, shas,
-                n_threads) -> tuple[list, list, list]:
-    """Each run's AWR (seeded as a single run is), replay buffer and result, resumed from its
-    checkpoint when there is one."""
+                n_threads, dev) -> tuple[list, list, list]:
+    """Each run's AWR (seeded and initialised on the CPU as a single run is, then moved to
+    ``dev``), replay buffer and result, resumed from its checkpoint when there is one."""
     algos, buffers, results = [], [], []
     for k in range(len(datasets)):
         torch.manual_seed(seeds[k])
         np.random.seed(seeds[k] % (2 ** 32))
-        algo, spaces, norm = build(awr, datasets[k], config)
+        with torch.device("cpu"):
+            algo, spaces, norm = build(awr, datasets[k], config)
         buffers.append(ReplayBuffer(datasets[k], norm, spaces, config.recent_transitions))
+        if dev.type != "cpu":
+            _move_to(dev, algo, buffers[-1])
         done, wall_before, resumed = 0, 0.0, None
         if ckpts[k] is not None and ckpts[k].exists() and resume:
             done, wall_before = _resume(ckpts[k], algo, "awr", config, seeds[k], shas[k])
@@ -971,7 +996,7 @@ def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int
                     dataset_sha256s: list[str] | None = None,
                     progress: Callable[[int, int, int, dict], None] | None = None,
                     report_every_s: float = 1.0, overlap: bool | None = None,
-                    on_unit: Callable[[int, list], None] | None = None) -> list:
+                    on_unit: Callable[[int, list], None] | None = None, device=None) -> list:
     """Train K AWR runs (dataset k with seed k) in one batch; returns K
     :class:`~oprl_cli.rl.train.TrainResult` -- each the result that
     :func:`~oprl_cli.rl.train.train` gives that run alone, up to float rounding.
@@ -979,7 +1004,8 @@ def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int
     ``checkpoints``: one path per run (or None); every ``checkpoint_every`` iterations (and at
     least every 5 minutes) each run's checkpoint is written, in the format of a single run's,
     and an interrupted batch started again resumes from them (all runs must be at the same
-    iteration). ``progress(k, done, total, metrics)`` reports run k.
+    iteration). ``progress(k, done, total, metrics)`` reports run k. ``device``: as
+    :func:`~oprl_cli.rl.train.train`'s (default the process's).
     """
 
     awr = algorithm_class("awr")  # by name: oprl_cli.rl.awr imports this module
@@ -995,8 +1021,9 @@ def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int
     ckpts = [None if p is None else Path(p) for p in (checkpoints or [None] * K)]
     n_threads = set_threads(1 if threads is None else threads)
     tune_allocator()
+    dev = current_device(device)
     algos, buffers, results = _start_runs(awr, datasets, seeds, config, total, ckpts, resume,
-                                          refs, shas, n_threads)
+                                          refs, shas, n_threads, dev)
     if len({r.units for r in results}) != 1:
         # a kill between writing two runs' checkpoints (a Ray worker killed mid-sweep) leaves
         # them at different iterations; a run cannot be rewound, so the batch starts again from
@@ -1004,7 +1031,7 @@ def train_awr_batch(datasets: list, seeds: list[int], *, config=None, total: int
         warnings.warn(f"the checkpoints of a batch are at iterations "
                       f"{sorted({r.units for r in results})}; training the batch from the start")
         algos, buffers, results = _start_runs(awr, datasets, seeds, config, total, ckpts, False,
-                                              refs, shas, n_threads)
+                                              refs, shas, n_threads, dev)
     done = results[0].units
     walls = [r.wall_s for r in results]
     engine = AWREngine(algos, buffers, overlap=overlap)

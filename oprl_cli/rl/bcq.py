@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from oprl_cli.device import cpu_draw
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, Spaces
 from oprl_cli.rl.nets import EnsembleMLP, act_on_raw, mlp
@@ -84,7 +85,8 @@ class Decoder(nn.Module):
 
     def forward(self, obs_n, z=None):
         if z is None:
-            z = torch.randn(obs_n.shape[0], self.latent).clamp(-0.5, 0.5)
+            z = cpu_draw(torch.randn, obs_n.shape[0], self.latent,
+                         device=obs_n.device).clamp(-0.5, 0.5)
         return torch.tanh(self.net(torch.cat([obs_n, z], -1)))
 
 
@@ -100,8 +102,8 @@ class BCQPolicy(nn.Module):
         self.perturb = Perturbation(cfg.obs_dim, cfg.act_dim, cfg.actor_hidden, cfg.phi)
         self.q = EnsembleMLP(2, cfg.obs_dim + cfg.act_dim, tuple(cfg.critic_hidden), 1)
         g = torch.Generator().manual_seed(0)
-        self.register_buffer("latents", torch.randn(cfg.eval_samples, cfg.latent_dim,
-                                                    generator=g).clamp(-0.5, 0.5))
+        self.register_buffer("latents", cpu_draw(torch.randn, cfg.eval_samples, cfg.latent_dim,
+                                                 generator=g).clamp(-0.5, 0.5))
         self.register_buffer("obs_shift", torch.zeros(cfg.obs_dim))
         self.register_buffer("obs_scale", torch.ones(cfg.obs_dim))
         self.register_buffer("act_shift", torch.zeros(cfg.act_dim))
@@ -197,7 +199,8 @@ class BCQ(Algorithm):
         h = self.encoder(torch.cat([batch.obs, batch.act], -1))
         mean, log_std = h.chunk(2, -1)
         log_std = log_std.clamp(-4.0, 15.0)
-        z = mean + torch.exp(log_std) * torch.randn_like(mean)
+        z = mean + torch.exp(log_std) * cpu_draw(torch.randn, mean.shape, dtype=mean.dtype,
+                                                 device=mean.device)
         v_loss = vae_loss(pol.decoder(batch.obs, z), batch.act, mean, log_std, c.kl_weight)
         # critics
         with torch.no_grad():

@@ -42,6 +42,7 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from oprl_cli.device import cpu_draw
 from oprl_cli.errors import OprlError
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.bcq import Decoder, soft_clipped_target, vae_loss
@@ -108,7 +109,8 @@ class BEARPolicy(Actor):
         self.bear_cfg = cfg
         self.q = EnsembleMLP(2, cfg.obs_dim + cfg.act_dim, tuple(cfg.critic_hidden), 1)
         g = torch.Generator().manual_seed(0)
-        self.register_buffer("noise", torch.randn(cfg.eval_samples, cfg.act_dim, generator=g))
+        self.register_buffer("noise", cpu_draw(torch.randn, cfg.eval_samples, cfg.act_dim,
+                                               generator=g))
 
     def mean_action(self, obs_n: torch.Tensor) -> torch.Tensor:
         """argmax_k Q_1(s, tanh(mu + std * noise_k)), normalised units."""
@@ -243,7 +245,8 @@ class BEAR(Algorithm):
         h = self.encoder(torch.cat([batch.obs, batch.act], -1))
         mean, log_std = h.chunk(2, -1)
         log_std = log_std.clamp(-4.0, 15.0)
-        z = mean + torch.exp(log_std) * torch.randn_like(mean)
+        z = mean + torch.exp(log_std) * cpu_draw(torch.randn, mean.shape, dtype=mean.dtype,
+                                                 device=mean.device)
         v_loss = vae_loss(self.decoder(batch.obs, z), batch.act, mean, log_std, c.kl_weight)
         losses.append(v_loss)
         # one actor evaluation: N samples at s (with gradient), K at s' (detached)

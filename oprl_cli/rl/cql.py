@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from oprl_cli.device import cpu_draw
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, Spaces
 from oprl_cli.rl.nets import Actor, ActorConfig, EnsembleMLP, check_precision, mixed_precision
@@ -172,7 +173,8 @@ class CQL(Algorithm):
             if not c.deterministic_backup:
                 tq = tq - alpha * next_logp
             target = c.reward_scale * batch.rew + c.discount * (1.0 - batch.done) * tq
-        rand = torch.rand(N, B, A) * 2.0 - 1.0
+        dev = batch.obs.device
+        rand = cpu_draw(torch.rand, N, B, A, device=dev) * 2.0 - 1.0
         cur, cur_logp = acts[1:, :B], logps[1:, :B]  # pi(.|s)
         nxt, nxt_logp = acts[1:, B:], logps[1:, B:]  # pi(.|s'), evaluated at s
         sampled = torch.cat([rand, cur, nxt], 0)  # (3N, B, A)
@@ -180,7 +182,8 @@ class CQL(Algorithm):
         obs_rep = batch.obs.unsqueeze(0).expand(3 * N, B, -1)
         q_in = torch.cat([torch.cat([batch.obs, batch.act], -1).unsqueeze(0),
                           torch.cat([obs_rep, sampled], -1)], 0)  # (K, B, D + A)
-        log_density = torch.cat([torch.full((N, B), -A * math.log(2.0)), cur_logp, nxt_logp], 0)
+        log_density = torch.cat([torch.full((N, B), -A * math.log(2.0), device=dev), cur_logp,
+                                 nxt_logp], 0)
         lagrange = c.lagrange_threshold >= 0
         if lagrange:
             alpha_prime = self.log_alpha_prime.exp().clamp(0.0, 1e6)

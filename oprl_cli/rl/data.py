@@ -6,7 +6,8 @@
   bound is infinite or unknown). Networks only ever see normalised values; the exported policy
   carries the maps and returns actions in the environment's units.
 * :class:`ReplayBuffer` -- the whole dataset as preloaded tensors; batches are drawn by index
-  with torch's global generator (seeded by the driver, saved in checkpoints).
+  with torch's global CPU generator (seeded by the driver, saved in checkpoints) on every
+  device (:func:`oprl_cli.device.cpu_draw`).
 * :func:`td_lambda_returns` -- TD(lambda) returns of every transition, vectorised over the whole
   dataset with an associative scan (no Python loop over time steps).
 """
@@ -19,6 +20,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from oprl_cli.device import cpu_draw
 from oprl_cli.errors import OprlError
 
 
@@ -188,7 +190,7 @@ class ReplayBuffer:
                      self.done.index_select(0, idx), **extra)
 
     def sample_indices(self, batch_size: int) -> torch.Tensor:
-        return torch.randint(0, self.size, (batch_size,))
+        return cpu_draw(torch.randint, 0, self.size, (batch_size,), device=self.obs.device)
 
     def sample(self, batch_size: int) -> Batch:
         return self.batch(self.sample_indices(batch_size))

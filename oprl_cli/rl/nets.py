@@ -18,6 +18,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from oprl_cli.device import cpu_draw
 from oprl_cli.errors import OprlError
 from oprl_cli.rl.data import Normalization
 
@@ -251,7 +252,7 @@ class Actor(nn.Module):
         mu, log_std = self._tanh_params(obs_n)
         std = torch.exp(log_std)
         shape = mu.shape if n is None else (n, *mu.shape)
-        eps = torch.randn(shape, dtype=mu.dtype)
+        eps = cpu_draw(torch.randn, shape, dtype=mu.dtype, device=mu.device)
         u = mu + std * eps
         a = torch.tanh(u)
         logp = (-0.5 * eps.pow(2) - log_std - 0.5 * LOG_2PI - _log1m_tanh2(u)).sum(-1)

@@ -86,11 +86,15 @@ ProgressFn = Callable[[int, int, dict], None]
 
 
 def train(ds, algo, *, device=None, **kw) -> TrainResult:
-    """Train algorithm ``algo`` (its class; a name is looked up once here) on dataset ``ds`` on ``device`` (``auto`` / ``cpu`` / ``cuda[:N]``;
-    default the process's, :func:`oprl_cli.device.current_device`); the keywords are
-    :func:`_train`'s. Off the CPU, tensors made during training default to the device and the
-    dataset's tensors are moved there; the files written are the same CPU arrays either way.
-    (CUDA runs have not been measured or tested: no GPU was available.)"""
+    """Train algorithm ``algo`` (its class; a name is looked up once here) on dataset ``ds`` on
+    ``device`` (``auto`` / ``cpu`` / ``cuda[:N]``; default the process's,
+    :func:`oprl_cli.device.current_device`); the keywords are :func:`_train`'s.
+
+    Off the CPU the networks are built (initialised) on the CPU, then they and the dataset's
+    tensors are moved to the device, and tensors made during training default to it. Every
+    random draw is the CPU generator's (:func:`oprl_cli.device.cpu_draw`), so a seed trains
+    the same model on every device, up to float rounding, and the files written are the same
+    CPU arrays. (CUDA runs have not been measured or tested: no GPU was available.)"""
     cls = algorithm_class(algo)
     dev = current_device(device)
     if dev.type == "cpu":
@@ -119,7 +123,8 @@ def _train(ds, cls: type, *, config=None, total: int | None = None, seed: int = 
     ``config``: a config dataclass or dict of overrides. ``progress(units_done, total, metrics)``
     is called about every ``report_every_s`` seconds. ``on_unit(units_done, metrics)`` after
     every unit (tests use it to interrupt a run). ``on_build(algorithm)`` once the algorithm is
-    built (``benchmarks/awr_curve.py`` uses it to evaluate the actor during training).
+    built, on the CPU, before it is moved to the device (``benchmarks/awr_curve.py`` uses it to
+    evaluate the actor during training).
     """
     name = cls.name
     if config is None or isinstance(config, dict):
@@ -130,7 +135,8 @@ def _train(ds, cls: type, *, config=None, total: int | None = None, seed: int = 
     tune_allocator()
     torch.manual_seed(seed)
     np.random.seed(seed % (2 ** 32))
-    algo, spaces, norm = build(cls, ds, config)
+    with torch.device("cpu"):  # initial weights from the CPU's generator, on every device
+        algo, spaces, norm = build(cls, ds, config)
     if on_build is not None:
         on_build(algo)
     buffer = ReplayBuffer(ds, norm, spaces, getattr(config, "recent_transitions", 0))
