@@ -172,8 +172,9 @@ class AWR(Algorithm):
         if buffer.next_is_shift:
             v_next = np.empty_like(v)
             v_next[:-1] = v[1:]
-            e = torch.from_numpy(np.flatnonzero(ends)).to(buffer.next_obs.device)
-            v_next[e.cpu().numpy()] = self.values(buffer.next_obs[e]).cpu().numpy()
+            e = np.flatnonzero(ends)
+            rows = torch.from_numpy(e).to(buffer.next_obs.device)
+            v_next[e] = self.values(buffer.next_obs[rows]).cpu().numpy()
         else:
             v_next = self.values(buffer.next_obs).cpu().numpy()
         g = td_lambda_returns(buffer.rew.cpu().numpy(), v_next, ends,
