@@ -2,8 +2,8 @@
 pure-torch fallback whenever it cannot be.
 
 What runs through it: the AWR engine's critic and actor steps, a block per call, and its value
-pass (:mod:`oprl_cli.rl.awr_batched`); BC's and IQL's update (continuous actions, float32;
-:class:`LinearAdam`, :class:`IQLStep`); the reward ensemble's float32 forward pass on CPU
+pass (:mod:`oprl_cli.rl.awr_batched`); BC's, IQL's, CQL's and BCQ's update (continuous actions,
+float32; :class:`LinearAdam`, :class:`IQLStep`, :class:`CQLStep`, :class:`BCQStep`); the reward ensemble's float32 forward pass on CPU
 (relabelling, query scoring; :func:`forward_into`, over every core). ``OPRL_ENGINE`` picks:
 
 * ``auto`` (default): the compiled loop when it builds and loads, otherwise the pure-torch
@@ -43,7 +43,7 @@ from oprl_cli.errors import OprlError
 
 SOURCE = Path(__file__).with_name("fused_steps.c")
 ENGINES = ("auto", "compiled", "torch")
-ABI_VERSION = 4
+ABI_VERSION = 5
 MODES = {"critic": 0, "gaussian": 1, "discrete": 2}
 
 _lock = threading.Lock()
@@ -157,6 +157,17 @@ def _load() -> ctypes.CDLL:
     lib.oprl_iql_step.restype = I
     lib.oprl_iql_step.argtypes = [I, I, I, I, P, P, P, P, P, P, P, I, P, P, P, I, P, P, P, P,
                                   P, I, P, P, P, P, P, P, P, P, P, P, P, P, P]
+    lib.oprl_cql_workspace_floats.restype = L
+    lib.oprl_cql_workspace_floats.argtypes = [I, I, I, I, I, P, I, P, I]
+    lib.oprl_cql_step.restype = I
+    lib.oprl_cql_step.argtypes = [I, I, I, I, I, P, P, P, P, P, P, P, I, P, P, P, P, P, P, P,
+                                  I, P, P, P, P, P, P, P, P, P, P, P, P, P, P, P, P]
+    lib.oprl_bcq_workspace_floats.restype = L
+    lib.oprl_bcq_workspace_floats.argtypes = [I, I, I, I, I, I, P, I, P, I, P, I, P]
+    lib.oprl_bcq_step.restype = I
+    lib.oprl_bcq_step.argtypes = [I, I, I, I, I, I, P, P, P, I, P, P, P, I, P, P, P, P, I, P,
+                                  P, P, P, P, P, P, I, P, P, P, P, P, P, P, P, P, P, P, P, P,
+                                  P, P, P]
     return lib
 
 
@@ -460,6 +471,227 @@ class IQLStep:
             s["step"] += 1
         m = self.metrics.tolist()
         return {"v_loss": m[0], "q_loss": m[1], "actor_loss": m[2], "q": m[3]}
+
+
+def _adam_groups_plain(opt: torch.optim.Optimizer) -> bool:
+    """Every group plain Adam (float lr, no weight decay, amsgrad or maximize) with the first
+    group's betas and eps: what the compiled steps' one Adam call reproduces."""
+    g0 = opt.param_groups[0]
+    for g in opt.param_groups:
+        if (g.get("amsgrad") or g.get("maximize") or g.get("weight_decay", 0) != 0
+                or torch.is_tensor(g["lr"]) or g.get("decoupled_weight_decay", False)
+                or tuple(g["betas"]) != tuple(g0["betas"]) or g["eps"] != g0["eps"]):
+            return False
+    return True
+
+
+class CQLStep:
+    """CQL's update (:class:`oprl_cli.rl.cql.CQL`, continuous actions, float32, twin critics)
+    through ``oprl_cql_step``: the modules' own parameters, the Adam state's own moments (steps
+    advanced) with each parameter group's learning rate, the target critics' Polyak update. The
+    step's random draws are made here, on the CPU generator, in the order and shapes of the
+    torch step's (the actor's noise, then the uniform actions), so that both steps see the same
+    numbers; see fused_steps.c."""
+
+    def __init__(self, lib: ctypes.CDLL, algo, chunk_rows: int):
+        self.lib, self.algo = lib, algo
+        c = algo.config
+        self.chunk_rows = int(chunk_rows)
+        self.q_layers = list(algo.q.layers)
+        self.qt_layers = list(algo.q_target.layers)
+        self.a_lin = [m for m in algo.actor.net.modules() if isinstance(m, nn.Linear)]
+        self.opt = algo.opt
+        lagrange = c.lagrange_threshold >= 0
+        # the tensors the torch step gives a gradient (the others' Adam state is not touched)
+        skip = set() if c.auto_alpha else {id(algo.log_alpha)}
+        if not lagrange:
+            skip.add(id(algo.log_alpha_prime))
+        self.params, lrs = [], []
+        for g in self.opt.param_groups:
+            for p in g["params"]:
+                if id(p) not in skip:
+                    self.params.append(p)
+                    lrs.append(float(g["lr"]) if not torch.is_tensor(g["lr"]) else 0.0)
+        self.lrs = (ctypes.c_double * len(lrs))(*lrs)
+        self.group_lrs = [g["lr"] for g in self.opt.param_groups]
+        self.grad = {id(p): torch.zeros_like(p) for g in self.opt.param_groups
+                     for p in g["params"]}
+        self.B = int(c.batch_size)
+        sp = algo.spaces
+        self.dobs, self.dact, self.N = sp.obs_dim, sp.act_dim, int(c.n_actions)
+        dq = [self.q_layers[0].weight.shape[1]] + [m.weight.shape[2] for m in self.q_layers]
+        da = [self.a_lin[0].in_features] + [m.out_features for m in self.a_lin]
+        self.cd = [(ctypes.c_int * len(d))(*d) for d in (dq, da)]
+        self.work = torch.empty(int(lib.oprl_cql_workspace_floats(
+            self.B, self.dobs, self.dact, self.N, len(dq) - 1, self.cd[0], len(da) - 1,
+            self.cd[1], self.chunk_rows)))
+        self.metrics = torch.empty(5, dtype=torch.float64)
+        self.sizes = (ctypes.c_int64 * len(self.params))(*[p.numel() for p in self.params])
+        self.calls = 0  # compiled steps taken
+
+    def usable(self) -> bool:
+        return _cached_usable(self) and \
+            [g["lr"] for g in self.opt.param_groups] == self.group_lrs
+
+    def _check(self) -> bool:
+        a = self.algo
+        c = a.config
+        if (c.precision != "float32" or a.spaces.discrete or len(self.q_layers[0].weight) != 2
+                or a.actor.cfg.kind != "tanh-gaussian" or not c.cql_temperature > 0
+                or c.n_actions < 1 or not _adam_groups_plain(self.opt)):
+            return False
+        sts = [self.opt.state.get(p) for p in self.params]
+        if any(not st or "exp_avg" not in st for st in sts):
+            return False
+        step = float(sts[0]["step"])
+        return all(float(st["step"]) == step for st in sts) and all(
+            p.dtype == torch.float32 and p.device.type == "cpu" and p.is_contiguous()
+            for g in self.opt.param_groups for p in g["params"])
+
+    def step(self, batch) -> dict[str, float]:
+        a = self.algo
+        c = a.config
+        g0 = self.opt.param_groups[0]
+        sts = [self.opt.state[p] for p in self.params]
+        G = self.grad
+        ql, qtl = self.q_layers, self.qt_layers
+        ap = [t for m in self.a_lin for t in (m.weight, m.bias)]
+        cfg = a.actor.cfg
+        ts = [batch.obs, batch.act, batch.next_obs, batch.rew, batch.done]
+        ts = [t.contiguous() if t.dtype == torch.float32 else t.float().contiguous()
+              for t in ts]
+        B, N, A = self.B, self.N, self.dact
+        if ts[0].shape[0] != B:
+            raise OprlError(f"compiled CQL step: a batch of {ts[0].shape[0]}, expected {B}")
+        # the torch step's draws, in its order: Actor.rsample's noise, then the uniform actions
+        eps = torch.randn((N + 1, 2 * B, A), dtype=torch.float32)
+        urand = torch.rand(N, B, A) * 2.0 - 1.0
+        hp = (ctypes.c_double * 16)(c.discount, c.reward_scale, c.tau, a.target_entropy,
+                                    c.min_q_weight, c.cql_temperature, c.lagrange_threshold,
+                                    cfg.log_std_min, cfg.log_std_max, float(c.auto_alpha),
+                                    float(c.deterministic_backup), float(g0["betas"][0]),
+                                    float(g0["betas"][1]), float(g0["eps"]),
+                                    float(sts[0]["step"]) + 1.0, float(self.chunk_rows))
+        rc = self.lib.oprl_cql_step(
+            B, self.dobs, A, N, len(ql), self.cd[0],
+            _ptrs([m.weight for m in ql]), _ptrs([m.bias for m in ql]),
+            _ptrs([m.weight for m in qtl]), _ptrs([m.bias for m in qtl]),
+            _ptrs([G[id(m.weight)] for m in ql]), _ptrs([G[id(m.bias)] for m in ql]),
+            len(self.a_lin), self.cd[1], _ptrs(ap), _ptrs([G[id(t)] for t in ap]),
+            a.log_alpha.data_ptr(), G[id(a.log_alpha)].data_ptr(),
+            a.log_alpha_prime.data_ptr(), G[id(a.log_alpha_prime)].data_ptr(),
+            len(self.params), _ptrs(self.params), _ptrs([G[id(p)] for p in self.params]),
+            _ptrs([s["exp_avg"] for s in sts]), _ptrs([s["exp_avg_sq"] for s in sts]),
+            self.sizes, self.lrs, *[t.data_ptr() for t in ts], eps.data_ptr(), urand.data_ptr(),
+            hp, self.metrics.data_ptr(), self.work.data_ptr())
+        if rc != 0:
+            raise OprlError(f"compiled CQL step failed (code {rc}): bad arguments")
+        self.calls += 1
+        for s in sts:
+            s["step"] += 1
+        m = self.metrics.tolist()
+        return {"q_loss": m[0], "cql_gap": m[1], "actor_loss": m[2], "alpha": m[3], "q": m[4]}
+
+
+def _linears(net: nn.Module) -> list[nn.Linear]:
+    return [m for m in net.modules() if isinstance(m, nn.Linear)]
+
+
+def _linear_dims(lin: list[nn.Linear]):
+    d = [lin[0].in_features] + [m.out_features for m in lin]
+    return (ctypes.c_int * len(d))(*d), len(lin)
+
+
+class BCQStep:
+    """BCQ's update (:class:`oprl_cli.rl.bcq.BCQ`, float32, one learning rate) through
+    ``oprl_bcq_step``: the modules' own parameters, the Adam state's own moments (steps
+    advanced), the target critics' and target perturbation network's Polyak updates. The
+    step's random draws are made here, on the CPU generator, in the torch step's order and
+    shapes (the VAE's noise, the latents decoded at s', those at s); see fused_steps.c."""
+
+    def __init__(self, lib: ctypes.CDLL, algo):
+        self.lib, self.algo = lib, algo
+        c = algo.config
+        pol = algo.actor
+        self.enc, self.dec = _linears(algo.encoder), _linears(pol.decoder.net)
+        self.pert, self.pert_t = _linears(pol.perturb.net), _linears(algo.perturb_target.net)
+        self.q_layers, self.qt_layers = list(pol.q.layers), list(algo.q_target.layers)
+        self.opt = algo.opt
+        self.params = [p for g in self.opt.param_groups for p in g["params"]]
+        self.grad = {id(p): torch.zeros_like(p) for p in self.params}
+        self.B, self.n, self.Lz = int(c.batch_size), int(c.n_samples), int(algo.latent)
+        sp = algo.spaces
+        self.dobs, self.dact = sp.obs_dim, sp.act_dim
+        dq = [self.q_layers[0].weight.shape[1]] + [m.weight.shape[2] for m in self.q_layers]
+        self.cdq = (ctypes.c_int * len(dq))(*dq)
+        self.cd = [_linear_dims(x) for x in (self.enc, self.dec, self.pert)]
+        (de, le), (dg, lg), (dp, lp) = self.cd
+        self.work = torch.empty(int(lib.oprl_bcq_workspace_floats(
+            self.B, self.dobs, self.dact, self.Lz, self.n, le, de, lg, dg, lp, dp,
+            len(self.q_layers), self.cdq)))
+        self.metrics = torch.empty(4, dtype=torch.float64)
+        self.sizes = (ctypes.c_int64 * len(self.params))(*[p.numel() for p in self.params])
+        self.calls = 0  # compiled steps taken
+
+    def usable(self) -> bool:
+        return _cached_usable(self)
+
+    def _check(self) -> bool:
+        g0 = self.opt.param_groups[0]
+        if (self.algo.spaces.discrete or len(self.q_layers[0].weight) != 2
+                or not _adam_groups_plain(self.opt)
+                or any(g["lr"] != g0["lr"] for g in self.opt.param_groups)):
+            return False
+        sts = [self.opt.state.get(p) for p in self.params]
+        if any(not st or "exp_avg" not in st for st in sts):
+            return False
+        step = float(sts[0]["step"])
+        return all(float(st["step"]) == step for st in sts) and all(
+            p.dtype == torch.float32 and p.device.type == "cpu" and p.is_contiguous()
+            for p in self.params)
+
+    def step(self, batch) -> dict[str, float]:
+        c = self.algo.config
+        g0 = self.opt.param_groups[0]
+        sts = [self.opt.state[p] for p in self.params]
+        G = self.grad
+        ts = [batch.obs, batch.act, batch.next_obs, batch.rew, batch.done]
+        ts = [t.contiguous() if t.dtype == torch.float32 else t.float().contiguous()
+              for t in ts]
+        B, n, Lz = self.B, self.n, self.Lz
+        if ts[0].shape[0] != B:
+            raise OprlError(f"compiled BCQ step: a batch of {ts[0].shape[0]}, expected {B}")
+        # the torch step's draws, in its order: the VAE's noise, the decoder's latents at s'
+        # (B n rows), then at s
+        n1 = torch.randn((B, Lz), dtype=torch.float32)
+        n2 = torch.randn(B * n, Lz)
+        n3 = torch.randn(B, Lz)
+        hp = (ctypes.c_double * 10)(c.discount, c.tau, c.lmbda, c.phi, c.kl_weight,
+                                    float(g0["lr"]), float(g0["betas"][0]),
+                                    float(g0["betas"][1]), float(g0["eps"]),
+                                    float(sts[0]["step"]) + 1.0)
+        flat = lambda lin: [t for m in lin for t in (m.weight, m.bias)]  # noqa: E731
+        (de, le), (dg, lg), (dp, lp) = self.cd
+        ep, gp_, pp, ptp = flat(self.enc), flat(self.dec), flat(self.pert), flat(self.pert_t)
+        ql, qtl = self.q_layers, self.qt_layers
+        rc = self.lib.oprl_bcq_step(
+            B, self.dobs, self.dact, Lz, n, le, de, _ptrs(ep), _ptrs([G[id(t)] for t in ep]),
+            lg, dg, _ptrs(gp_), _ptrs([G[id(t)] for t in gp_]),
+            lp, dp, _ptrs(pp), _ptrs([G[id(t)] for t in pp]), _ptrs(ptp),
+            len(ql), self.cdq, _ptrs([m.weight for m in ql]), _ptrs([m.bias for m in ql]),
+            _ptrs([m.weight for m in qtl]), _ptrs([m.bias for m in qtl]),
+            _ptrs([G[id(m.weight)] for m in ql]), _ptrs([G[id(m.bias)] for m in ql]),
+            len(self.params), _ptrs(self.params), _ptrs([G[id(p)] for p in self.params]),
+            _ptrs([s["exp_avg"] for s in sts]), _ptrs([s["exp_avg_sq"] for s in sts]),
+            self.sizes, *[t.data_ptr() for t in ts], n1.data_ptr(), n2.data_ptr(),
+            n3.data_ptr(), hp, self.metrics.data_ptr(), self.work.data_ptr())
+        if rc != 0:
+            raise OprlError(f"compiled BCQ step failed (code {rc}): bad arguments")
+        self.calls += 1
+        for s in sts:
+            s["step"] += 1
+        m = self.metrics.tolist()
+        return {"vae_loss": m[0], "q_loss": m[1], "actor_loss": m[2], "q": m[3]}
 
 
 def main(argv: list[str] | None = None) -> int:

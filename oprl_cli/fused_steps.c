@@ -132,7 +132,7 @@ static void narrow_input_grad(int B, int din, int dout, const float *g, const fl
     }
 }
 
-int oprl_abi_version(void) { return 4; }
+int oprl_abi_version(void) { return 5; }
 
 int64_t oprl_workspace_floats(int L, const int *d, int B) {
     int64_t n = 0;
@@ -325,6 +325,29 @@ int oprl_mlp_sgd_steps(int mode, int n_steps, int K, int B, int L, const int *d,
  * floats). The (run, chunk of rows) tasks are shared by `threads` OpenMP threads (the BLAS runs
  * single-threaded inside each); work holds at least threads * 2 * min(n, chunk) *
  * max(d[1..L-1]) floats. */
+/* o (rows x dout) = h (rows x din) @ W (din x dout) + bias, ReLU'd when relu != 0, for
+ * din <= NARROW: one pass writing each output once, where the BLAS would run a product with an
+ * inner size of a few at a fraction of its rate and a second pass would add the bias. */
+static void narrow_input_forward(int rows, int din, int dout, const float *h, const float *W,
+                                 const float *bias, int relu, float *o) {
+    for (int r = 0; r < rows; r++) {
+        const float *hr = h + (int64_t)r * din;
+        float *orow = o + (int64_t)r * dout;
+#pragma omp simd
+        for (int c = 0; c < dout; c++) orow[c] = bias[c];
+        for (int i = 0; i < din; i++) {
+            const float hv = hr[i];
+            const float *wi = W + (int64_t)i * dout;
+#pragma omp simd
+            for (int c = 0; c < dout; c++) orow[c] += hv * wi[c];
+        }
+        if (relu) {
+#pragma omp simd
+            for (int c = 0; c < dout; c++) orow[c] = orow[c] > 0.0f ? orow[c] : 0.0f;
+        }
+    }
+}
+
 int oprl_mlp_forward(int K, int64_t n, int L, const int *d, float *const *W, float *const *b,
                      const float *x, int64_t x_stride_k, float *out, int64_t out_stride_k,
                      float *work, int64_t chunk, int threads) {
@@ -351,11 +374,16 @@ int oprl_mlp_forward(int K, int64_t n, int L, const int *d, float *const *W, flo
             const float *Wk = W[i] + (int64_t)k * din * dout;
             const float *bk = b[i] + (int64_t)k * dout;
             float *o = (i == L - 1) ? ok + r0 * dout : bufs[i & 1];
+            const int relu = i < L - 1;
+            if (din <= NARROW && dout > NARROW) {  /* a few inputs (the features): one pass */
+                narrow_input_forward(rows, din, dout, h, Wk, bk, relu, o);
+                h = o;
+                continue;
+            }
             if (dout <= NARROW)
                 narrow_forward(rows, din, dout, h, Wk, o);
             else
                 gemm_rm(0, 0, rows, dout, din, 1.0f, h, din, Wk, dout, 0.0f, o, dout);
-            const int relu = i < L - 1;
             for (int r = 0; r < rows; r++) {
                 float *row = o + (int64_t)r * dout;
                 for (int c = 0; c < dout; c++) {
@@ -656,5 +684,529 @@ int oprl_iql_step(int B, int dobs, int dact, int LQ, const int *dq, float *const
     metrics[1] = q_loss / (2.0 * B);
     metrics[2] = a_loss / B;
     metrics[3] = q_mean / B;
+    return 0;
+}
+
+/* ---- CQL (Kumar et al. 2020): one step of oprl_cli/rl/cql.py's update ----------------------
+ *
+ * Continuous actions, float32. A tanh-Gaussian actor (torch.nn.Linear layout; its last layer
+ * gives the mean and the raw log-std of each action dimension), twin critics Q on [s, a]
+ * (stacked layout, 2 members) and their Polyak targets QT, the entropy temperature log_alpha
+ * and the Lagrange multiplier log_alpha_prime. The random draws are the caller's, made as the
+ * torch step makes them (so both give the same numbers): eps (N+1, 2B, A) standard normal, the
+ * actor's noise at [s; s'], and urand (N, B, A) uniform in [-1, 1), the penalty's uniform
+ * actions. Every loss from the current parameters, then one Adam step over the n_adam tensors
+ * given (each with its own learning rate: the parameter groups'), then QT <- QT + tau (Q - QT).
+ *
+ * hp: 0 discount, 1 reward_scale, 2 tau, 3 target_entropy, 4 min_q_weight, 5 cql_temperature,
+ * 6 lagrange_threshold (< 0: off), 7 log_std_min, 8 log_std_max, 9 auto_alpha (0/1),
+ * 10 deterministic_backup (0/1), 11 beta1, 12 beta2, 13 eps, 14 step (the Adam step after its
+ * increment), 15 chunk_rows (critic inputs per chunk of the penalty's evaluation).
+ * metrics: q_loss (sum over the twins of the TD MSE), cql_gap (mean over the twins), actor_loss,
+ * alpha, q (mean Q of the data's actions). */
+
+#define LOG_2PI_F 1.8378770664093453f
+#define LOG_2_F 0.69314718055994531f
+
+static inline float softplus_f(float x) { return x > 20.0f ? x : log1pf(expf(x)); }
+
+/* log(1 - tanh(u)^2) as oprl_cli.rl.nets._log1m_tanh2 computes it */
+static inline float log1m_tanh2_f(float u) {
+    return 2.0f * (LOG_2_F - u - softplus_f(-2.0f * u));
+}
+
+/* gin (B x d[0]) = d loss / d input of stacked run k from gs[L], without weight gradients
+ * (hs as forward left them; gs[1..L-1]: scratch). */
+static void stacked_input_grad(int L, const int *d, int B, int k, float *const *W, float **hs,
+                               float **gs, float *gin) {
+    for (int i = L - 1; i >= 0; i--) {
+        const int din = d[i], dout = d[i + 1];
+        const float *Wk = W[i] + (int64_t)k * din * dout, *g = gs[i + 1];
+        float *gi = i > 0 ? gs[i] : gin;
+        if (dout <= NARROW)
+            narrow_input_grad(B, din, dout, g, Wk, gi);
+        else
+            gemm_rm(0, 1, B, din, dout, 1.0f, g, dout, Wk, dout, 0.0f, gi, din);
+        if (i > 0) {
+            const float *h = hs[i];
+            const int64_t n = (int64_t)B * din;
+            for (int64_t j = 0; j < n; j++)
+                if (!(h[j] > 0.0f)) gi[j] = 0.0f;
+        }
+    }
+}
+
+static int cql_chunk_states(int B, int N, int chunk_rows) {
+    const int K = 3 * N + 1;
+    int per = chunk_rows / K;
+    if (per < 1) per = 1;
+    return per < B ? per : B;
+}
+
+int64_t oprl_cql_workspace_floats(int B, int dobs, int dact, int N, int LQ, const int *dq,
+                                  int LA, const int *dA, int chunk_rows) {
+    const int D = dobs + dact, K = 3 * N + 1, per = cql_chunk_states(B, N, chunk_rows);
+    const int64_t R = (int64_t)K * per;
+    int64_t n = 2 * (int64_t)B * dobs;                       /* [s; s'] */
+    n += oprl_workspace_floats(LA, dA, 2 * B);               /* actor */
+    n += (int64_t)(N + 1) * 2 * B * (dact + 1);              /* sampled actions, log-probs */
+    n += 3 * (int64_t)B * D + (int64_t)B;                    /* [s, a~], two input grads, target */
+    n += 2 * oprl_workspace_floats(LQ, dq, B);               /* both critics on B rows */
+    n += R * D + R + oprl_workspace_floats(LQ, dq, (int)R);  /* a chunk of the penalty */
+    return n;
+}
+
+int oprl_cql_step(int B, int dobs, int dact, int N, int LQ, const int *dq, float *const *QW,
+                  float *const *Qb, float *const *QTW, float *const *QTb, float *const *GQW,
+                  float *const *GQb, int LA, const int *dA, float *const *AP, float *const *GAP,
+                  float *log_alpha, float *g_log_alpha, float *log_alpha_prime,
+                  float *g_log_alpha_prime, int n_adam, float *const *AdP, float *const *AdG,
+                  float *const *AdM, float *const *AdV, const int64_t *AdN, const double *AdLR,
+                  const float *obs, const float *act, const float *next_obs, const float *rew,
+                  const float *done, const float *eps, const float *urand, const double *hp,
+                  double *metrics, float *work) {
+    const int A = dact, D = dobs + dact, K = 3 * N + 1, B2 = 2 * B;
+    if (N < 1 || B < 1 || dq[0] != D || dq[LQ] != 1 || dA[0] != dobs || dA[LA] != 2 * A ||
+        LQ < 1 || LQ > MAX_LAYERS || LA < 1 || LA > MAX_LAYERS)
+        return -1;
+    const float discount = (float)hp[0], rscale = (float)hp[1], tau = (float)hp[2],
+                target_entropy = (float)hp[3], mqw = (float)hp[4], temp = (float)hp[5],
+                threshold = (float)hp[6], ls_min = (float)hp[7], ls_max = (float)hp[8];
+    const int auto_alpha = hp[9] != 0.0, det_backup = hp[10] != 0.0, lagrange = hp[6] >= 0.0;
+    const int per = cql_chunk_states(B, N, (int)hp[15]);
+    const int64_t R = (int64_t)K * per;
+    const float inv_b = 1.0f / (float)B;
+    if (!(temp > 0.0f)) return -1;
+
+    float *ha[MAX_LAYERS + 1], *ga[MAX_LAYERS + 1], *oa;
+    float *hq0[MAX_LAYERS + 1], *gq0[MAX_LAYERS + 1], *oq0;
+    float *hq1[MAX_LAYERS + 1], *gq1[MAX_LAYERS + 1], *oq1;
+    float *hc[MAX_LAYERS + 1], *gc[MAX_LAYERS + 1], *oc;
+    float *p = work;
+    float *obs2 = p; p += 2 * (int64_t)B * dobs;
+    if (setup(LA, dA, B2, p, ha, ga, &oa) != 0) return -1;
+    p += oprl_workspace_floats(LA, dA, B2);
+    float *acts = p; p += (int64_t)(N + 1) * B2 * A;
+    float *logps = p; p += (int64_t)(N + 1) * B2;
+    float *sa = p; p += (int64_t)B * D;
+    float *gin0 = p; p += (int64_t)B * D;
+    float *gin1 = p; p += (int64_t)B * D;
+    float *target = p; p += B;
+    if (setup(LQ, dq, B, p, hq0, gq0, &oq0) != 0) return -1;
+    p += oprl_workspace_floats(LQ, dq, B);
+    if (setup(LQ, dq, B, p, hq1, gq1, &oq1) != 0) return -1;
+    p += oprl_workspace_floats(LQ, dq, B);
+    float *X = p; p += R * D;
+    float *logd = p; p += R;
+    if (setup(LQ, dq, (int)R, p, hc, gc, &oc) != 0) return -1;
+
+    /* the actor at [s; s'] once, N + 1 reparameterised samples per state */
+    memcpy(obs2, obs, sizeof(float) * (size_t)B * dobs);
+    memcpy(obs2 + (int64_t)B * dobs, next_obs, sizeof(float) * (size_t)B * dobs);
+    linear_net_forward(LA, dA, B2, AP, obs2, ha, oa);
+    for (int k = 0; k <= N; k++) {
+        for (int r = 0; r < B2; r++) {
+            const float *o = oa + (int64_t)r * 2 * A;
+            const int64_t q = ((int64_t)k * B2 + r) * A;
+            float lp = 0.0f;
+            for (int c = 0; c < A; c++) {
+                const float lraw = o[A + c];
+                const float ls = lraw < ls_min ? ls_min : (lraw > ls_max ? ls_max : lraw);
+                const float e = eps[q + c];
+                const float u = o[c] + expf(ls) * e;
+                acts[q + c] = tanhf(u);
+                lp += -0.5f * e * e - ls - 0.5f * LOG_2PI_F - log1m_tanh2_f(u);
+            }
+            logps[(int64_t)k * B2 + r] = lp;
+        }
+    }
+    const float alpha = expf(*log_alpha);
+
+    /* actor loss mean(alpha log pi(a~|s) - min_i Q_i(s, a~)), a~ the first sample at s; the
+     * critics' weights get no gradient from it */
+    for (int r = 0; r < B; r++) {
+        memcpy(sa + (int64_t)r * D, obs + (int64_t)r * dobs, sizeof(float) * dobs);
+        memcpy(sa + (int64_t)r * D + dobs, acts + (int64_t)r * A, sizeof(float) * A);
+    }
+    forward(LQ, dq, B, 0, QW, Qb, sa, hq0, oq0);
+    forward(LQ, dq, B, 1, QW, Qb, sa, hq1, oq1);
+    double a_loss = 0.0;
+    for (int r = 0; r < B; r++) {
+        const int first = !(oq1[r] < oq0[r]);
+        const float qmin = first ? oq0[r] : oq1[r];
+        a_loss += (double)alpha * logps[r] - qmin;
+        gq0[LQ][r] = first ? -inv_b : 0.0f;
+        gq1[LQ][r] = first ? 0.0f : -inv_b;
+    }
+    stacked_input_grad(LQ, dq, B, 0, QW, hq0, gq0, gin0);
+    stacked_input_grad(LQ, dq, B, 1, QW, hq1, gq1, gin1);
+    const float g_logp = alpha * inv_b;
+    double logp_sum = 0.0;
+    for (int r = 0; r < B; r++) {
+        const float *o = oa + (int64_t)r * 2 * A;
+        float *g = ga[LA] + (int64_t)r * 2 * A;
+        logp_sum += logps[r];
+        for (int c = 0; c < A; c++) {
+            const float lraw = o[A + c];
+            const float ls = lraw < ls_min ? ls_min : (lraw > ls_max ? ls_max : lraw);
+            const float a = acts[(int64_t)r * A + c], e = eps[(int64_t)r * A + c];
+            const int64_t q = (int64_t)r * D + dobs + c;
+            const float g_a = gin0[q] + gin1[q];
+            /* u = mu + std eps, a = tanh(u), d logp / d u = 2 tanh(u), d logp / d ls = -1 */
+            const float g_u = g_a * (1.0f - a * a) + g_logp * 2.0f * a;
+            g[c] = g_u;
+            g[A + c] = (lraw >= ls_min && lraw <= ls_max) ? g_u * expf(ls) * e - g_logp : 0.0f;
+        }
+    }
+    linear_backward(LA, dA, B, AP, GAP, ha, ga);  /* the first B rows: the states s */
+    *g_log_alpha = auto_alpha ? (float)(-(logp_sum / B + target_entropy)) : 0.0f;
+
+    /* the critics' target: min_i QT_i(s', a'), a' the first sample at s' */
+    for (int r = 0; r < B; r++) {
+        memcpy(sa + (int64_t)r * D, next_obs + (int64_t)r * dobs, sizeof(float) * dobs);
+        memcpy(sa + (int64_t)r * D + dobs, acts + ((int64_t)B + r) * A, sizeof(float) * A);
+    }
+    forward(LQ, dq, B, 0, QTW, QTb, sa, hq0, oq0);
+    forward(LQ, dq, B, 1, QTW, QTb, sa, hq1, oq1);
+    for (int r = 0; r < B; r++) {
+        float tq = oq1[r] < oq0[r] ? oq1[r] : oq0[r];
+        if (!det_backup) tq -= alpha * logps[B + r];
+        target[r] = rscale * rew[r] + discount * (1.0f - done[r]) * tq;
+    }
+
+    /* critics: TD + weight * (T logsumexp_k((Q(s, a_k) - log mu(a_k)) / T) - Q(s, a)), the
+     * K - 1 = 3N sampled actions uniform, pi(.|s) and pi(.|s') (all at s), over chunks of
+     * states; row j * n + i of a chunk is state s0 + i's j-th input (j = 0: the data's action) */
+    const float ap_raw = expf(*log_alpha_prime);
+    const float ap = ap_raw < 0.0f ? 0.0f : (ap_raw > 1e6f ? 1e6f : ap_raw);
+    const float weight = lagrange ? ap * mqw : mqw;
+    const float unif_logd = -(float)A * LOG_2_F;
+    double td[2] = {0.0, 0.0}, gap[2] = {0.0, 0.0}, q_sum = 0.0;
+    for (int s0 = 0; s0 < B; s0 += per) {
+        const int n = s0 + per <= B ? per : B - s0;
+        const int rows = K * n;
+        for (int j = 0; j < K; j++) {
+            for (int i = 0; i < n; i++) {
+                const int s = s0 + i;
+                float *x = X + ((int64_t)j * n + i) * D;
+                const float *a;
+                float ld = 0.0f;
+                if (j == 0) {
+                    a = act + (int64_t)s * A;
+                } else if (j <= N) {
+                    a = urand + ((int64_t)(j - 1) * B + s) * A;
+                    ld = unif_logd;
+                } else if (j <= 2 * N) {
+                    const int64_t t = (int64_t)(j - N) * B2 + s;
+                    a = acts + t * A;
+                    ld = logps[t];
+                } else {
+                    const int64_t t = (int64_t)(j - 2 * N) * B2 + B + s;
+                    a = acts + t * A;
+                    ld = logps[t];
+                }
+                memcpy(x, obs + (int64_t)s * dobs, sizeof(float) * dobs);
+                memcpy(x + dobs, a, sizeof(float) * A);
+                logd[(int64_t)j * n + i] = ld;
+            }
+        }
+        for (int e = 0; e < 2; e++) {
+            forward(LQ, dq, rows, e, QW, Qb, X, hc, oc);
+            float *g = gc[LQ];
+            for (int i = 0; i < n; i++) {
+                const float qd = oc[i];
+                float mx = -INFINITY;
+                for (int j = 1; j < K; j++) {
+                    const float v = (oc[(int64_t)j * n + i] - logd[(int64_t)j * n + i]) / temp;
+                    mx = v > mx ? v : mx;
+                }
+                float z = 0.0f;
+                for (int j = 1; j < K; j++)
+                    z += expf((oc[(int64_t)j * n + i] - logd[(int64_t)j * n + i]) / temp - mx);
+                const float lse = mx + logf(z);
+                const float err = qd - target[s0 + i];
+                gap[e] += (double)temp * lse - qd;
+                td[e] += (double)err * err;
+                q_sum += qd;
+                g[i] = 2.0f * err * inv_b - weight * inv_b;
+                for (int j = 1; j < K; j++) {
+                    const int64_t q = (int64_t)j * n + i;
+                    g[q] = weight * inv_b * expf((oc[q] - logd[q]) / temp - lse);
+                }
+            }
+            stacked_grads(LQ, dq, rows, e, QW, GQW, GQb, hc, gc, s0 == 0 ? 0.0f : 1.0f);
+        }
+    }
+    for (int e = 0; e < 2; e++) { td[e] /= B; gap[e] /= B; }
+    if (lagrange) {  /* -(alpha' mqw (gap - threshold)).mean() over the twins */
+        const float g_ap = -mqw * (float)(0.5 * ((gap[0] - threshold) + (gap[1] - threshold)));
+        *g_log_alpha_prime = (ap_raw >= 0.0f && ap_raw <= 1e6f) ? g_ap * ap_raw : 0.0f;
+    } else {
+        *g_log_alpha_prime = 0.0f;
+    }
+
+    /* one Adam step over every parameter given, then the targets */
+    for (int t = 0; t < n_adam; t++)
+        adam_update(AdN[t], AdP[t], AdG[t], AdM[t], AdV[t], AdLR[t], hp[11], hp[12], hp[13],
+                    hp[14]);
+    for (int i = 0; i < LQ; i++) {
+        const int64_t nw = 2 * (int64_t)dq[i] * dq[i + 1], nb = 2 * (int64_t)dq[i + 1];
+        for (int64_t j = 0; j < nw; j++) QTW[i][j] += tau * (QW[i][j] - QTW[i][j]);
+        for (int64_t j = 0; j < nb; j++) QTb[i][j] += tau * (Qb[i][j] - QTb[i][j]);
+    }
+    metrics[0] = td[0] + td[1];
+    metrics[1] = 0.5 * (gap[0] + gap[1]);
+    metrics[2] = a_loss / B;
+    metrics[3] = alpha;
+    metrics[4] = q_sum / (2.0 * B);
+    return 0;
+}
+
+/* ---- BCQ (Fujimoto et al. 2019): one step of oprl_cli/rl/bcq.py's update --------------------
+ *
+ * Continuous actions, float32. The VAE's encoder E ([s, a] -> mean, raw log-std of the latent)
+ * and decoder G ([s, z] -> tanh action), the perturbation network P and its Polyak target PT
+ * ([s, a] -> a + phi tanh(.), clipped to [-1, 1]) in torch.nn.Linear layout; twin critics Q and
+ * their targets QT in the stacked layout. The random draws are the caller's, in the torch step's
+ * order: n1 (B, Lz) the VAE's reparameterisation noise, n2 (B n, Lz) the latents decoded at s'
+ * (row r n + k: state r), n3 (B, Lz) those decoded at s for the perturbation loss (n2 and n3 not
+ * yet clipped to [-0.5, 0.5]). All losses from the current parameters, one Adam step over the
+ * n_adam tensors given, then QT, PT <- lerp towards Q, P by tau.
+ *
+ * hp: 0 discount, 1 tau, 2 lmbda, 3 phi, 4 kl_weight, 5 lr, 6 beta1, 7 beta2, 8 eps, 9 step.
+ * metrics: vae_loss, q_loss, actor_loss, q. */
+
+static int64_t net_floats(int L, const int *d, int rows) { return oprl_workspace_floats(L, d, rows); }
+
+int64_t oprl_bcq_workspace_floats(int B, int dobs, int dact, int Lz, int n, int LE,
+                                  const int *dE, int LG, const int *dG, int LP, const int *dP,
+                                  int LQ, const int *dq) {
+    const int64_t R2 = (int64_t)B * n;
+    const int64_t w = dobs + (dact > Lz ? dact : Lz);
+    int64_t t = net_floats(LG, dG, (int)R2);
+    if (net_floats(LP, dP, (int)R2) > t) t = net_floats(LP, dP, (int)R2);
+    if (net_floats(LQ, dq, (int)R2) > t) t = net_floats(LQ, dq, (int)R2);
+    return t + R2 * w + R2 * dact + R2                            /* target pass, inputs, a', soft */
+           + 3 * (int64_t)B * w + (int64_t)B * dact + (int64_t)B  /* [s, .] inputs, grads, target */
+           + net_floats(LE, dE, B) + net_floats(LG, dG, B) + net_floats(LP, dP, B) +
+           net_floats(LQ, dq, B);
+}
+
+/* gin (B x d[0]) = gs[1] W0, the input gradient of layer 0 of a torch.nn.Linear-layout MLP after
+ * linear_backward left gs[1] = d loss / d (layer 0's output) */
+static void linear_input_grad0(int B, const int *d, float *const *P, float **gs, float *gin) {
+    gemm_rm(0, 0, B, d[0], d[1], 1.0f, gs[1], d[1], P[0], d[0], 0.0f, gin, d[0]);
+}
+
+static void concat_rows(int rows, int da, const float *a, int rep, int db, const float *b,
+                        float *out) {
+    /* out row r = [a[r / rep], b[r]] */
+    for (int r = 0; r < rows; r++) {
+        float *o = out + (int64_t)r * (da + db);
+        memcpy(o, a + (int64_t)(r / rep) * da, sizeof(float) * da);
+        memcpy(o + da, b + (int64_t)r * db, sizeof(float) * db);
+    }
+}
+
+int oprl_bcq_step(int B, int dobs, int dact, int Lz, int n, int LE, const int *dE,
+                  float *const *EP, float *const *GEP, int LG, const int *dG, float *const *GP,
+                  float *const *GGP, int LP, const int *dP, float *const *PP, float *const *GPP,
+                  float *const *PTP, int LQ, const int *dq, float *const *QW, float *const *Qb,
+                  float *const *QTW, float *const *QTb, float *const *GQW, float *const *GQb,
+                  int n_adam, float *const *AdP, float *const *AdG, float *const *AdM,
+                  float *const *AdV, const int64_t *AdN, const float *obs, const float *act,
+                  const float *next_obs, const float *rew, const float *done, const float *n1,
+                  const float *n2, const float *n3, const double *hp, double *metrics,
+                  float *work) {
+    const int A = dact, D = dobs;
+    if (B < 1 || n < 1 || dE[0] != D + A || dE[LE] != 2 * Lz || dG[0] != D + Lz ||
+        dG[LG] != A || dP[0] != D + A || dP[LP] != A || dq[0] != D + A || dq[LQ] != 1 ||
+        LE < 1 || LG < 1 || LP < 1 || LQ < 1 || LE > MAX_LAYERS || LG > MAX_LAYERS ||
+        LP > MAX_LAYERS || LQ > MAX_LAYERS)
+        return -1;
+    const float discount = (float)hp[0], tau = (float)hp[1], lmbda = (float)hp[2],
+                phi = (float)hp[3], klw = (float)hp[4];
+    const int R2 = B * n;
+    const int w = D + (A > Lz ? A : Lz);
+    float *hs[MAX_LAYERS + 1], *gs[MAX_LAYERS + 1], *o;  /* the target pass (R2 rows) */
+    float *he[MAX_LAYERS + 1], *ge[MAX_LAYERS + 1], *oe;
+    float *hg[MAX_LAYERS + 1], *gg[MAX_LAYERS + 1], *og;
+    float *hp_[MAX_LAYERS + 1], *gp[MAX_LAYERS + 1], *op;
+    float *hq[MAX_LAYERS + 1], *gq[MAX_LAYERS + 1], *oq;
+    float *p = work;
+    int64_t t = net_floats(LG, dG, R2);
+    if (net_floats(LP, dP, R2) > t) t = net_floats(LP, dP, R2);
+    if (net_floats(LQ, dq, R2) > t) t = net_floats(LQ, dq, R2);
+    float *tws = p; p += t;
+    float *xin = p; p += (int64_t)R2 * w;
+    float *anext = p; p += (int64_t)R2 * A;
+    float *soft = p; p += R2;
+    float *in1 = p; p += (int64_t)B * w;
+    float *in2 = p; p += (int64_t)B * w;
+    float *gin = p; p += (int64_t)B * w;
+    float *ab = p; p += (int64_t)B * A;
+    float *target = p; p += B;
+    if (setup(LE, dE, B, p, he, ge, &oe) != 0) return -1;
+    p += net_floats(LE, dE, B);
+    if (setup(LG, dG, B, p, hg, gg, &og) != 0) return -1;
+    p += net_floats(LG, dG, B);
+    if (setup(LP, dP, B, p, hp_, gp, &op) != 0) return -1;
+    p += net_floats(LP, dP, B);
+    if (setup(LQ, dq, B, p, hq, gq, &oq) != 0) return -1;
+    const float inv_b = 1.0f / (float)B;
+
+    /* the VAE: rec = mean (G(s, z) - a)^2, z = mean + std n1; kl = -0.5 mean(1 + 2 ls - m^2 -
+     * e^(2 ls)), ls = clamp(raw, -4, 15) */
+    concat_rows(B, D, obs, 1, A, act, in1);
+    linear_net_forward(LE, dE, B, EP, in1, he, oe);
+    for (int r = 0; r < B; r++) {
+        float *x = in2 + (int64_t)r * (D + Lz);
+        memcpy(x, obs + (int64_t)r * D, sizeof(float) * D);
+        for (int l = 0; l < Lz; l++) {
+            const float m = oe[(int64_t)r * 2 * Lz + l], raw = oe[(int64_t)r * 2 * Lz + Lz + l];
+            const float ls = raw < -4.0f ? -4.0f : (raw > 15.0f ? 15.0f : raw);
+            x[D + l] = m + expf(ls) * n1[(int64_t)r * Lz + l];
+        }
+    }
+    linear_net_forward(LG, dG, B, GP, in2, hg, og);
+    double rec = 0.0, kl = 0.0;
+    const float inv_ba = 1.0f / ((float)B * A), inv_bl = 1.0f / ((float)B * Lz);
+    for (int64_t q = 0; q < (int64_t)B * A; q++) {
+        const float y = tanhf(og[q]), e = y - act[q];
+        rec += (double)e * e;
+        gg[LG][q] = 2.0f * e * inv_ba * (1.0f - y * y);
+    }
+    linear_backward(LG, dG, B, GP, GGP, hg, gg);
+    linear_input_grad0(B, dG, GP, gg, gin);  /* d loss / d [s, z] */
+    for (int r = 0; r < B; r++) {
+        float *g = ge[LE] + (int64_t)r * 2 * Lz;
+        for (int l = 0; l < Lz; l++) {
+            const float m = oe[(int64_t)r * 2 * Lz + l], raw = oe[(int64_t)r * 2 * Lz + Lz + l];
+            const float ls = raw < -4.0f ? -4.0f : (raw > 15.0f ? 15.0f : raw);
+            const float e2 = expf(2.0f * ls);
+            kl += 1.0 + 2.0 * ls - (double)m * m - e2;
+            const float gz = gin[(int64_t)r * (D + Lz) + D + l];
+            g[l] = gz + klw * m * inv_bl;
+            g[Lz + l] = (raw >= -4.0f && raw <= 15.0f)
+                            ? gz * expf(ls) * n1[(int64_t)r * Lz + l] + klw * (e2 - 1.0f) * inv_bl
+                            : 0.0f;
+        }
+    }
+    linear_backward(LE, dE, B, EP, GEP, he, ge);
+    const double vae_loss = rec / ((double)B * A) + klw * (-0.5 * kl / ((double)B * Lz));
+
+    /* the critics' target: max over n perturbed decodings at s' of lmbda min + (1 - lmbda) max
+     * of the target critics */
+    float *ht[MAX_LAYERS + 1], *gt[MAX_LAYERS + 1];
+    if (setup(LG, dG, R2, tws, ht, gt, &o) != 0) return -1;
+    for (int r = 0; r < R2; r++) {
+        float *x = xin + (int64_t)r * (D + Lz);
+        memcpy(x, next_obs + (int64_t)(r / n) * D, sizeof(float) * D);
+        for (int l = 0; l < Lz; l++) {
+            const float z = n2[(int64_t)r * Lz + l];
+            x[D + l] = z < -0.5f ? -0.5f : (z > 0.5f ? 0.5f : z);
+        }
+    }
+    linear_net_forward(LG, dG, R2, GP, xin, ht, o);
+    for (int64_t q = 0; q < (int64_t)R2 * A; q++) anext[q] = tanhf(o[q]);
+    concat_rows(R2, D, next_obs, n, A, anext, xin);
+    if (setup(LP, dP, R2, tws, ht, gt, &o) != 0) return -1;
+    linear_net_forward(LP, dP, R2, PTP, xin, ht, o);
+    for (int64_t q = 0; q < (int64_t)R2 * A; q++) {
+        const float v = anext[q] + phi * tanhf(o[q]);
+        anext[q] = v < -1.0f ? -1.0f : (v > 1.0f ? 1.0f : v);
+    }
+    concat_rows(R2, D, next_obs, n, A, anext, xin);
+    if (setup(LQ, dq, R2, tws, hs, gs, &o) != 0) return -1;
+    forward(LQ, dq, R2, 0, QTW, QTb, xin, hs, o);
+    memcpy(soft, o, sizeof(float) * R2);
+    forward(LQ, dq, R2, 1, QTW, QTb, xin, hs, o);
+    for (int r = 0; r < R2; r++) {
+        const float a0 = soft[r], a1 = o[r];
+        const float mn = a1 < a0 ? a1 : a0, mx = a1 > a0 ? a1 : a0;
+        soft[r] = lmbda * mn + (1.0f - lmbda) * mx;
+    }
+    for (int r = 0; r < B; r++) {
+        float best = soft[(int64_t)r * n];
+        for (int k = 1; k < n; k++) {
+            const float v = soft[(int64_t)r * n + k];
+            best = v > best ? v : best;
+        }
+        target[r] = rew[r] + discount * (1.0f - done[r]) * best;
+    }
+
+    /* the twin critics: sum over both of the MSE to the target */
+    double q_loss = 0.0, q_sum = 0.0;
+    for (int e = 0; e < 2; e++) {
+        forward(LQ, dq, B, e, QW, Qb, in1, hq, oq);
+        double l = 0.0;
+        for (int r = 0; r < B; r++) {
+            const float err = oq[r] - target[r];
+            l += (double)err * err;
+            q_sum += oq[r];
+            gq[LQ][r] = 2.0f * err * inv_b;
+        }
+        q_loss += l / B;
+        stacked_grads(LQ, dq, B, e, QW, GQW, GQb, hq, gq, 0.0f);
+    }
+
+    /* the perturbation network: -mean Q_1(s, clip(a + phi tanh(P(s, a)))), a = G(s, clip(n3)),
+     * the decoder and the critics frozen */
+    for (int r = 0; r < B; r++) {
+        float *x = in2 + (int64_t)r * (D + Lz);
+        memcpy(x, obs + (int64_t)r * D, sizeof(float) * D);
+        for (int l = 0; l < Lz; l++) {
+            const float z = n3[(int64_t)r * Lz + l];
+            x[D + l] = z < -0.5f ? -0.5f : (z > 0.5f ? 0.5f : z);
+        }
+    }
+    linear_net_forward(LG, dG, B, GP, in2, hg, og);
+    for (int64_t q = 0; q < (int64_t)B * A; q++) ab[q] = tanhf(og[q]);
+    concat_rows(B, D, obs, 1, A, ab, in2);
+    linear_net_forward(LP, dP, B, PP, in2, hp_, op);
+    float *th = anext;  /* tanh(P(s, a)), kept for the backward pass */
+    for (int64_t q = 0; q < (int64_t)B * A; q++) {
+        th[q] = tanhf(op[q]);
+        const float v = ab[q] + phi * th[q];
+        op[q] = v;  /* the sum before the clip: the clip's gradient mask */
+        ab[q] = v < -1.0f ? -1.0f : (v > 1.0f ? 1.0f : v);
+    }
+    concat_rows(B, D, obs, 1, A, ab, in1);  /* in2 stays P's input, for its backward pass */
+    forward(LQ, dq, B, 0, QW, Qb, in1, hq, oq);
+    double a_loss = 0.0;
+    for (int r = 0; r < B; r++) {
+        a_loss -= oq[r];
+        gq[LQ][r] = -inv_b;
+    }
+    stacked_input_grad(LQ, dq, B, 0, QW, hq, gq, gin);
+    for (int r = 0; r < B; r++) {
+        for (int c = 0; c < A; c++) {
+            const int64_t q = (int64_t)r * A + c;
+            const float v = op[q];
+            const float g_v = (v >= -1.0f && v <= 1.0f) ? gin[(int64_t)r * (D + A) + D + c] : 0.0f;
+            gp[LP][q] = g_v * phi * (1.0f - th[q] * th[q]);
+        }
+    }
+    linear_backward(LP, dP, B, PP, GPP, hp_, gp);
+
+    /* one Adam step over every parameter, then the targets */
+    for (int k = 0; k < n_adam; k++)
+        adam_update(AdN[k], AdP[k], AdG[k], AdM[k], AdV[k], hp[5], hp[6], hp[7], hp[8], hp[9]);
+    for (int i = 0; i < LQ; i++) {
+        const int64_t nw = 2 * (int64_t)dq[i] * dq[i + 1], nb = 2 * (int64_t)dq[i + 1];
+        for (int64_t j = 0; j < nw; j++) QTW[i][j] += tau * (QW[i][j] - QTW[i][j]);
+        for (int64_t j = 0; j < nb; j++) QTb[i][j] += tau * (Qb[i][j] - QTb[i][j]);
+    }
+    for (int i = 0; i < LP; i++) {
+        const int64_t nw = (int64_t)dP[i] * dP[i + 1], nb = dP[i + 1];
+        float *tw = PTP[2 * i], *tb = PTP[2 * i + 1];
+        const float *sw = PP[2 * i], *sb = PP[2 * i + 1];
+        for (int64_t j = 0; j < nw; j++) tw[j] += tau * (sw[j] - tw[j]);
+        for (int64_t j = 0; j < nb; j++) tb[j] += tau * (sb[j] - tb[j]);
+    }
+    metrics[0] = vae_loss;
+    metrics[1] = q_loss;
+    metrics[2] = a_loss / B;
+    metrics[3] = q_sum / (2.0 * B);
     return 0;
 }

@@ -1,6 +1,7 @@
 """The compiled step loop (oprl_cli/fused_steps.c via oprl_cli.fused): each mode's block
 of SGD steps equals the pure-torch steps of the AWR engine within float rounding, the value
-pass's forward equals StackedMLP's, a training through either loop gives the same policy, and
+pass's forward equals StackedMLP's, BC's, IQL's, CQL's and BCQ's compiled updates equal their
+autograd steps, a training through either loop gives the same policy, and
 when the library cannot be built training falls back (auto) or stops with a clear error
 (compiled)."""
 
@@ -324,6 +325,181 @@ def test_iql_metrics_of_a_compiled_step_match_the_autograd_step(monkeypatch):
         batches = [buf.batch(torch.randint(0, len(buf), (64,), generator=g)) for _ in range(4)]
         out[loop] = [algo.update(bt) for bt in batches]
     for ma, mb in zip(out["torch"][1:], out["compiled"][1:]):  # step 0: torch's either way
+        for k in ma:
+            assert mb[k] == pytest.approx(ma[k], rel=1e-4, abs=1e-6), k
+
+
+CQL_VARIANTS = {
+    "default": {},  # auto alpha, fixed min-Q weight, deterministic backup
+    "lagrange": {"lagrange_threshold": 2.0},
+    "fixed-alpha, entropy backup": {"auto_alpha": False, "deterministic_backup": False,
+                                    "alpha": 0.3},
+}
+
+
+def cql_train(ds, loop, monkeypatch, total=120, **cfg):
+    from oprl_cli.rl.train import train
+
+    monkeypatch.setenv("OPRL_ENGINE", loop)
+    used = []
+    res = train(ds, "cql", config={"hidden": [32, 16], "batch_size": 64, "n_actions": 4, **cfg},
+                total=total, seed=0, threads=1, on_build=used.append)
+    f = used[0]._fast
+    assert (f.calls if f else 0) == (total - 1 if loop == "compiled" else 0)
+    return res
+
+
+@pytest.mark.parametrize("variant", list(CQL_VARIANTS))
+def test_cql_through_the_compiled_step_equals_the_autograd_step(variant, monkeypatch):
+    """The tanh-Gaussian actor, the twin critics with the conservative penalty, their Polyak
+    targets, the temperature (and the Lagrange multiplier) and Adam's state: the same after
+    120 steps either way, within float rounding, with the same random draws."""
+    from test_rl_awr_batched import episodic
+
+    ds = episodic()
+    cfg = CQL_VARIANTS[variant]
+    a = cql_train(ds, "torch", monkeypatch, **cfg)
+    b = cql_train(ds, "compiled", monkeypatch, **cfg)
+    for name in ("actor", "q", "q_target", "scalars"):
+        sa = a.algo.modules()[name].state_dict()
+        sb = b.algo.modules()[name].state_dict()
+        for k in sa:
+            if sa[k].dtype.is_floating_point:
+                np.testing.assert_allclose(sb[k].numpy(), sa[k].numpy(), rtol=0, atol=5e-4,
+                                           err_msg=f"{name}.{k}")
+    oa, ob = a.algo.opt.state_dict()["state"], b.algo.opt.state_dict()["state"]
+    assert oa.keys() == ob.keys()  # the same tensors stepped (log_alpha_prime: lagrange only)
+    i_alpha = len(list(a.algo.actor.parameters())) + len(list(a.algo.q.parameters()))
+    assert (i_alpha in oa) == cfg.get("auto_alpha", True)
+    assert (i_alpha + 1 in oa) == ("lagrange" in variant)
+    assert all(float(ob[i]["step"]) == float(oa[i]["step"]) == 120 for i in oa)
+    for i in oa:
+        va = oa[i]["exp_avg_sq"].numpy()
+        np.testing.assert_allclose(ob[i]["exp_avg_sq"].numpy(), va, rtol=1e-2,
+                                   atol=1e-3 * float(np.abs(va).max()))
+    start = cql_train(ds, "torch", monkeypatch, total=1, **cfg)  # the weights did move
+    moved = a.algo.log_alpha_prime if "lagrange" in variant else a.algo.log_alpha
+    if cfg.get("auto_alpha", True) or "lagrange" in variant:
+        assert not torch.allclose(start.algo.modules()["scalars"].state_dict()[
+            "log_alpha_prime" if "lagrange" in variant else "log_alpha"], moved.detach())
+    assert not torch.allclose(start.algo.q.layers[0].weight, b.algo.q.layers[0].weight)
+
+
+def test_cql_metrics_of_a_compiled_step_match_the_autograd_step(monkeypatch):
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+    from test_rl_awr_batched import episodic
+
+    ds = episodic()
+    cfg = make_config("cql", {"hidden": [32, 16], "batch_size": 64, "n_actions": 3,
+                              "lagrange_threshold": 1.0})
+    out = {}
+    for loop in ("torch", "compiled"):
+        monkeypatch.setenv("OPRL_ENGINE", loop)
+        torch.manual_seed(0)
+        algo, spaces, norm = build("cql", ds, cfg)
+        buf = ReplayBuffer(ds, norm, spaces)
+        g = torch.Generator().manual_seed(3)
+        batches = [buf.batch(torch.randint(0, len(buf), (64,), generator=g)) for _ in range(4)]
+        torch.manual_seed(1)
+        out[loop] = [algo.update(bt) for bt in batches]
+        assert algo.step_loop == loop
+    assert set(out["compiled"][0]) == {"q_loss", "cql_gap", "actor_loss", "alpha", "q"}
+    for ma, mb in zip(out["torch"][1:], out["compiled"][1:]):  # step 0: torch's either way
+        assert mb.keys() == ma.keys()
+        for k in ma:
+            assert mb[k] == pytest.approx(ma[k], rel=1e-4, abs=1e-6), k
+
+
+def test_cql_keeps_the_autograd_step_where_the_compiled_one_does_not_apply(monkeypatch):
+    """bfloat16, a batch of another size (the last partial batch of a custom loop) and a
+    learning rate changed between steps take torch's step, which stays correct."""
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+    from test_rl_awr_batched import episodic
+
+    monkeypatch.setenv("OPRL_ENGINE", "compiled")
+    ds = episodic()
+    algo, spaces, norm = build("cql", ds, make_config("cql", {"hidden": [16], "batch_size": 32,
+                                                               "precision": "bfloat16"}))
+    buf = ReplayBuffer(ds, norm, spaces)
+    for _ in range(2):
+        algo.update(buf.sample(32))
+    assert algo._fast is False and algo.step_loop == "torch"
+    algo, spaces, norm = build("cql", ds, make_config("cql", {"hidden": [16], "batch_size": 32}))
+    algo.update(buf.sample(32))
+    algo.update(buf.sample(32))
+    assert algo._fast.calls == 1
+    algo.update(buf.sample(20))  # another batch size
+    algo.opt.param_groups[0]["lr"] = 1e-3  # a schedule: torch's step reads the new rate
+    algo.update(buf.sample(32))
+    assert algo._fast.calls == 1
+
+
+BCQ_SMALL = {"actor_hidden": [32, 16], "critic_hidden": [24], "vae_hidden": [32, 16],
+             "batch_size": 64, "n_samples": 4}
+
+
+def bcq_train(ds, loop, monkeypatch, total=120, **cfg):
+    from oprl_cli.rl.train import train
+
+    monkeypatch.setenv("OPRL_ENGINE", loop)
+    used = []
+    res = train(ds, "bcq", config={**BCQ_SMALL, **cfg}, total=total, seed=0, threads=1,
+                on_build=used.append)
+    f = used[0]._fast
+    assert (f.calls if f else 0) == (total - 1 if loop == "compiled" else 0)
+    return res
+
+
+@pytest.mark.parametrize("cfg", [{}, {"phi": 0.5, "lmbda": 0.3, "kl_weight": 1.0}],
+                         ids=["default", "wide-perturbation"])
+def test_bcq_through_the_compiled_step_equals_the_autograd_step(cfg, monkeypatch):
+    """The VAE (encoder, clipped-latent decoder), the perturbation network and its target, the
+    twin critics and theirs, and Adam's state: the same after 120 steps either way, within
+    float rounding, with the same random draws."""
+    from test_rl_awr_batched import episodic
+
+    ds = episodic()
+    a = bcq_train(ds, "torch", monkeypatch, **cfg)
+    b = bcq_train(ds, "compiled", monkeypatch, **cfg)
+    for name in ("actor", "encoder", "perturb_target", "q_target"):
+        sa = a.algo.modules()[name].state_dict()
+        sb = b.algo.modules()[name].state_dict()
+        for k in sa:
+            if sa[k].dtype.is_floating_point:
+                np.testing.assert_allclose(sb[k].numpy(), sa[k].numpy(), rtol=0, atol=5e-4,
+                                           err_msg=f"{name}.{k}")
+    oa, ob = a.algo.opt.state_dict()["state"], b.algo.opt.state_dict()["state"]
+    assert oa.keys() == ob.keys()
+    assert all(float(ob[i]["step"]) == float(oa[i]["step"]) == 120 for i in oa)
+    start = bcq_train(ds, "torch", monkeypatch, total=1, **cfg)  # the weights did move
+    for name in ("actor", "encoder", "perturb_target"):
+        w0 = next(iter(start.algo.modules()[name].parameters()))
+        w1 = next(iter(b.algo.modules()[name].parameters()))
+        assert not torch.allclose(w0, w1), name
+
+
+def test_bcq_metrics_of_a_compiled_step_match_the_autograd_step(monkeypatch):
+    from oprl_cli.rl.data import ReplayBuffer
+    from oprl_cli.rl.train import build, make_config
+    from test_rl_awr_batched import episodic
+
+    ds = episodic()
+    cfg = make_config("bcq", BCQ_SMALL)
+    out = {}
+    for loop in ("torch", "compiled"):
+        monkeypatch.setenv("OPRL_ENGINE", loop)
+        torch.manual_seed(0)
+        algo, spaces, norm = build("bcq", ds, cfg)
+        buf = ReplayBuffer(ds, norm, spaces)
+        g = torch.Generator().manual_seed(3)
+        batches = [buf.batch(torch.randint(0, len(buf), (64,), generator=g)) for _ in range(4)]
+        torch.manual_seed(1)
+        out[loop] = [algo.update(bt) for bt in batches]
+        assert algo.step_loop == loop
+    for ma, mb in zip(out["torch"][1:], out["compiled"][1:]):  # step 0: torch's either way
+        assert mb.keys() == ma.keys()
         for k in ma:
             assert mb[k] == pytest.approx(ma[k], rel=1e-4, abs=1e-6), k
 

@@ -15,7 +15,10 @@ The policy (:class:`BCQPolicy`, stored in the policy file) takes the action with
 ``Q_1`` among ``xi``-perturbed decodings of a fixed set of ``eval_samples`` latent vectors
 (the reference code draws 100 fresh ones per call; a fixed, stored set makes evaluation
 deterministic). All losses come from the current parameters and are minimised with one
-backward pass and one fused Adam step (the parameter sets are disjoint).
+backward pass and one fused Adam step (the parameter sets are disjoint). On the CPU every step
+after the first runs through the compiled step loop (:class:`oprl_cli.fused.BCQStep`: the same
+losses, draws and Adam step in C) unless ``OPRL_ENGINE=torch``; the torch step below is the
+reference it is tested against.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from oprl_cli import fused
 from oprl_cli.device import cpu_draw
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, Spaces
@@ -183,6 +187,18 @@ class BCQ(Algorithm):
         self.latent = latent
         self.opt = adam([{"params": list(self.actor.parameters())},
                          {"params": list(self.encoder.parameters())}], c.lr)
+        self._fast: fused.BCQStep | None | bool = None  # the compiled step, made on first use
+
+    def _compiled(self):
+        """The compiled step when it applies (CPU, float32, Adam state made by a first torch
+        step), else None: the autograd step."""
+        if self._fast is None:
+            lib = fused.library() if next(self.encoder.parameters()).device.type == "cpu" \
+                else None
+            self._fast = fused.BCQStep(lib, self) if lib is not None else False
+        if self._fast is False or not self._fast.usable():
+            return None
+        return self._fast
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "encoder": self.encoder,
@@ -193,6 +209,12 @@ class BCQ(Algorithm):
 
     def update(self, batch: Batch) -> dict[str, float]:
         c = self.config
+        fast = self._compiled() if batch.obs.shape[0] == c.batch_size else None
+        if fast is not None:
+            self.step_loop = "compiled"
+            out = fast.step(batch)
+            self.counters["updates"] += 1
+            return out
         pol = self.actor
         B = batch.obs.shape[0]
         # VAE

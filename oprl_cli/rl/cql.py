@@ -17,6 +17,10 @@ All sampled actions at ``s`` and ``s'`` come from one actor evaluation; the crit
 Q-values from fused twin-critic evaluations over chunks of the batch's states, each
 back-propagated at once (cache-sized; see :meth:`CQL.update`). ``precision="bfloat16"`` runs the
 networks' hidden layers in bfloat16 (:func:`oprl_cli.rl.nets.mixed_precision`).
+
+On the CPU in float32 the whole step after the first runs through the compiled step loop
+(:class:`oprl_cli.fused.CQLStep`, the same losses, draws and Adam step in C), unless
+``OPRL_ENGINE=torch``; :meth:`CQL._backward` is the reference it is tested against.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from oprl_cli import fused
 from oprl_cli.device import cpu_draw
 from oprl_cli.rl.base import Algorithm
 from oprl_cli.rl.data import Batch, Normalization, Spaces
@@ -117,6 +122,20 @@ class CQL(Algorithm):
                          {"params": [self.log_alpha_prime], "lr": c.alpha_lr}], c.critic_lr)
         self._scalars = nn.ParameterDict({"log_alpha": self.log_alpha,
                                           "log_alpha_prime": self.log_alpha_prime})
+        self._fast: fused.CQLStep | None | bool = None  # the compiled step, made on first use
+
+    def _compiled(self):
+        """The compiled step (oprl_cli.fused) when it applies (float32, CPU, Adam state made
+        by a first torch step), else None: the autograd step."""
+        if self._fast is None:
+            lib = fused.library() if (self.config.precision == "float32"
+                                      and next(self.q.parameters()).device.type == "cpu") \
+                else None
+            self._fast = fused.CQLStep(lib, self, CRITIC_CHUNK_ROWS) if lib is not None \
+                else False
+        if self._fast is False or not self._fast.usable():
+            return None
+        return self._fast
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "q": self.q, "q_target": self.q_target,
@@ -134,6 +153,12 @@ class CQL(Algorithm):
         and back-propagated in chunks of about ``CRITIC_CHUNK_ROWS`` critic inputs (gradients
         accumulate): the activations of a chunk stay in cache, where the whole
         ``(3 n_actions + 1) x batch`` evaluation at once would stream through memory."""
+        fast = self._compiled() if batch.obs.shape[0] == self.config.batch_size else None
+        if fast is not None:
+            self.step_loop = "compiled"
+            out = fast.step(batch)
+            self.counters["updates"] += 1
+            return out
         self.opt.zero_grad(set_to_none=True)
         with mixed_precision(self.config.precision):
             m = self._backward(batch)
