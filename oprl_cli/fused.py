@@ -378,6 +378,41 @@ class LinearAdam:
         return float(self.loss[0])
 
 
+def _adam_state_ready(opt: torch.optim.Optimizer, params: list[torch.Tensor],
+                      all_params: list[torch.Tensor] | None = None) -> bool:
+    """Adam's state made (by a first torch step) for every tensor of ``params``, all at the
+    same step count, and every parameter (``all_params``, default ``params``) a contiguous
+    float32 CPU tensor: what a compiled step can update in place."""
+    sts = [opt.state.get(p) for p in params]
+    if any(not st or "exp_avg" not in st for st in sts):
+        return False
+    step = float(sts[0]["step"])
+    return all(float(st["step"]) == step for st in sts) and all(
+        p.dtype == torch.float32 and p.device.type == "cpu" and p.is_contiguous()
+        for p in (params if all_params is None else all_params))
+
+
+def _batch_arrays(batch, B: int, what: str) -> list[torch.Tensor]:
+    """The batch's obs, act, next_obs, rew, done as contiguous float32 (a compiled step's)."""
+    ts = [batch.obs, batch.act, batch.next_obs, batch.rew, batch.done]
+    ts = [t.contiguous() if t.dtype == torch.float32 else t.float().contiguous() for t in ts]
+    if ts[0].shape[0] != B:
+        raise OprlError(f"compiled {what} step: a batch of {ts[0].shape[0]}, expected {B}")
+    return ts
+
+
+def _adam_groups_plain(opt: torch.optim.Optimizer) -> bool:
+    """Every group plain Adam (float lr, no weight decay, amsgrad or maximize) with the first
+    group's betas and eps: what the compiled steps' one Adam call reproduces."""
+    g0 = opt.param_groups[0]
+    for g in opt.param_groups:
+        if (g.get("amsgrad") or g.get("maximize") or g.get("weight_decay", 0) != 0
+                or torch.is_tensor(g["lr"]) or g.get("decoupled_weight_decay", False)
+                or tuple(g["betas"]) != tuple(g0["betas"]) or g["eps"] != g0["eps"]):
+            return False
+    return True
+
+
 class IQLStep:
     """IQL's update (:class:`oprl_cli.rl.iql.IQL`, continuous actions, float32) through
     ``oprl_iql_step``: the modules' own parameters, the Adam state's own moments (steps
@@ -418,19 +453,10 @@ class IQLStep:
                 not a.actor.cfg.tanh_mean or len(self.q_layers[0].weight) != 2:
             return False
         g0 = self.opt.param_groups[0]
-        for g in self.opt.param_groups:
-            if (g.get("amsgrad") or g.get("maximize") or g.get("weight_decay", 0) != 0
-                    or torch.is_tensor(g["lr"]) or g.get("decoupled_weight_decay", False)
-                    or g["lr"] != g0["lr"] or tuple(g["betas"]) != tuple(g0["betas"])
-                    or g["eps"] != g0["eps"]):
-                return False
-        sts = [self.opt.state.get(p) for p in self.params]
-        if any(not st or "exp_avg" not in st for st in sts):
+        if not _adam_groups_plain(self.opt) or \
+                any(g["lr"] != g0["lr"] for g in self.opt.param_groups):
             return False
-        step = float(sts[0]["step"])
-        return all(float(st["step"]) == step for st in sts) and all(
-            p.dtype == torch.float32 and p.device.type == "cpu" and p.is_contiguous()
-            for p in self.params)
+        return _adam_state_ready(self.opt, self.params)
 
     def step(self, batch) -> dict[str, float]:
         a = self.algo
@@ -447,11 +473,7 @@ class IQLStep:
                                     float(g0["lr"]), float(g0["betas"][0]),
                                     float(g0["betas"][1]), float(g0["eps"]),
                                     float(sts[0]["step"]) + 1.0)
-        ts = [batch.obs, batch.act, batch.next_obs, batch.rew, batch.done]
-        ts = [t.contiguous() if t.dtype == torch.float32 else t.float().contiguous()
-              for t in ts]
-        if ts[0].shape[0] != self.B:
-            raise OprlError(f"compiled IQL step: a batch of {ts[0].shape[0]}, expected {self.B}")
+        ts = _batch_arrays(batch, self.B, "IQL")
         rc = self.lib.oprl_iql_step(
             self.B, self.dobs, self.dact, len(ql), self.cd[0],
             _ptrs([m.weight for m in ql]), _ptrs([m.bias for m in ql]),
@@ -471,18 +493,6 @@ class IQLStep:
             s["step"] += 1
         m = self.metrics.tolist()
         return {"v_loss": m[0], "q_loss": m[1], "actor_loss": m[2], "q": m[3]}
-
-
-def _adam_groups_plain(opt: torch.optim.Optimizer) -> bool:
-    """Every group plain Adam (float lr, no weight decay, amsgrad or maximize) with the first
-    group's betas and eps: what the compiled steps' one Adam call reproduces."""
-    g0 = opt.param_groups[0]
-    for g in opt.param_groups:
-        if (g.get("amsgrad") or g.get("maximize") or g.get("weight_decay", 0) != 0
-                or torch.is_tensor(g["lr"]) or g.get("decoupled_weight_decay", False)
-                or tuple(g["betas"]) != tuple(g0["betas"]) or g["eps"] != g0["eps"]):
-            return False
-    return True
 
 
 class CQLStep:
@@ -541,13 +551,8 @@ class CQLStep:
                 or a.actor.cfg.kind != "tanh-gaussian" or not c.cql_temperature > 0
                 or c.n_actions < 1 or not _adam_groups_plain(self.opt)):
             return False
-        sts = [self.opt.state.get(p) for p in self.params]
-        if any(not st or "exp_avg" not in st for st in sts):
-            return False
-        step = float(sts[0]["step"])
-        return all(float(st["step"]) == step for st in sts) and all(
-            p.dtype == torch.float32 and p.device.type == "cpu" and p.is_contiguous()
-            for g in self.opt.param_groups for p in g["params"])
+        return _adam_state_ready(self.opt, self.params,
+                                 [p for g in self.opt.param_groups for p in g["params"]])
 
     def step(self, batch) -> dict[str, float]:
         a = self.algo
@@ -558,12 +563,8 @@ class CQLStep:
         ql, qtl = self.q_layers, self.qt_layers
         ap = [t for m in self.a_lin for t in (m.weight, m.bias)]
         cfg = a.actor.cfg
-        ts = [batch.obs, batch.act, batch.next_obs, batch.rew, batch.done]
-        ts = [t.contiguous() if t.dtype == torch.float32 else t.float().contiguous()
-              for t in ts]
+        ts = _batch_arrays(batch, self.B, "CQL")
         B, N, A = self.B, self.N, self.dact
-        if ts[0].shape[0] != B:
-            raise OprlError(f"compiled CQL step: a batch of {ts[0].shape[0]}, expected {B}")
         # the torch step's draws, in its order: Actor.rsample's noise, then the uniform actions
         eps = torch.randn((N + 1, 2 * B, A), dtype=torch.float32)
         urand = torch.rand(N, B, A) * 2.0 - 1.0
@@ -643,25 +644,15 @@ class BCQStep:
                 or not _adam_groups_plain(self.opt)
                 or any(g["lr"] != g0["lr"] for g in self.opt.param_groups)):
             return False
-        sts = [self.opt.state.get(p) for p in self.params]
-        if any(not st or "exp_avg" not in st for st in sts):
-            return False
-        step = float(sts[0]["step"])
-        return all(float(st["step"]) == step for st in sts) and all(
-            p.dtype == torch.float32 and p.device.type == "cpu" and p.is_contiguous()
-            for p in self.params)
+        return _adam_state_ready(self.opt, self.params)
 
     def step(self, batch) -> dict[str, float]:
         c = self.algo.config
         g0 = self.opt.param_groups[0]
         sts = [self.opt.state[p] for p in self.params]
         G = self.grad
-        ts = [batch.obs, batch.act, batch.next_obs, batch.rew, batch.done]
-        ts = [t.contiguous() if t.dtype == torch.float32 else t.float().contiguous()
-              for t in ts]
+        ts = _batch_arrays(batch, self.B, "BCQ")
         B, n, Lz = self.B, self.n, self.Lz
-        if ts[0].shape[0] != B:
-            raise OprlError(f"compiled BCQ step: a batch of {ts[0].shape[0]}, expected {B}")
         # the torch step's draws, in its order: the VAE's noise, the decoder's latents at s'
         # (B n rows), then at s
         n1 = torch.randn((B, Lz), dtype=torch.float32)

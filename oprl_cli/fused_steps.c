@@ -570,6 +570,16 @@ int oprl_linear_adam_steps(int mode, int n_steps, int B, int L, const int *d, fl
  * log_std_min, log_std_max, tau, lr, beta1, beta2, eps, step (the Adam step after its
  * increment). metrics: v_loss, q_loss, actor_loss, mean of min QT. */
 
+/* Polyak averaging of stacked twin networks' targets: T <- T + tau (S - T), torch's lerp_ */
+static void polyak_twins(int L, const int *d, float *const *SW, float *const *Sb,
+                         float *const *TW, float *const *Tb, float tau) {
+    for (int i = 0; i < L; i++) {
+        const int64_t nw = 2 * (int64_t)d[i] * d[i + 1], nb = 2 * (int64_t)d[i + 1];
+        for (int64_t j = 0; j < nw; j++) TW[i][j] += tau * (SW[i][j] - TW[i][j]);
+        for (int64_t j = 0; j < nb; j++) Tb[i][j] += tau * (Sb[i][j] - Tb[i][j]);
+    }
+}
+
 static void linear_net_forward(int L, const int *d, int B, float *const *P, const float *x,
                                float **hs, float *out) {
     hs[0] = (float *)x;
@@ -675,11 +685,7 @@ int oprl_iql_step(int B, int dobs, int dact, int LQ, const int *dq, float *const
     /* one Adam step over every parameter, then the targets */
     for (int t = 0; t < n_adam; t++)
         adam_update(AdN[t], AdP[t], AdG[t], AdM[t], AdV[t], hp[8], hp[9], hp[10], hp[11], hp[12]);
-    for (int i = 0; i < LQ; i++) {
-        const int64_t nw = 2 * (int64_t)dq[i] * dq[i + 1], nb = 2 * (int64_t)dq[i + 1];
-        for (int64_t j = 0; j < nw; j++) QTW[i][j] += tau * (QW[i][j] - QTW[i][j]);
-        for (int64_t j = 0; j < nb; j++) QTb[i][j] += tau * (Qb[i][j] - QTb[i][j]);
-    }
+    polyak_twins(LQ, dq, QW, Qb, QTW, QTb, tau);
     metrics[0] = v_loss / B;
     metrics[1] = q_loss / (2.0 * B);
     metrics[2] = a_loss / B;
@@ -1024,11 +1030,7 @@ int oprl_cql_step(int B, int dobs, int dact, int N, int LQ, const int *dq, float
     for (int t = 0; t < n_adam; t++)
         adam_update(AdN[t], AdP[t], AdG[t], AdM[t], AdV[t], AdLR[t], hp[11], hp[12], hp[13],
                     hp[14]);
-    for (int i = 0; i < LQ; i++) {
-        const int64_t nw = 2 * (int64_t)dq[i] * dq[i + 1], nb = 2 * (int64_t)dq[i + 1];
-        for (int64_t j = 0; j < nw; j++) QTW[i][j] += tau * (QW[i][j] - QTW[i][j]);
-        for (int64_t j = 0; j < nb; j++) QTb[i][j] += tau * (Qb[i][j] - QTb[i][j]);
-    }
+    polyak_twins(LQ, dq, QW, Qb, QTW, QTb, tau);
     metrics[0] = td[0] + td[1];
     metrics[1] = 0.5 * (gap[0] + gap[1]);
     metrics[2] = a_loss / B;
@@ -1267,11 +1269,7 @@ int oprl_bcq_step(int B, int dobs, int dact, int Lz, int n, int LE, const int *d
     /* one Adam step over every parameter, then the targets */
     for (int k = 0; k < n_adam; k++)
         adam_update(AdN[k], AdP[k], AdG[k], AdM[k], AdV[k], hp[5], hp[6], hp[7], hp[8], hp[9]);
-    for (int i = 0; i < LQ; i++) {
-        const int64_t nw = 2 * (int64_t)dq[i] * dq[i + 1], nb = 2 * (int64_t)dq[i + 1];
-        for (int64_t j = 0; j < nw; j++) QTW[i][j] += tau * (QW[i][j] - QTW[i][j]);
-        for (int64_t j = 0; j < nb; j++) QTb[i][j] += tau * (Qb[i][j] - QTb[i][j]);
-    }
+    polyak_twins(LQ, dq, QW, Qb, QTW, QTb, tau);
     for (int i = 0; i < LP; i++) {
         const int64_t nw = (int64_t)dP[i] * dP[i + 1], nb = dP[i + 1];
         float *tw = PTP[2 * i], *tb = PTP[2 * i + 1];

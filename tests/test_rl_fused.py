@@ -337,16 +337,40 @@ CQL_VARIANTS = {
 }
 
 
-def cql_train(ds, loop, monkeypatch, total=120, **cfg):
+CQL_SMALL = {"hidden": [32, 16], "batch_size": 64, "n_actions": 4}
+
+
+def loop_train(algo, ds, loop, monkeypatch, cfg, total=120):
+    """A training of ``algo`` through one step loop; the compiled one takes every step after
+    the first (torch's, which makes Adam's state)."""
     from oprl_cli.rl.train import train
 
     monkeypatch.setenv("OPRL_ENGINE", loop)
     used = []
-    res = train(ds, "cql", config={"hidden": [32, 16], "batch_size": 64, "n_actions": 4, **cfg},
-                total=total, seed=0, threads=1, on_build=used.append)
+    res = train(ds, algo, config=cfg, total=total, seed=0, threads=1, on_build=used.append)
     f = used[0]._fast
     assert (f.calls if f else 0) == (total - 1 if loop == "compiled" else 0)
     return res
+
+
+def assert_same_training(a, b):
+    """Every floating-point tensor of every module of trainings ``a`` and ``b`` within 5e-4, and
+    the same tensors in Adam's state; returns both states."""
+    ma, mb = a.algo.modules(), b.algo.modules()
+    assert ma.keys() == mb.keys()
+    for name in ma:
+        sa, sb = ma[name].state_dict(), mb[name].state_dict()
+        for k in sa:
+            if sa[k].dtype.is_floating_point:
+                np.testing.assert_allclose(sb[k].numpy(), sa[k].numpy(), rtol=0, atol=5e-4,
+                                           err_msg=f"{name}.{k}")
+    oa, ob = a.algo.opt.state_dict()["state"], b.algo.opt.state_dict()["state"]
+    assert oa.keys() == ob.keys()
+    return oa, ob
+
+
+def cql_train(ds, loop, monkeypatch, total=120, **cfg):
+    return loop_train("cql", ds, loop, monkeypatch, {**CQL_SMALL, **cfg}, total)
 
 
 @pytest.mark.parametrize("variant", list(CQL_VARIANTS))
@@ -360,15 +384,7 @@ def test_cql_through_the_compiled_step_equals_the_autograd_step(variant, monkeyp
     cfg = CQL_VARIANTS[variant]
     a = cql_train(ds, "torch", monkeypatch, **cfg)
     b = cql_train(ds, "compiled", monkeypatch, **cfg)
-    for name in ("actor", "q", "q_target", "scalars"):
-        sa = a.algo.modules()[name].state_dict()
-        sb = b.algo.modules()[name].state_dict()
-        for k in sa:
-            if sa[k].dtype.is_floating_point:
-                np.testing.assert_allclose(sb[k].numpy(), sa[k].numpy(), rtol=0, atol=5e-4,
-                                           err_msg=f"{name}.{k}")
-    oa, ob = a.algo.opt.state_dict()["state"], b.algo.opt.state_dict()["state"]
-    assert oa.keys() == ob.keys()  # the same tensors stepped (log_alpha_prime: lagrange only)
+    oa, ob = assert_same_training(a, b)  # the same tensors stepped (log_alpha_prime: lagrange)
     i_alpha = len(list(a.algo.actor.parameters())) + len(list(a.algo.q.parameters()))
     assert (i_alpha in oa) == cfg.get("auto_alpha", True)
     assert (i_alpha + 1 in oa) == ("lagrange" in variant)
@@ -385,26 +401,31 @@ def test_cql_through_the_compiled_step_equals_the_autograd_step(variant, monkeyp
     assert not torch.allclose(start.algo.q.layers[0].weight, b.algo.q.layers[0].weight)
 
 
-def test_cql_metrics_of_a_compiled_step_match_the_autograd_step(monkeypatch):
+@pytest.mark.parametrize("algo,cfg,keys", [
+    ("cql", {**CQL_SMALL, "n_actions": 3, "lagrange_threshold": 1.0},
+     {"q_loss", "cql_gap", "actor_loss", "alpha", "q"}),
+    ("bcq", None, {"vae_loss", "q_loss", "actor_loss", "q"}),
+])
+def test_metrics_of_a_compiled_step_match_the_autograd_step(algo, cfg, keys, monkeypatch):
+    """Single steps from the same networks, batches and random draws: the same losses."""
     from oprl_cli.rl.data import ReplayBuffer
     from oprl_cli.rl.train import build, make_config
     from test_rl_awr_batched import episodic
 
     ds = episodic()
-    cfg = make_config("cql", {"hidden": [32, 16], "batch_size": 64, "n_actions": 3,
-                              "lagrange_threshold": 1.0})
+    cfg = make_config(algo, cfg or BCQ_SMALL)
     out = {}
     for loop in ("torch", "compiled"):
         monkeypatch.setenv("OPRL_ENGINE", loop)
         torch.manual_seed(0)
-        algo, spaces, norm = build("cql", ds, cfg)
+        a, spaces, norm = build(algo, ds, cfg)
         buf = ReplayBuffer(ds, norm, spaces)
         g = torch.Generator().manual_seed(3)
         batches = [buf.batch(torch.randint(0, len(buf), (64,), generator=g)) for _ in range(4)]
         torch.manual_seed(1)
-        out[loop] = [algo.update(bt) for bt in batches]
-        assert algo.step_loop == loop
-    assert set(out["compiled"][0]) == {"q_loss", "cql_gap", "actor_loss", "alpha", "q"}
+        out[loop] = [a.update(bt) for bt in batches]
+        assert a.step_loop == loop
+    assert set(out["compiled"][-1]) == keys
     for ma, mb in zip(out["torch"][1:], out["compiled"][1:]):  # step 0: torch's either way
         assert mb.keys() == ma.keys()
         for k in ma:
@@ -441,15 +462,7 @@ BCQ_SMALL = {"actor_hidden": [32, 16], "critic_hidden": [24], "vae_hidden": [32,
 
 
 def bcq_train(ds, loop, monkeypatch, total=120, **cfg):
-    from oprl_cli.rl.train import train
-
-    monkeypatch.setenv("OPRL_ENGINE", loop)
-    used = []
-    res = train(ds, "bcq", config={**BCQ_SMALL, **cfg}, total=total, seed=0, threads=1,
-                on_build=used.append)
-    f = used[0]._fast
-    assert (f.calls if f else 0) == (total - 1 if loop == "compiled" else 0)
-    return res
+    return loop_train("bcq", ds, loop, monkeypatch, {**BCQ_SMALL, **cfg}, total)
 
 
 @pytest.mark.parametrize("cfg", [{}, {"phi": 0.5, "lmbda": 0.3, "kl_weight": 1.0}],
@@ -463,45 +476,13 @@ def test_bcq_through_the_compiled_step_equals_the_autograd_step(cfg, monkeypatch
     ds = episodic()
     a = bcq_train(ds, "torch", monkeypatch, **cfg)
     b = bcq_train(ds, "compiled", monkeypatch, **cfg)
-    for name in ("actor", "encoder", "perturb_target", "q_target"):
-        sa = a.algo.modules()[name].state_dict()
-        sb = b.algo.modules()[name].state_dict()
-        for k in sa:
-            if sa[k].dtype.is_floating_point:
-                np.testing.assert_allclose(sb[k].numpy(), sa[k].numpy(), rtol=0, atol=5e-4,
-                                           err_msg=f"{name}.{k}")
-    oa, ob = a.algo.opt.state_dict()["state"], b.algo.opt.state_dict()["state"]
-    assert oa.keys() == ob.keys()
+    oa, ob = assert_same_training(a, b)
     assert all(float(ob[i]["step"]) == float(oa[i]["step"]) == 120 for i in oa)
     start = bcq_train(ds, "torch", monkeypatch, total=1, **cfg)  # the weights did move
     for name in ("actor", "encoder", "perturb_target"):
         w0 = next(iter(start.algo.modules()[name].parameters()))
         w1 = next(iter(b.algo.modules()[name].parameters()))
         assert not torch.allclose(w0, w1), name
-
-
-def test_bcq_metrics_of_a_compiled_step_match_the_autograd_step(monkeypatch):
-    from oprl_cli.rl.data import ReplayBuffer
-    from oprl_cli.rl.train import build, make_config
-    from test_rl_awr_batched import episodic
-
-    ds = episodic()
-    cfg = make_config("bcq", BCQ_SMALL)
-    out = {}
-    for loop in ("torch", "compiled"):
-        monkeypatch.setenv("OPRL_ENGINE", loop)
-        torch.manual_seed(0)
-        algo, spaces, norm = build("bcq", ds, cfg)
-        buf = ReplayBuffer(ds, norm, spaces)
-        g = torch.Generator().manual_seed(3)
-        batches = [buf.batch(torch.randint(0, len(buf), (64,), generator=g)) for _ in range(4)]
-        torch.manual_seed(1)
-        out[loop] = [algo.update(bt) for bt in batches]
-        assert algo.step_loop == loop
-    for ma, mb in zip(out["torch"][1:], out["compiled"][1:]):  # step 0: torch's either way
-        assert mb.keys() == ma.keys()
-        for k in ma:
-            assert mb[k] == pytest.approx(ma[k], rel=1e-4, abs=1e-6), k
 
 
 @pytest.mark.parametrize("loop", ["compiled", "torch"])

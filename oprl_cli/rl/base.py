@@ -68,6 +68,43 @@ class Algorithm:
         self.spaces = spaces
         self.norm = norm
         self.counters: dict[str, int] = {"updates": 0}
+        self._fast: Any = None  # the compiled step: None (not made yet), False (none applies)
+
+    # the compiled step loop (oprl_cli.fused), for algorithms that have one
+    def _compiled_step(self, lib):
+        """The compiled step object for the loaded library ``lib`` (with ``usable()`` and
+        ``step(batch)``), or None where this algorithm or its settings have none. Called once,
+        on the first update; the library is only loaded when :meth:`_compiled_applies`."""
+        return None
+
+    def _compiled_applies(self) -> bool:
+        """Whether a compiled step can apply at all (settings and device), before loading the
+        library: float32 on the CPU."""
+        return getattr(self.config, "precision", "float32") == "float32" and \
+            next(self.actor.parameters()).device.type == "cpu"
+
+    def _compiled(self):
+        """The compiled step when it applies now (its Adam state made by a first torch step),
+        else None: the autograd step."""
+        if self._fast is None:
+            from oprl_cli import fused
+
+            lib = fused.library() if self._compiled_applies() else None
+            self._fast = (self._compiled_step(lib) if lib is not None else None) or False
+        if self._fast is False or not self._fast.usable():
+            return None
+        return self._fast
+
+    def compiled_update(self, batch: Batch) -> dict[str, float] | None:
+        """One update through the compiled step when it applies to this batch (the configured
+        batch size), counted and recorded in :attr:`step_loop`; None: take the torch step."""
+        fast = self._compiled() if batch.obs.shape[0] == self.config.batch_size else None
+        if fast is None:
+            return None
+        self.step_loop = "compiled"
+        out = fast.step(batch)
+        self.counters["updates"] += 1
+        return out
 
     # the driver calls these
     def prepare(self, buffer: ReplayBuffer) -> None:

@@ -62,19 +62,10 @@ class BC(Algorithm):
         self.actor = Actor(ActorConfig(kind, spaces.obs_dim, spaces.act_dim, tuple(config.hidden),
                                        std=None if spaces.discrete else 1.0), norm)
         self.opt = adam(self.actor.parameters(), config.lr)
-        self._fast: fused.LinearAdam | None | bool = None  # the compiled step, made on first use
 
-    def _compiled(self):
-        """The compiled step (oprl_cli.fused) when it applies: float32, CPU, Adam state made
-        by a first torch step; else None (the autograd step)."""
-        if self._fast is None:
-            lib = fused.library() if self.config.precision == "float32" else None
-            p = next(self.actor.parameters())
-            self._fast = (fused.LinearAdam(lib, self.actor.net, self.opt, self.config.batch_size)
-                          if lib is not None and p.device.type == "cpu" else False)
-        if self._fast is False or not self._fast.usable():
-            return None
-        return self._fast
+    def _compiled_step(self, lib):
+        """BC's compiled step (oprl_cli.fused.LinearAdam): float32 on the CPU."""
+        return fused.LinearAdam(lib, self.actor.net, self.opt, self.config.batch_size)
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor}

@@ -187,18 +187,10 @@ class BCQ(Algorithm):
         self.latent = latent
         self.opt = adam([{"params": list(self.actor.parameters())},
                          {"params": list(self.encoder.parameters())}], c.lr)
-        self._fast: fused.BCQStep | None | bool = None  # the compiled step, made on first use
 
-    def _compiled(self):
-        """The compiled step when it applies (CPU, float32, Adam state made by a first torch
-        step), else None: the autograd step."""
-        if self._fast is None:
-            lib = fused.library() if next(self.encoder.parameters()).device.type == "cpu" \
-                else None
-            self._fast = fused.BCQStep(lib, self) if lib is not None else False
-        if self._fast is False or not self._fast.usable():
-            return None
-        return self._fast
+    def _compiled_step(self, lib):
+        """BCQ's compiled step (oprl_cli.fused.BCQStep): CPU (BCQ is float32 only)."""
+        return fused.BCQStep(lib, self)
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "encoder": self.encoder,
@@ -209,11 +201,8 @@ class BCQ(Algorithm):
 
     def update(self, batch: Batch) -> dict[str, float]:
         c = self.config
-        fast = self._compiled() if batch.obs.shape[0] == c.batch_size else None
-        if fast is not None:
-            self.step_loop = "compiled"
-            out = fast.step(batch)
-            self.counters["updates"] += 1
+        out = self.compiled_update(batch)
+        if out is not None:
             return out
         pol = self.actor
         B = batch.obs.shape[0]

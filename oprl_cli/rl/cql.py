@@ -122,20 +122,10 @@ class CQL(Algorithm):
                          {"params": [self.log_alpha_prime], "lr": c.alpha_lr}], c.critic_lr)
         self._scalars = nn.ParameterDict({"log_alpha": self.log_alpha,
                                           "log_alpha_prime": self.log_alpha_prime})
-        self._fast: fused.CQLStep | None | bool = None  # the compiled step, made on first use
 
-    def _compiled(self):
-        """The compiled step (oprl_cli.fused) when it applies (float32, CPU, Adam state made
-        by a first torch step), else None: the autograd step."""
-        if self._fast is None:
-            lib = fused.library() if (self.config.precision == "float32"
-                                      and next(self.q.parameters()).device.type == "cpu") \
-                else None
-            self._fast = fused.CQLStep(lib, self, CRITIC_CHUNK_ROWS) if lib is not None \
-                else False
-        if self._fast is False or not self._fast.usable():
-            return None
-        return self._fast
+    def _compiled_step(self, lib):
+        """CQL's compiled step (oprl_cli.fused.CQLStep): float32, CPU."""
+        return fused.CQLStep(lib, self, CRITIC_CHUNK_ROWS)
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "q": self.q, "q_target": self.q_target,
@@ -153,11 +143,8 @@ class CQL(Algorithm):
         and back-propagated in chunks of about ``CRITIC_CHUNK_ROWS`` critic inputs (gradients
         accumulate): the activations of a chunk stay in cache, where the whole
         ``(3 n_actions + 1) x batch`` evaluation at once would stream through memory."""
-        fast = self._compiled() if batch.obs.shape[0] == self.config.batch_size else None
-        if fast is not None:
-            self.step_loop = "compiled"
-            out = fast.step(batch)
-            self.counters["updates"] += 1
+        out = self.compiled_update(batch)
+        if out is not None:
             return out
         self.opt.zero_grad(set_to_none=True)
         with mixed_precision(self.config.precision):

@@ -95,19 +95,13 @@ class IQL(Algorithm):
                          {"params": list(self.q.parameters())},
                          {"params": list(self.v.parameters())}], c.lr)
 
-        self._fast: fused.IQLStep | None | bool = None  # the compiled step, made on first use
 
-    def _compiled(self):
-        """The compiled step (oprl_cli.fused) when it applies (continuous, float32, CPU, Adam
-        state made by a first torch step), else None: the autograd step."""
-        if self._fast is None:
-            lib = fused.library() if (self.config.precision == "float32" and not self.discrete
-                                      and next(self.q.parameters()).device.type == "cpu") \
-                else None
-            self._fast = fused.IQLStep(lib, self) if lib is not None else False
-        if self._fast is False or not self._fast.usable():
-            return None
-        return self._fast
+    def _compiled_applies(self) -> bool:
+        return not self.discrete and super()._compiled_applies()
+
+    def _compiled_step(self, lib):
+        """IQL's compiled step (oprl_cli.fused.IQLStep): continuous actions, float32, CPU."""
+        return fused.IQLStep(lib, self)
 
     def modules(self) -> dict[str, nn.Module]:
         return {"actor": self.actor, "q": self.q, "q_target": self.q_target, "v": self.v}
@@ -131,11 +125,8 @@ class IQL(Algorithm):
         networks' parameters are disjoint, so one backward pass and one fused Adam step over
         all of them equal three separate updates."""
         c = self.config
-        fast = self._compiled() if batch.obs.shape[0] == c.batch_size else None
-        if fast is not None:
-            self.step_loop = "compiled"
-            out = fast.step(batch)
-            self.counters["updates"] += 1
+        out = self.compiled_update(batch)
+        if out is not None:
             return out
         sa = None if self.discrete else torch.cat([batch.obs, batch.act], dim=-1)
         with mixed_precision(c.precision):
