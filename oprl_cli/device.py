@@ -58,6 +58,38 @@ def use_device(spec: str | None = "auto"):
     return dev
 
 
+def cpu_only_torch() -> bool:
+    """Whether the installed torch is a CPU-only build, from its package version ("+cpu"),
+    without importing it (so ``auto`` means the CPU)."""
+    from importlib import metadata
+
+    try:
+        return "+cpu" in metadata.version("torch")
+    except metadata.PackageNotFoundError:
+        return False
+
+
+def use_device_lazily(spec: str | None = "auto") -> bool:
+    """:func:`use_device`, except that a choice which can only be the CPU (``cpu``, or ``auto``
+    with a CPU-only torch) is recorded without importing torch (``OPRL_DEVICE=cpu``; resolved
+    on first use). Returns whether the device is known to be the CPU this way."""
+    s = "auto" if spec is None else str(spec).strip().lower()
+    if s == "cpu" or (s == "auto" and cpu_only_torch()):
+        _CURRENT[0] = None
+        os.environ["OPRL_DEVICE"] = "cpu"
+        return True
+    use_device(spec)
+    return False
+
+
+def on_cpu() -> bool:
+    """Whether the process's device is the CPU, answered without importing torch when no
+    command chose another (see :func:`use_device_lazily`)."""
+    if _CURRENT[0] is not None:
+        return getattr(_CURRENT[0], "type", str(_CURRENT[0])) == "cpu"
+    return (os.environ.get("OPRL_DEVICE") or "cpu").strip().lower() == "cpu"
+
+
 def current_device(device=None):
     """``device`` resolved when given, else the process's device (see the module docstring)."""
     if device is not None:

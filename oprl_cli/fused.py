@@ -26,6 +26,9 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import importlib
+import importlib.metadata
+import importlib.util
 import os
 import platform
 import shutil
@@ -36,10 +39,25 @@ import threading
 import warnings
 from pathlib import Path
 
-import torch
-from torch import nn
-
 from oprl_cli.errors import OprlError
+
+
+class _Lazy:
+    """A module imported on first use: building and loading the library, and the forward pass
+    over numpy arrays (:func:`forward_numpy`, relabelling's), run without importing torch (1.5
+    s of a relabelling's start-up); everything else here imports it on first use."""
+
+    def __init__(self, name: str):
+        self._name = name
+
+    def __getattr__(self, attr):
+        mod = importlib.import_module(self._name)
+        globals()[self._name.rpartition(".")[2]] = mod  # later look-ups go straight to it
+        return getattr(mod, attr)
+
+
+torch = _Lazy("torch")
+nn = _Lazy("torch.nn")
 
 SOURCE = Path(__file__).with_name("fused_steps.c")
 ENGINES = ("auto", "compiled", "torch")
@@ -86,7 +104,15 @@ def _cpu_flags() -> str:
 
 
 def _torch_lib() -> Path:
-    return Path(torch.__file__).parent / "lib"
+    """torch's shared libraries (``libtorch_cpu``'s BLAS), found without importing torch."""
+    spec = importlib.util.find_spec("torch")
+    if spec is None or spec.origin is None:
+        raise OprlError("torch is not installed")
+    return Path(spec.origin).parent / "lib"
+
+
+def _torch_version() -> str:
+    return importlib.metadata.version("torch")
 
 
 def _flags() -> list[str]:
@@ -96,7 +122,7 @@ def _flags() -> list[str]:
 def library_path(cc: str) -> Path:
     ver = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
     h = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), ver.encode(), torch.__version__.encode(),
+    for part in (SOURCE.read_bytes(), ver.encode(), _torch_version().encode(),
                  _cpu_flags().encode(), " ".join(_flags()).encode(), str(_torch_lib()).encode()):
         h.update(part)
         h.update(b"\0")
@@ -287,6 +313,36 @@ def forward_into(lib: ctypes.CDLL, W: list[torch.Tensor], b: list[torch.Tensor],
         work[:] = [torch.empty(need)]
     rc = lib.oprl_mlp_forward(K, n, len(W), cdims, _ptrs(W), _ptrs(b), x.data_ptr(), xs,
                               out.data_ptr(), out.stride(0), work[0].data_ptr(), rows, threads)
+    if rc != 0:
+        raise OprlError(f"compiled forward pass failed (code {rc})")
+
+
+def forward_numpy(lib: ctypes.CDLL, W: list, b: list, x, out, work: list, chunk: int = 4096,
+                  threads: int = 1) -> None:
+    """:func:`forward_into` over numpy arrays, without torch: W[i] (K, in, out) and b[i]
+    (K, 1, out) C-contiguous float32, x (n, d) C-contiguous float32 shared by every run, out
+    (K, n, d_out) float32 whose rows of each run are contiguous (a slice along n of a
+    C-contiguous (K, T, d_out) array is). Same arithmetic, same results."""
+    import numpy as np
+
+    K, n = W[0].shape[0], x.shape[0]
+    dims = [W[0].shape[1]] + [w.shape[2] for w in W]
+    ok = all(a.dtype == np.float32 and a.flags.c_contiguous for a in (*W, *b, x)) and \
+        out.dtype == np.float32 and out.shape == (K, n, dims[-1]) and \
+        out.strides[1:] == (4 * dims[-1], 4) and x.shape[1] == dims[0]
+    if not ok:
+        raise OprlError("compiled forward pass: contiguous float32 arrays of matching shapes "
+                        "expected")
+    cdims = (ctypes.c_int * len(dims))(*dims)
+    ptrs = lambda arrs: (ctypes.c_void_p * len(arrs))(*[a.ctypes.data for a in arrs])  # noqa
+    rows = max(1, min(int(chunk), n))
+    threads = max(1, int(threads))
+    need = threads * 2 * rows * max(dims[1:-1] or [1])
+    if not work or work[0].size < need:
+        work[:] = [np.empty(need, np.float32)]
+    rc = lib.oprl_mlp_forward(K, n, len(W), cdims, ptrs(W), ptrs(b), x.ctypes.data, 0,
+                              out.ctypes.data, out.strides[0] // 4, work[0].ctypes.data, rows,
+                              threads)
     if rc != 0:
         raise OprlError(f"compiled forward pass failed (code {rc})")
 

@@ -48,7 +48,7 @@ from oprl_cli.formats.common import Provenance, sha256_file
 from oprl_cli.formats.dataset import DatasetReader, open_dataset, write_dataset, write_with_rewards
 from oprl_cli.formats.dataset_type import Dataset
 from oprl_cli.formats.sources import dataset_hash_path
-from oprl_cli.reward.model import load_reward_model, random_reward_model, resolve_precision
+from oprl_cli.reward.model import open_scorer, random_reward_model, resolve_precision
 
 
 TRIVIAL = ("zero", "avg", "random", "gt")
@@ -206,7 +206,7 @@ def relabel_rewards(ds: Dataset | DatasetReader, reward: str, *, normalize: str 
         if not p.exists():
             raise OprlError(f"{reward}: --reward is neither one of {', '.join(TRIVIAL)} nor an "
                             "existing reward-model file")
-        model = load_reward_model(p)
+        model = open_scorer(p)  # on the CPU in float32: without importing torch
         check_model_fits(model, ds, reward, f"the dataset {ds.source or ''}".strip())
         r = model_rewards(model, ds, chunk, progress)
         rec["precision"] = model_precision(model)

@@ -168,3 +168,96 @@ def test_random_and_model_rewards(cli, tmp_path, sources):
 def test_bad_input_exits_2_with_one_line(cli, tmp_path, sources, args, msg):
     r = cli("relabel", str(sources["hdf5"]), *args, "-o", str(tmp_path / "x.h5"))
     assert r.code == 2 and msg in r.err and len(r.err.strip().splitlines()) == 1, r.err
+
+
+@pytest.fixture(scope="module")
+def ensemble_files(tmp_path_factory):
+    """Reward-model files of each input kind: state-only, state-action, discrete actions."""
+    from oprl_cli.reward import model as model_mod
+
+    d = tmp_path_factory.mktemp("scorers")
+    out = {}
+    for name, use_actions, discrete in (("state", False, False), ("state-action", True, False),
+                                        ("discrete", True, True)):
+        cfg = model_mod.RewardConfig(members=3, hidden=(16, 8), use_actions=use_actions)
+        act_dim = 4 if discrete else 2
+        in_dim = 5 + (act_dim if use_actions else 0)
+        rng = np.random.default_rng(1)  # a standardisation that is not the identity
+        m = model_mod.RewardModel.create(cfg, 5, act_dim, seed=2, discrete_actions=discrete,
+                                         input_mean=rng.normal(size=in_dim),
+                                         input_std=rng.uniform(0.5, 2.0, size=in_dim))
+        out[name] = (model_mod.save_reward_model(m, d / f"{name}.h5", Provenance.make(seed=0)),
+                     discrete)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["state", "state-action", "discrete"])
+def test_relabelling_scores_without_torch_bit_for_bit(kind, ensemble_files):
+    """An ensemble on the CPU in float32 is scored through the compiled forward pass over
+    numpy arrays (no torch): the same rewards, bit for bit, as the torch model's, across the
+    forward pass's slabs of rows."""
+    from oprl_cli.reward.model import (COMPILED_SLAB, CpuEnsembleScorer, load_reward_model,
+                                       open_scorer)
+
+    path, discrete = ensemble_files[kind]
+    rng = np.random.default_rng(0)
+    T = COMPILED_SLAB + 1234 if kind == "state-action" else 5000
+    obs = rng.normal(size=(T, 5)).astype(np.float32)
+    acts = rng.integers(0, 4, T) if discrete else rng.uniform(-1, 1, (T, 2)).astype(np.float32)
+    sc = open_scorer(path)
+    assert isinstance(sc, CpuEnsembleScorer)
+    want = load_reward_model(path).mean_rewards(obs, acts)
+    got = sc.mean_rewards(obs, acts)
+    assert got.dtype == want.dtype == np.float32 and got.shape == (T,)
+    np.testing.assert_array_equal(got, want)
+    assert np.unique(got).size > T // 2  # the rewards do vary
+
+
+def test_relabelling_falls_back_to_the_torch_model_where_it_must(ensemble_files, tmp_path,
+                                                                   monkeypatch):
+    from oprl_cli import runtime
+    from oprl_cli.formats.common import Provenance as P
+    from oprl_cli.reward import model as model_mod
+
+    path = ensemble_files["state"][0]
+    monkeypatch.setenv("OPRL_ENGINE", "torch")
+    assert isinstance(model_mod.open_scorer(path), model_mod.RewardModel)
+    monkeypatch.delenv("OPRL_ENGINE")
+    monkeypatch.setattr(model_mod, "DEFAULT_PRECISION", "bfloat16")
+    assert isinstance(model_mod.open_scorer(path), model_mod.RewardModel)
+    monkeypatch.setattr(model_mod, "DEFAULT_PRECISION", "float32")
+    monkeypatch.setattr(runtime.ensure(), "threads", 1)  # the forward pass's serial path
+    assert isinstance(model_mod.open_scorer(path), model_mod.RewardModel)
+    monkeypatch.undo()
+    drop = model_mod.RewardModel.create(model_mod.RewardConfig(kind="dropout", hidden=(8,)), 5,
+                                        2, seed=0)
+    dp = model_mod.save_reward_model(drop, tmp_path / "drop.h5", P.make(seed=0))
+    assert isinstance(model_mod.open_scorer(dp), model_mod.RewardModel)
+
+
+def test_oprl_relabel_with_a_model_never_imports_torch(ensemble_files, sources, tmp_path):
+    """The CLI's relabelling on the CPU: the rewards are the torch model's and torch was never
+    imported (its import is 1.5 s of a 1M-row relabelling's start-up)."""
+    import subprocess
+    import sys
+
+    from oprl_cli.reward.model import load_reward_model
+
+    src = sources["hdf5"]
+    ds = read_dataset(src)
+    from oprl_cli.reward import model as model_mod
+
+    m = model_mod.RewardModel.create(model_mod.RewardConfig(members=3, hidden=(16, 8)),
+                                     ds.obs_dim, ds.act_dim, seed=5)
+    mp = model_mod.save_reward_model(m, tmp_path / "rm.h5", Provenance.make(seed=0))
+    out = tmp_path / "r.h5"
+    code = ("import sys\nfrom oprl_cli.cli import main\ntry:\n    main(sys.argv[1:])\n"
+            "except SystemExit as e:\n    assert not e.code, e.code\n"
+            "print('torch imported:', 'torch' in sys.modules, file=sys.stderr)")
+    p = subprocess.run([sys.executable, "-c", code, "relabel", str(src), "--reward", str(mp),
+                        "-o", str(out)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "torch imported: False" in p.stderr, p.stderr
+    np.testing.assert_array_equal(read_dataset(out).rewards,
+                                  load_reward_model(mp).mean_rewards(ds.observations, ds.actions))
+    assert read_dataset(out).meta["reward"]["precision"] == "float32"

@@ -11,7 +11,7 @@ from oprl_cli.cli.common import (DatasetOutputOpt, emit, ForceOpt, InputArg, Jso
                                  progress, read_input_path, SeedOpt)
 from oprl_cli.paths import derive_output
 from oprl_cli.cli.common import DeviceOpt, PrecisionOpt
-from oprl_cli.device import use_device
+from oprl_cli.device import use_device_lazily
 from oprl_cli.reward.model import use_precision
 
 
@@ -38,7 +38,7 @@ def relabel_cmd(
     """Replace the rewards of DATASET; everything else (observations, actions, episode ends,
     infos, metadata) is kept. The output keeps the input's format (Minari folder or oprl HDF5;
     an -o ending in .h5 writes HDF5) and records in meta.reward what was done."""
-    use_device(device)
+    use_device_lazily(device)  # the CPU: torch is not imported unless needed
     use_precision(precision)
     from oprl_cli import api
 

@@ -356,35 +356,7 @@ class RewardModel:
         """The network input ``(T, in_dim)`` float32 torch tensor (not yet standardised)."""
         import torch
 
-        obs = np.asarray(obs)
-        src = f"{where}: " if where else ""
-        if obs.ndim != 2:
-            raise OprlError(f"{src}observations must be 2-D (T, obs_dim), got shape "
-                            f"{obs.shape}")
-        if obs.shape[1] != self.obs_dim:
-            raise OprlError(f"{src}model expects obs_dim {self.obs_dim}, dataset has "
-                            f"{obs.shape[1]}; fit a reward model on this dataset")
-        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
-        if not self.config.use_actions:
-            return x
-        if acts is None:
-            raise OprlError("this reward model is state-action (use_actions): pass actions")
-        acts = np.asarray(acts)
-        if acts.shape[0] != obs.shape[0]:
-            raise OprlError(f"{src}{acts.shape[0]} actions for {obs.shape[0]} observations")
-        if self.discrete_actions:
-            a = acts.reshape(-1).astype(np.int64)
-            if a.size and (a.min() < 0 or a.max() >= self.act_dim):
-                raise OprlError(f"{src}discrete actions must lie in [0, {self.act_dim}), got "
-                                f"{a.min()}..{a.max()}")
-            a1 = np.zeros((a.shape[0], self.act_dim), np.float32)
-            a1[np.arange(a.shape[0]), a] = 1.0
-        else:
-            a1 = acts.reshape(acts.shape[0], -1).astype(np.float32, copy=False)
-            if a1.shape[1] != self.act_dim:
-                raise OprlError(f"{src}model expects act_dim {self.act_dim}, dataset has "
-                                f"{a1.shape[1]}")
-        return torch.cat([x, torch.from_numpy(np.ascontiguousarray(a1))], dim=1)
+        return torch.from_numpy(feature_array(self, obs, acts, where))
 
     def _prepared(self):
         """Layers in the shape the forward pass wants (biases as (M, 1, out))."""
@@ -577,6 +549,104 @@ class RewardModel:
         return f"{what}, {inp} MLP {'-'.join(map(str, c.hidden))}-1"
 
 
+def feature_array(model, obs, acts=None, where: str | None = None) -> np.ndarray:
+    """``model``'s network input ``(T, in_dim)`` as a C-contiguous float32 array (not yet
+    standardised): the observations, then (``use_actions``) the actions, one-hot when
+    discrete. ``model``: anything with ``obs_dim``, ``act_dim``, ``discrete_actions`` and
+    ``config.use_actions``."""
+    obs = np.asarray(obs)
+    src = f"{where}: " if where else ""
+    if obs.ndim != 2:
+        raise OprlError(f"{src}observations must be 2-D (T, obs_dim), got shape "
+                        f"{obs.shape}")
+    if obs.shape[1] != model.obs_dim:
+        raise OprlError(f"{src}model expects obs_dim {model.obs_dim}, dataset has "
+                        f"{obs.shape[1]}; fit a reward model on this dataset")
+    x = np.ascontiguousarray(obs, dtype=np.float32)
+    if not model.config.use_actions:
+        return x
+    if acts is None:
+        raise OprlError("this reward model is state-action (use_actions): pass actions")
+    acts = np.asarray(acts)
+    if acts.shape[0] != obs.shape[0]:
+        raise OprlError(f"{src}{acts.shape[0]} actions for {obs.shape[0]} observations")
+    if model.discrete_actions:
+        a = acts.reshape(-1).astype(np.int64)
+        if a.size and (a.min() < 0 or a.max() >= model.act_dim):
+            raise OprlError(f"{src}discrete actions must lie in [0, {model.act_dim}), got "
+                            f"{a.min()}..{a.max()}")
+        a1 = np.zeros((a.shape[0], model.act_dim), np.float32)
+        a1[np.arange(a.shape[0]), a] = 1.0
+    else:
+        a1 = acts.reshape(acts.shape[0], -1).astype(np.float32, copy=False)
+        if a1.shape[1] != model.act_dim:
+            raise OprlError(f"{src}model expects act_dim {model.act_dim}, dataset has "
+                            f"{a1.shape[1]}")
+    return np.concatenate([x, a1], axis=1)
+
+
+class CpuEnsembleScorer:
+    """An ensemble reward model's posterior-mean reward on the CPU in float32 through the
+    compiled forward pass, over numpy arrays, without importing torch: relabelling's path
+    (:func:`open_scorer`). The same inputs, standardisation, forward pass and mean over
+    members as :meth:`RewardModel.mean_rewards` there, so the same rewards bit for bit."""
+
+    device = "cpu"
+
+    def __init__(self, config: RewardConfig, f: dict, lib, threads: int):
+        self.config = config
+        self.obs_dim, self.act_dim = int(f["obs_dim"]), int(f["act_dim"])
+        self.discrete_actions = bool(f["discrete_actions"])
+        st = f["state"]
+        n = len(config.hidden) + 1
+        f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
+        self.W = [f32(st[f"layers.{i}.weight"]) for i in range(n)]
+        self.b = [f32(st[f"layers.{i}.bias"])[:, None, :] for i in range(n)]
+        self.input_mean, self.input_std = f32(st["input.mean"]), f32(st["input.std"])
+        self.metrics = dict(f["metrics"] or {})
+        self.lib, self.threads = lib, int(threads)
+
+    @property
+    def in_dim(self) -> int:
+        return self.obs_dim + (self.act_dim if self.config.use_actions else 0)
+
+    def mean_rewards(self, obs, acts=None, chunk: int | None = None) -> np.ndarray:
+        from oprl_cli import fused
+
+        x_all = feature_array(self, obs, acts)
+        T, M = x_all.shape[0], self.W[0].shape[0]
+        out = np.empty((M, T, 1), np.float32)
+        work: list = []
+        for s in range(0, T, COMPILED_SLAB):
+            x = np.ascontiguousarray((x_all[s:s + COMPILED_SLAB] - self.input_mean)
+                                     / self.input_std)
+            fused.forward_numpy(self.lib, self.W, self.b, x, out[:, s:s + COMPILED_SLAB], work,
+                                chunk=int(chunk or DEFAULT_CHUNK), threads=self.threads)
+        return out[:, :, 0].mean(axis=0)
+
+
+def open_scorer(path):
+    """What scores a reward-model file for relabelling: a :class:`CpuEnsembleScorer` where it
+    gives the same rewards without importing torch (an ensemble, the process's device the CPU,
+    float32, the compiled forward pass available, at least two threads: the forward pass's
+    parallel path, whose BLAS calls are single-threaded as torch's are), else the
+    :class:`RewardModel` (:func:`load_reward_model`)."""
+    from oprl_cli import fused, runtime
+    from oprl_cli.device import on_cpu
+
+    f, cfg = _read_checked(path)
+    threads = runtime.ensure().threads
+    if (cfg.kind == "ensemble" and DEFAULT_PRECISION == "float32" and on_cpu()
+            and threads >= 2 and fused.engine_choice() != "torch"):
+        lib = fused.library()
+        if lib is not None:
+            sc = CpuEnsembleScorer(cfg, f, lib, threads)
+            sc.source = str(path)
+            sc.provenance = f.get("provenance", {})
+            return sc
+    return _model_from(f, cfg, path)
+
+
 def _as_f32(a, device):
     """A float32 tensor on ``device`` from a numpy array or a tensor (no copy when it is one)."""
     import torch
@@ -624,6 +694,11 @@ def load_reward_model(path, device=None) -> RewardModel:
 
     The arrays are read on the CPU and the model is put on ``device`` (default: the process's,
     :func:`oprl_cli.device.current_device`)."""
+    return _model_from(*_read_checked(path), path, device)
+
+
+def _read_checked(path) -> tuple[dict, RewardConfig]:
+    """The file's contents and config, its tensors' names and shapes checked (no torch)."""
     f = read_reward_model(path)
     cfg = RewardConfig.from_dict(f["config"], str(path))
     in_dim = f["obs_dim"] + (f["act_dim"] if cfg.use_actions else 0)
@@ -641,6 +716,11 @@ def load_reward_model(path, device=None) -> RewardModel:
         raise FormatError(path, f"has unexpected tensors {extra}", "re-create it with oprl")
     if (st["input.std"] <= 0).any():
         raise FormatError(path, "input.std has non-positive entries", "re-create the file")
+    return f, cfg
+
+
+def _model_from(f: dict, cfg: RewardConfig, path, device=None) -> RewardModel:
+    st = f["state"]
     n = len(cfg.hidden) + 1
     layers = [(st[f"layers.{i}.weight"], st[f"layers.{i}.bias"]) for i in range(n)]
     model = RewardModel(cfg, f["obs_dim"], f["act_dim"], layers, st["input.mean"],
