@@ -1055,67 +1055,6 @@ int oprl_cql_step(int B, int dobs, int dact, int N, int LQ, const int *dq, float
 
 static int64_t net_floats(int L, const int *d, int rows) { return oprl_workspace_floats(L, d, rows); }
 
-static int max_first_width(const int *a, const int *b, const int *c) {
-    int m = a[1] > b[1] ? a[1] : b[1];
-    return m > c[1] ? m : c[1];
-}
-
-/* The forward pass over R = B rep rows whose row r is [s_(r / rep), x_r] (s: dobs inputs, x:
- * d[0] - dobs), as after np.repeat of the states: layer 0's state part (and bias) once per
- * state (S, B x d[1]) and each row adding its own inputs' part, then the other layers as usual.
- * The same sums as the concatenated input's product, in a fraction of layer 0's multiply-adds
- * (and not an inner size of a few dozen, which the BLAS runs far below its rate). linear: P in
- * torch.nn.Linear layout (weight, bias pairs; Pb unused); else stacked run k of P (weights) and
- * Pb (biases). Wx: (d[0] - dobs) x d[1] scratch. hs[1..], out as setup() made them. */
-static void shared_state_net(int L, const int *d, int B, int rep, int dobs, const float *s,
-                             const float *x, float *const *P, float *const *Pb, int linear, int k,
-                             float *S, float *Wx, float **hs, float *out) {
-    const int din = d[0], dx = din - dobs, H = d[1];
-    const float *W0, *b0, *wx;
-    if (linear) {
-        W0 = P[0];
-        b0 = P[1];
-        gemm_rm(0, 1, B, H, dobs, 1.0f, s, dobs, W0, din, 0.0f, S, H);
-        for (int q = 0; q < dx; q++)
-            for (int c = 0; c < H; c++) Wx[(int64_t)q * H + c] = W0[(int64_t)c * din + dobs + q];
-        wx = Wx;
-    } else {
-        W0 = P[0] + (int64_t)k * din * H;
-        b0 = Pb[0] + (int64_t)k * H;
-        gemm_rm(0, 0, B, H, dobs, 1.0f, s, dobs, W0, H, 0.0f, S, H);
-        wx = W0 + (int64_t)dobs * H;
-    }
-    const int relu = L > 1;
-    float *o0 = L > 1 ? hs[1] : out;
-    for (int i = 0; i < B; i++) {
-        float *si = S + (int64_t)i * H;
-#pragma omp simd
-        for (int c = 0; c < H; c++) si[c] += b0[c];
-    }
-    const int64_t R = (int64_t)B * rep;
-    for (int64_t r = 0; r < R; r++) {
-        const float *si = S + (r / rep) * H, *xr = x + r * dx;
-        float *o = o0 + r * H;
-#pragma omp simd
-        for (int c = 0; c < H; c++) o[c] = si[c];
-        for (int q = 0; q < dx; q++) {
-            const float xv = xr[q];
-            const float *wq = wx + (int64_t)q * H;
-#pragma omp simd
-            for (int c = 0; c < H; c++) o[c] += xv * wq[c];
-        }
-        if (relu) {
-#pragma omp simd
-            for (int c = 0; c < H; c++) o[c] = o[c] > 0.0f ? o[c] : 0.0f;
-        }
-    }
-    if (L == 1) return;
-    if (linear)
-        linear_net_forward(L - 1, d + 1, (int)R, P + 2, hs[1], hs + 1, out);
-    else
-        forward(L - 1, d + 1, (int)R, k, P + 1, Pb + 1, hs[1], hs + 1, out);
-}
-
 int64_t oprl_bcq_workspace_floats(int B, int dobs, int dact, int Lz, int n, int LE,
                                   const int *dE, int LG, const int *dG, int LP, const int *dP,
                                   int LQ, const int *dq) {
@@ -1124,10 +1063,8 @@ int64_t oprl_bcq_workspace_floats(int B, int dobs, int dact, int Lz, int n, int 
     int64_t t = net_floats(LG, dG, (int)R2);
     if (net_floats(LP, dP, (int)R2) > t) t = net_floats(LP, dP, (int)R2);
     if (net_floats(LQ, dq, (int)R2) > t) t = net_floats(LQ, dq, (int)R2);
-    const int H0 = max_first_width(dG, dP, dq);
     return t + R2 * w + R2 * dact + R2                            /* target pass, inputs, a', soft */
            + 3 * (int64_t)B * w + (int64_t)B * dact + (int64_t)B  /* [s, .] inputs, grads, target */
-           + (int64_t)B * H0 + (int64_t)(dact > Lz ? dact : Lz) * H0  /* shared first layers */
            + net_floats(LE, dE, B) + net_floats(LG, dG, B) + net_floats(LP, dP, B) +
            net_floats(LQ, dq, B);
 }
@@ -1186,9 +1123,6 @@ int oprl_bcq_step(int B, int dobs, int dact, int Lz, int n, int LE, const int *d
     float *gin = p; p += (int64_t)B * w;
     float *ab = p; p += (int64_t)B * A;
     float *target = p; p += B;
-    const int H0 = max_first_width(dG, dP, dq);
-    float *S = p; p += (int64_t)B * H0;
-    float *Wx = p; p += (int64_t)(A > Lz ? A : Lz) * H0;
     if (setup(LE, dE, B, p, he, ge, &oe) != 0) return -1;
     p += net_floats(LE, dE, B);
     if (setup(LG, dG, B, p, hg, gg, &og) != 0) return -1;
@@ -1242,22 +1176,28 @@ int oprl_bcq_step(int B, int dobs, int dact, int Lz, int n, int LE, const int *d
      * of the target critics */
     float *ht[MAX_LAYERS + 1], *gt[MAX_LAYERS + 1];
     if (setup(LG, dG, R2, tws, ht, gt, &o) != 0) return -1;
-    for (int64_t q = 0; q < (int64_t)R2 * Lz; q++) {
-        const float z = n2[q];
-        xin[q] = z < -0.5f ? -0.5f : (z > 0.5f ? 0.5f : z);
+    for (int r = 0; r < R2; r++) {
+        float *x = xin + (int64_t)r * (D + Lz);
+        memcpy(x, next_obs + (int64_t)(r / n) * D, sizeof(float) * D);
+        for (int l = 0; l < Lz; l++) {
+            const float z = n2[(int64_t)r * Lz + l];
+            x[D + l] = z < -0.5f ? -0.5f : (z > 0.5f ? 0.5f : z);
+        }
     }
-    shared_state_net(LG, dG, B, n, D, next_obs, xin, GP, NULL, 1, 0, S, Wx, ht, o);
+    linear_net_forward(LG, dG, R2, GP, xin, ht, o);
     for (int64_t q = 0; q < (int64_t)R2 * A; q++) anext[q] = tanhf(o[q]);
+    concat_rows(R2, D, next_obs, n, A, anext, xin);
     if (setup(LP, dP, R2, tws, ht, gt, &o) != 0) return -1;
-    shared_state_net(LP, dP, B, n, D, next_obs, anext, PTP, NULL, 1, 0, S, Wx, ht, o);
+    linear_net_forward(LP, dP, R2, PTP, xin, ht, o);
     for (int64_t q = 0; q < (int64_t)R2 * A; q++) {
         const float v = anext[q] + phi * tanhf(o[q]);
         anext[q] = v < -1.0f ? -1.0f : (v > 1.0f ? 1.0f : v);
     }
+    concat_rows(R2, D, next_obs, n, A, anext, xin);
     if (setup(LQ, dq, R2, tws, hs, gs, &o) != 0) return -1;
-    shared_state_net(LQ, dq, B, n, D, next_obs, anext, QTW, QTb, 0, 0, S, Wx, hs, o);
+    forward(LQ, dq, R2, 0, QTW, QTb, xin, hs, o);
     memcpy(soft, o, sizeof(float) * R2);
-    shared_state_net(LQ, dq, B, n, D, next_obs, anext, QTW, QTb, 0, 1, S, Wx, hs, o);
+    forward(LQ, dq, R2, 1, QTW, QTb, xin, hs, o);
     for (int r = 0; r < R2; r++) {
         const float a0 = soft[r], a1 = o[r];
         const float mn = a1 < a0 ? a1 : a0, mx = a1 > a0 ? a1 : a0;
