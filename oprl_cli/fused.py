@@ -603,7 +603,6 @@ class CQLStep:
         a = self.algo
         c = a.config
         if (c.precision != "float32" or a.spaces.discrete or len(self.q_layers[0].weight) != 2
-                or len(self.q_layers) < 2  # a critic with a hidden layer (the C step's layer 0)
                 or a.actor.cfg.kind != "tanh-gaussian" or not c.cql_temperature > 0
                 or c.n_actions < 1 or not _adam_groups_plain(self.opt)):
             return False

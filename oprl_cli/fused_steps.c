@@ -742,63 +742,6 @@ static void stacked_input_grad(int L, const int *d, int B, int k, float *const *
     }
 }
 
-/* Layer 0 of stacked critic k on a chunk of the penalty, whose row j n + i is [s_i, a_(j n + i)]:
- * the K = rows / n inputs of a state share s_i, so s_i's part of the product (and the bias) is
- * computed once per state (S, n x H) and each row adds its action's part (A <= a few inputs).
- * The same sums as [s, a] W0 + b in (A + dobs / K) / (dobs + A) of the multiply-adds (0.29 at
- * 17-D states, 6-D actions and K = 31; the product is counted in full by the FLOP count of the
- * torch step that benchmarks/bench_vs_d3rlpy.py's ceiling uses). h1 (rows x H)
- * = relu(.); obs_c (n x dobs); XA (rows x A); W0 (dobs + A, H). */
-static void cql_first_layer(int n, int K, int dobs, int A, int H, const float *obs_c,
-                            const float *XA, const float *W0, const float *b0, float *S,
-                            float *h1) {
-    gemm_rm(0, 0, n, H, dobs, 1.0f, obs_c, dobs, W0, H, 0.0f, S, H);
-    for (int i = 0; i < n; i++) {
-        float *si = S + (int64_t)i * H;
-#pragma omp simd
-        for (int c = 0; c < H; c++) si[c] += b0[c];
-    }
-    const float *Wa = W0 + (int64_t)dobs * H;
-    const int64_t rows = (int64_t)K * n;
-    for (int64_t r = 0; r < rows; r++) {
-        const float *si = S + (r % n) * H, *a = XA + r * A;
-        float *o = h1 + r * H;
-#pragma omp simd
-        for (int c = 0; c < H; c++) o[c] = si[c];
-        for (int q = 0; q < A; q++) {
-            const float av = a[q];
-            const float *wq = Wa + (int64_t)q * H;
-#pragma omp simd
-            for (int c = 0; c < H; c++) o[c] += av * wq[c];
-        }
-#pragma omp simd
-        for (int c = 0; c < H; c++) o[c] = o[c] > 0.0f ? o[c] : 0.0f;
-    }
-}
-
-/* Layer 0's gradients from g1 (rows x H) = d loss / d (its output): GW0 (dobs + A, H) and Gb0 (H)
- * = beta * themselves + this chunk's; the state rows' weight gradient from the per-state sums
- * Gs (n x H) of g1 over the state's K rows. */
-static void cql_first_layer_grads(int n, int K, int dobs, int A, int H, const float *obs_c,
-                                  const float *XA, const float *g1, float *Gs, float *GW0,
-                                  float *Gb0, float beta) {
-    const int64_t nh = (int64_t)n * H;
-    memcpy(Gs, g1, sizeof(float) * (size_t)nh);
-    for (int j = 1; j < K; j++) {
-        const float *gj = g1 + (int64_t)j * nh;
-#pragma omp simd
-        for (int64_t q = 0; q < nh; q++) Gs[q] += gj[q];
-    }
-    for (int c = 0; c < H; c++) Gb0[c] = beta == 0.0f ? 0.0f : Gb0[c] * beta;
-    for (int i = 0; i < n; i++) {
-        const float *gi = Gs + (int64_t)i * H;
-#pragma omp simd
-        for (int c = 0; c < H; c++) Gb0[c] += gi[c];
-    }
-    gemm_rm(1, 0, dobs, H, n, 1.0f, obs_c, dobs, Gs, H, beta, GW0, H);
-    gemm_rm(1, 0, A, H, K * n, 1.0f, XA, A, g1, H, beta, GW0 + (int64_t)dobs * H, H);
-}
-
 static int cql_chunk_states(int B, int N, int chunk_rows) {
     const int K = 3 * N + 1;
     int per = chunk_rows / K;
@@ -815,8 +758,7 @@ int64_t oprl_cql_workspace_floats(int B, int dobs, int dact, int N, int LQ, cons
     n += (int64_t)(N + 1) * 2 * B * (dact + 1);              /* sampled actions, log-probs */
     n += 3 * (int64_t)B * D + (int64_t)B;                    /* [s, a~], two input grads, target */
     n += 2 * oprl_workspace_floats(LQ, dq, B);               /* both critics on B rows */
-    n += R * dact + R + 2 * (int64_t)per * dq[1] +           /* a chunk of the penalty */
-         oprl_workspace_floats(LQ, dq, (int)R);
+    n += R * D + R + oprl_workspace_floats(LQ, dq, (int)R);  /* a chunk of the penalty */
     return n;
 }
 
@@ -831,7 +773,7 @@ int oprl_cql_step(int B, int dobs, int dact, int N, int LQ, const int *dq, float
                   double *metrics, float *work) {
     const int A = dact, D = dobs + dact, K = 3 * N + 1, B2 = 2 * B;
     if (N < 1 || B < 1 || dq[0] != D || dq[LQ] != 1 || dA[0] != dobs || dA[LA] != 2 * A ||
-        LQ < 2 || LQ > MAX_LAYERS || LA < 1 || LA > MAX_LAYERS)
+        LQ < 1 || LQ > MAX_LAYERS || LA < 1 || LA > MAX_LAYERS)
         return -1;
     const float discount = (float)hp[0], rscale = (float)hp[1], tau = (float)hp[2],
                 target_entropy = (float)hp[3], mqw = (float)hp[4], temp = (float)hp[5],
@@ -860,10 +802,8 @@ int oprl_cql_step(int B, int dobs, int dact, int N, int LQ, const int *dq, float
     p += oprl_workspace_floats(LQ, dq, B);
     if (setup(LQ, dq, B, p, hq1, gq1, &oq1) != 0) return -1;
     p += oprl_workspace_floats(LQ, dq, B);
-    float *XA = p; p += R * A;
+    float *X = p; p += R * D;
     float *logd = p; p += R;
-    float *S = p; p += (int64_t)per * dq[1];
-    float *Gs = p; p += (int64_t)per * dq[1];
     if (setup(LQ, dq, (int)R, p, hc, gc, &oc) != 0) return -1;
 
     /* the actor at [s; s'] once, N + 1 reparameterised samples per state */
@@ -954,7 +894,7 @@ int oprl_cql_step(int B, int dobs, int dact, int N, int LQ, const int *dq, float
         for (int j = 0; j < K; j++) {
             for (int i = 0; i < n; i++) {
                 const int s = s0 + i;
-                float *x = XA + ((int64_t)j * n + i) * A;
+                float *x = X + ((int64_t)j * n + i) * D;
                 const float *a;
                 float ld = 0.0f;
                 if (j == 0) {
@@ -971,15 +911,13 @@ int oprl_cql_step(int B, int dobs, int dact, int N, int LQ, const int *dq, float
                     a = acts + t * A;
                     ld = logps[t];
                 }
-                memcpy(x, a, sizeof(float) * A);
+                memcpy(x, obs + (int64_t)s * dobs, sizeof(float) * dobs);
+                memcpy(x + dobs, a, sizeof(float) * A);
                 logd[(int64_t)j * n + i] = ld;
             }
         }
-        const float *obs_c = obs + (int64_t)s0 * dobs;
         for (int e = 0; e < 2; e++) {
-            cql_first_layer(n, K, dobs, A, dq[1], obs_c, XA, QW[0] + (int64_t)e * D * dq[1],
-                            Qb[0] + (int64_t)e * dq[1], S, hc[1]);
-            forward(LQ - 1, dq + 1, rows, e, QW + 1, Qb + 1, hc[1], hc + 1, oc);
+            forward(LQ, dq, rows, e, QW, Qb, X, hc, oc);
             float *g = gc[LQ];
             for (int i = 0; i < n; i++) {
                 const float qd = oc[i];
@@ -1002,20 +940,7 @@ int oprl_cql_step(int B, int dobs, int dact, int N, int LQ, const int *dq, float
                     g[q] = weight * inv_b * expf((oc[q] - logd[q]) / temp - lse);
                 }
             }
-            const float beta = s0 == 0 ? 0.0f : 1.0f;
-            stacked_grads(LQ - 1, dq + 1, rows, e, QW + 1, GQW + 1, GQb + 1, hc + 1, gc + 1, beta);
-            /* gc[1] = d loss / d (layer 0's output), then layer 0's gradients */
-            const int H = dq[1], d2 = dq[2];
-            const float *W1e = QW[1] + (int64_t)e * H * d2;
-            if (d2 <= NARROW)
-                narrow_input_grad(rows, H, d2, gc[2], W1e, gc[1]);
-            else
-                gemm_rm(0, 1, rows, H, d2, 1.0f, gc[2], d2, W1e, d2, 0.0f, gc[1], H);
-            const float *h1 = hc[1];
-            for (int64_t j = 0; j < (int64_t)rows * H; j++)
-                if (!(h1[j] > 0.0f)) gc[1][j] = 0.0f;
-            cql_first_layer_grads(n, K, dobs, A, H, obs_c, XA, gc[1], Gs,
-                                  GQW[0] + (int64_t)e * D * H, GQb[0] + (int64_t)e * H, beta);
+            stacked_grads(LQ, dq, rows, e, QW, GQW, GQb, hc, gc, s0 == 0 ? 0.0f : 1.0f);
         }
     }
     for (int e = 0; e < 2; e++) { td[e] /= B; gap[e] /= B; }
