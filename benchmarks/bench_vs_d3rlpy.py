@@ -354,7 +354,7 @@ def main() -> None:
     from oprl_cli import fused
 
     print(f"  oprl's compiled step loop (OPRL_ENGINE={fused.engine_choice()}): "
-          f"{fused.engine_name()}; it runs BC's, IQL's and CQL's steps (BCQ's: torch's autograd)")
+          f"{fused.engine_name()}; it runs BC's, IQL's, CQL's and BCQ's steps (BEAR's: torch's autograd)")
 
 
 if __name__ == "__main__":
