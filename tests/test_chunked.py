@@ -101,9 +101,21 @@ def _refuse(*a, **k):
     raise AssertionError("a whole dataset was loaded (read_dataset or a Dataset was built)")
 
 
+#: modules that bind ``read_dataset`` at import: imported before the patch (a module first
+#: imported inside it would keep the refusal for the rest of the session) and patched too
+_BINDERS = ("oprl_cli.api", "oprl_cli.inspect", "oprl_cli.cli.labels", "oprl_cli.reward.pool",
+            "oprl_cli.rl.degradation")
+
+
 def _forbid_whole_datasets(m):
     """Make loading a dataset whole fail, however it is reached: ``read_dataset`` and building
     any in-memory :class:`Dataset` raise. What runs must stream."""
+    import importlib
+
+    for name in _BINDERS:
+        mod = importlib.import_module(name)
+        if hasattr(mod, "read_dataset"):
+            m.setattr(mod, "read_dataset", _refuse)
     m.setattr(fd, "read_dataset", _refuse)
     m.setattr(fd.Dataset, "__post_init__", _refuse)
     m.setattr(fd, "CHUNK_ROWS", 8)  # many chunks even on a tiny dataset
