@@ -3,8 +3,9 @@ pure-torch fallback whenever it cannot be.
 
 What runs through it: the AWR engine's critic and actor steps, a block per call, and its value
 pass (:mod:`oprl_cli.rl.awr_batched`); BC's, IQL's, CQL's and BCQ's update (continuous actions,
-float32; :class:`LinearAdam`, :class:`IQLStep`, :class:`CQLStep`, :class:`BCQStep`); the reward ensemble's float32 forward pass on CPU
-(relabelling, query scoring; :func:`forward_into`, over every core). ``OPRL_ENGINE`` picks:
+float32; :class:`LinearAdam`, :class:`IQLStep`, :class:`CQLStep`, :class:`BCQStep`); the
+reward ensemble's float32 forward pass on CPU (relabelling, query scoring; :func:`forward_into`
+over torch tensors, :func:`forward_numpy` without torch; over every core). ``OPRL_ENGINE`` picks:
 
 * ``auto`` (default): the compiled loop when it builds and loads, otherwise the pure-torch
   loop, with one warning saying why;
@@ -254,6 +255,29 @@ def _contiguous_f32(ts, what: str) -> None:
             raise OprlError(f"compiled step loop: {what} must be contiguous CPU float32 tensors")
 
 
+def _linears(net: nn.Module) -> list[nn.Linear]:
+    return [m for m in net.modules() if isinstance(m, nn.Linear)]
+
+
+def _flat(lin: list[nn.Linear]) -> list[torch.Tensor]:
+    """The layers' parameters in fused_steps.c's torch.nn.Linear order: weight, bias, ..."""
+    return [t for m in lin for t in (m.weight, m.bias)]
+
+
+def _stepped(obj, rc: int, states: list[dict], what: str, names: tuple[str, ...] | None = None):
+    """After a compiled step's C call: raise on a failure code (-2: an action index out of
+    range), count the step, advance Adam's step counts; with ``names``, the metrics by name."""
+    if rc != 0:
+        raise OprlError(f"compiled {what} step failed (code {rc}): "
+                        + ("an action index out of range" if rc == -2 else "bad arguments"))
+    obj.calls += 1
+    for st in states:
+        st["step"] += 1
+    if names is not None:
+        return dict(zip(names, obj.metrics.tolist()))
+    return None
+
+
 def sgd_steps(lib: ctypes.CDLL, W: list[torch.Tensor], b: list[torch.Tensor],
               bufs: list[torch.Tensor] | None, mode: str, X: torch.Tensor, *, lr: float,
               momentum: float, inv_b: float, Y: torch.Tensor | None = None,
@@ -370,8 +394,8 @@ class LinearAdam:
     def __init__(self, lib: ctypes.CDLL, net: nn.Module, opt: torch.optim.Optimizer,
                  batch: int):
         self.lib = lib
-        self.linears = [m for m in net.modules() if isinstance(m, nn.Linear)]
-        self.params = [t for m in self.linears for t in (m.weight, m.bias)]
+        self.linears = _linears(net)
+        self.params = _flat(self.linears)
         self.opt = opt
         dims = [self.linears[0].in_features] + [m.out_features for m in self.linears]
         self.dims = dims
@@ -425,12 +449,7 @@ class LinearAdam:
             None if Wt is None else Wt.contiguous().data_ptr(), self.loss.data_ptr(),
             float(g["lr"]), float(g["betas"][0]), float(g["betas"][1]), float(g["eps"]), step,
             1.0 / self.B, float(inv_var), self.work.data_ptr())
-        if rc != 0:
-            raise OprlError(f"compiled BC step failed (code {rc}): "
-                            + ("an action index out of range" if rc == -2 else "bad arguments"))
-        self.calls += 1
-        for s in st:
-            s["step"] += 1
+        _stepped(self, rc, st, "BC")
         return float(self.loss[0])
 
 
@@ -479,8 +498,8 @@ class IQLStep:
         c = algo.config
         self.q_layers = list(algo.q.layers)
         self.qt_layers = list(algo.q_target.layers)
-        self.v_lin = [m for m in algo.v.modules() if isinstance(m, nn.Linear)]
-        self.a_lin = [m for m in algo.actor.net.modules() if isinstance(m, nn.Linear)]
+        self.v_lin = _linears(algo.v)
+        self.a_lin = _linears(algo.actor.net)
         self.opt = algo.opt
         self.params = [p for g in self.opt.param_groups for p in g["params"]]
         self.grad = {id(p): torch.zeros_like(p) for p in self.params}
@@ -521,8 +540,7 @@ class IQLStep:
         sts = [self.opt.state[p] for p in self.params]
         G = self.grad
         ql, qtl = self.q_layers, self.qt_layers
-        vp = [t for m in self.v_lin for t in (m.weight, m.bias)]
-        ap = [t for m in self.a_lin for t in (m.weight, m.bias)]
+        vp, ap = _flat(self.v_lin), _flat(self.a_lin)
         cfg = a.actor.cfg
         hp = (ctypes.c_double * 13)(c.discount, c.reward_scale, c.expectile, c.beta,
                                     c.exp_adv_max, cfg.log_std_min, cfg.log_std_max, c.tau,
@@ -542,13 +560,7 @@ class IQLStep:
             _ptrs([s["exp_avg"] for s in sts]), _ptrs([s["exp_avg_sq"] for s in sts]),
             self.sizes, *[t.data_ptr() for t in ts], hp, self.metrics.data_ptr(),
             self.work.data_ptr())
-        if rc != 0:
-            raise OprlError(f"compiled IQL step failed (code {rc}): bad arguments")
-        self.calls += 1
-        for s in sts:
-            s["step"] += 1
-        m = self.metrics.tolist()
-        return {"v_loss": m[0], "q_loss": m[1], "actor_loss": m[2], "q": m[3]}
+        return _stepped(self, rc, sts, "IQL", ("v_loss", "q_loss", "actor_loss", "q"))
 
 
 class CQLStep:
@@ -565,7 +577,7 @@ class CQLStep:
         self.chunk_rows = int(chunk_rows)
         self.q_layers = list(algo.q.layers)
         self.qt_layers = list(algo.q_target.layers)
-        self.a_lin = [m for m in algo.actor.net.modules() if isinstance(m, nn.Linear)]
+        self.a_lin = _linears(algo.actor.net)
         self.opt = algo.opt
         lagrange = c.lagrange_threshold >= 0
         # the tensors the torch step gives a gradient (the others' Adam state is not touched)
@@ -616,7 +628,7 @@ class CQLStep:
         sts = [self.opt.state[p] for p in self.params]
         G = self.grad
         ql, qtl = self.q_layers, self.qt_layers
-        ap = [t for m in self.a_lin for t in (m.weight, m.bias)]
+        ap = _flat(self.a_lin)
         cfg = a.actor.cfg
         ts = _batch_arrays(batch, self.B, "CQL")
         B, N, A = self.B, self.N, self.dact
@@ -641,17 +653,7 @@ class CQLStep:
             _ptrs([s["exp_avg"] for s in sts]), _ptrs([s["exp_avg_sq"] for s in sts]),
             self.sizes, self.lrs, *[t.data_ptr() for t in ts], eps.data_ptr(), urand.data_ptr(),
             hp, self.metrics.data_ptr(), self.work.data_ptr())
-        if rc != 0:
-            raise OprlError(f"compiled CQL step failed (code {rc}): bad arguments")
-        self.calls += 1
-        for s in sts:
-            s["step"] += 1
-        m = self.metrics.tolist()
-        return {"q_loss": m[0], "cql_gap": m[1], "actor_loss": m[2], "alpha": m[3], "q": m[4]}
-
-
-def _linears(net: nn.Module) -> list[nn.Linear]:
-    return [m for m in net.modules() if isinstance(m, nn.Linear)]
+        return _stepped(self, rc, sts, "CQL", ("q_loss", "cql_gap", "actor_loss", "alpha", "q"))
 
 
 def _linear_dims(lin: list[nn.Linear]):
@@ -717,9 +719,8 @@ class BCQStep:
                                     float(g0["lr"]), float(g0["betas"][0]),
                                     float(g0["betas"][1]), float(g0["eps"]),
                                     float(sts[0]["step"]) + 1.0)
-        flat = lambda lin: [t for m in lin for t in (m.weight, m.bias)]  # noqa: E731
         (de, le), (dg, lg), (dp, lp) = self.cd
-        ep, gp_, pp, ptp = flat(self.enc), flat(self.dec), flat(self.pert), flat(self.pert_t)
+        ep, gp_, pp, ptp = _flat(self.enc), _flat(self.dec), _flat(self.pert), _flat(self.pert_t)
         ql, qtl = self.q_layers, self.qt_layers
         rc = self.lib.oprl_bcq_step(
             B, self.dobs, self.dact, Lz, n, le, de, _ptrs(ep), _ptrs([G[id(t)] for t in ep]),
@@ -732,13 +733,7 @@ class BCQStep:
             _ptrs([s["exp_avg"] for s in sts]), _ptrs([s["exp_avg_sq"] for s in sts]),
             self.sizes, *[t.data_ptr() for t in ts], n1.data_ptr(), n2.data_ptr(),
             n3.data_ptr(), hp, self.metrics.data_ptr(), self.work.data_ptr())
-        if rc != 0:
-            raise OprlError(f"compiled BCQ step failed (code {rc}): bad arguments")
-        self.calls += 1
-        for s in sts:
-            s["step"] += 1
-        m = self.metrics.tolist()
-        return {"vae_loss": m[0], "q_loss": m[1], "actor_loss": m[2], "q": m[3]}
+        return _stepped(self, rc, sts, "BCQ", ("vae_loss", "q_loss", "actor_loss", "q"))
 
 
 def main(argv: list[str] | None = None) -> int:
